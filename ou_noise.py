@@ -1,0 +1,103 @@
+"""Ornstein-Uhlenbeck (OU) noise, numpy only, copyable on its own.
+
+The OU process (paper, equation 6) is the stochastic differential equation
+
+    dx = theta (mu - x) dt + sigma dW,        theta > 0, sigma >= 0,
+
+with W a Wiener process. It mean-reverts to mu, its stationary law is
+N(mu, sigma^2 / (2 theta)), and its lag-k autocorrelation on a grid of step dt is
+exp(-theta dt k): successive samples are strongly correlated, which is why the paper
+uses it to push a robot consistently in one direction (its Figures 2 and 3).
+
+Update rules (``OUNoise(method=...)``):
+
+* ``"exact"`` (default), the exact one-step transition of the SDE
+  (Gillespie 1996, the paper's reference 11):
+
+      x <- mu + (x - mu) e^{-theta dt} + sigma sqrt((1 - e^{-2 theta dt}) / (2 theta)) n
+
+* ``"euler"``, Euler-Maruyama, what most RL libraries use:
+
+      x <- x + theta (mu - x) dt + sigma sqrt(dt) n
+
+  with n ~ N(0, I). For theta dt << 1 the two agree to first order in dt.
+
+The paper's iterative form, equations (4) and (7), is printed as
+``x_{t+1} = theta (mu - x_t) dt + sigma dt^2 n``. Read literally it is not an OU process:
+x_t is missing on the right-hand side (so there is no memory: successive samples are
+nearly independent, the very property the paper argues against), and the noise scales
+with dt^2 instead of sqrt(dt) (with dt = 1e-2 and sigma = 0.2 its std is 2e-5, no
+exploration at all). Both defects contradict the paper's own SDE (6) and its claims about
+correlation, so we read (4) and (7) as a typo for the Euler-Maruyama step above and
+implement the exact transition of (6).
+
+Usage::
+
+    noise = OUNoise(6, theta=0.15, sigma=0.2, dt=1e-2, rng=0)
+    noise.reset()          # back to x0 (zeros by default), e.g. at each episode start
+    x = noise.sample()     # advance one step, returns an array of shape (6,)
+"""
+
+import math
+
+import numpy as np
+
+
+class OUNoise:
+    """A vector of independent OU processes, advanced one step of ``dt`` per ``sample()``.
+
+    Args:
+        size: int or shape tuple of the noise array.
+        theta: mean-reversion rate (> 0).
+        sigma: diffusion scale (>= 0); stationary std is sigma / sqrt(2 theta).
+        mu: long-term mean (scalar or array broadcastable to ``size``).
+        dt: time step (> 0).
+        x0: state after ``reset()``; zeros (not mu) by default, as the paper starts
+            from a zero action.
+        rng: a ``numpy.random.Generator`` or an int seed (None: fresh entropy).
+        method: ``"exact"`` (default) or ``"euler"``; see the module docstring.
+    """
+
+    def __init__(self, size, theta=0.15, sigma=0.2, mu=0.0, dt=1e-2, x0=None, rng=None,
+                 method="exact"):
+        if not theta > 0:
+            raise ValueError(f"OU theta must be > 0, got {theta}")
+        if not sigma >= 0:
+            raise ValueError(f"OU sigma must be >= 0, got {sigma}")
+        if not dt > 0:
+            raise ValueError(f"OU dt must be > 0, got {dt}")
+        if method not in ("exact", "euler"):
+            raise ValueError(f"OU method must be 'exact' or 'euler', got {method!r}")
+        self.shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        self.theta, self.sigma, self.dt, self.method = theta, sigma, dt, method
+        self.mu = np.broadcast_to(np.asarray(mu, dtype=np.float64), self.shape).copy()
+        self.x0 = (np.zeros(self.shape) if x0 is None
+                   else np.broadcast_to(np.asarray(x0, dtype=np.float64), self.shape).copy())
+        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        if method == "exact":
+            self._decay = math.exp(-theta * dt)
+            self._noise_std = sigma * math.sqrt(-math.expm1(-2 * theta * dt) / (2 * theta))
+        else:
+            self._decay = 1.0 - theta * dt
+            self._noise_std = sigma * math.sqrt(dt)
+        self.reset()
+
+    @property
+    def stationary_std(self):
+        """Std of the stationary law of the SDE, sigma / sqrt(2 theta)."""
+        return self.sigma / math.sqrt(2 * self.theta)
+
+    def reset(self):
+        """Put the state back to x0."""
+        self.x = self.x0.copy()
+
+    def sample(self):
+        """Advance one step of dt and return (a copy of) the new state, shape ``size``."""
+        # Both rules are x <- mu + decay (x - mu) + noise_std n (Euler: decay = 1 - theta dt).
+        n = self.rng.standard_normal(self.shape)
+        self.x = self.mu + self._decay * (self.x - self.mu) + self._noise_std * n
+        return self.x.copy()
+
+    def __repr__(self):
+        return (f"OUNoise(size={self.shape}, theta={self.theta}, sigma={self.sigma}, "
+                f"dt={self.dt}, method={self.method!r})")

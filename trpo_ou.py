@@ -1,0 +1,882 @@
+"""TRPO with the Ornstein-Uhlenbeck (OU) sampling strategy, in one file.
+
+Implements "Better Sampling Strategy for Locomotion Control Tasks" on top of TRPO
+(Schulman et al. 2015) with GAE (Schulman et al. 2016). The strategy changes only how
+samples are collected; every line that does so carries the tag ``[OU]``
+(``grep -n "\\[OU\\]" trpo_ou.py`` shows the whole strategy):
+
+1. start states (paper section "OU Process Sampling Strategy", eq. 4): at each training
+   episode start, drive the robot for T steps with actions a_0 + x_t, a_0 = 0 and x an OU
+   process, and begin the episode from the state reached (``OUStartStates``);
+2. exploration (eq. 5): the env receives a_t + x_t instead of the policy's a_t
+   (``Sampler.collect``). The noise is treated as part of the environment: the batch
+   stores a_t and log pi(a_t|s), so TRPO's likelihood ratios stay exact.
+
+The OU process itself (eq. 6-7, and the typo in eq. 4 and 7) lives in ``ou_noise.py``.
+
+Run:
+    python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy
+    python trpo_ou.py --env Walker2d-v5               # plain TRPO
+    python trpo_ou.py --resume runs/RUN_DIR           # continue a stopped run
+    python trpo_ou.py --eval runs/RUN_DIR --video walker.gif
+"""
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
+
+from ou_noise import OUNoise
+
+
+# ----------------------------------------------------------------------------- config
+def arg(default, help):
+    return field(default=default, metadata={"help": help})
+
+
+@dataclass
+class Config:
+    env: str = arg("Walker2d-v5", "Gymnasium env id (Box observation and action spaces)")
+    seed: int = arg(0, "seed of networks, sampling, OU noise and env resets")
+    total_steps: int = arg(1_000_000, "training budget in simulator steps (agent + warm-up)")
+    batch_steps: int = arg(2048, "agent steps collected per TRPO update")
+    hidden: str = arg("64,64", "hidden layer sizes of both MLPs (tanh)")
+    log_std_init: float = arg(0.0, "initial log-std of the Gaussian policy")
+    gamma: float = arg(0.99, "discount factor")
+    gae_lambda: float = arg(0.95, "GAE lambda")
+    max_kl: float = arg(0.01, "trust region radius delta: mean KL(old||new) per update")
+    damping: float = arg(0.1, "Fisher damping: CG solves (F + damping I) x = g")
+    cg_iters: int = arg(15, "conjugate gradient iterations")
+    backtrack_iters: int = arg(10, "line search tries")
+    backtrack_coef: float = arg(0.8, "line search step shrink factor")
+    vf_lr: float = arg(1e-3, "critic Adam learning rate")
+    vf_epochs: int = arg(10, "critic epochs over the batch per update")
+    vf_minibatch: int = arg(128, "critic minibatch size")
+    norm_obs: bool = arg(True, "running observation normalisation (saved with the model)")
+    norm_reward: bool = arg(True, "scale rewards by the running std of the discounted return")
+    obs_clip: float = arg(10.0, "clip of normalised observations and scaled rewards")
+    ou_start: bool = arg(False, "[OU] part 1: OU warm-up start states (eq. 4)")
+    ou_explore: bool = arg(False, "[OU] part 2: OU exploration noise on actions (eq. 5)")
+    ou_theta: float = arg(0.15, "[OU] mean-reversion rate theta (> 0)")
+    ou_sigma: float = arg(0.2, "[OU] sigma, in units of the action half-range (>= 0)")
+    ou_dt: float = arg(1e-2, "[OU] time step dt (> 0)")
+    warmup_steps: int = arg(10, "[OU] warm-up steps T per episode start (>= 0)")
+    warmup_retries: int = arg(10, "[OU] re-resets after a fallen warm-up, then a plain reset")
+    eval_every: int = arg(25_000, "evaluate every this many simulator steps (0: only at the end)")
+    eval_episodes: int = arg(5, "deterministic evaluation episodes")
+    eval_seed: int = arg(1_000_000, "env seed of the first evaluation episode (then +1, ...)")
+    checkpoint_every: int = arg(10, "checkpoint every this many iterations (and at the end)")
+
+    def validate(self):
+        checks = [
+            (self.total_steps > 0, "--total-steps must be positive"),
+            (self.batch_steps > 0, "--batch-steps must be positive"),
+            (self.vf_minibatch > 0 and self.vf_epochs >= 0, "critic epochs/minibatch invalid"),
+            (self.max_kl > 0, "--max-kl must be positive"),
+            (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "gamma, lambda must be in [0, 1]"),
+            (self.ou_sigma >= 0, "--ou-sigma must be >= 0"),
+            (self.ou_theta > 0, "--ou-theta must be > 0"),
+            (self.ou_dt > 0, "--ou-dt must be > 0"),
+            (self.warmup_steps >= 0, "--warmup-steps must be >= 0"),
+            (self.eval_every >= 0 and self.eval_episodes > 0, "evaluation settings invalid"),
+            (self.checkpoint_every > 0, "--checkpoint-every must be positive"),
+            (all(h.strip().isdigit() and int(h) > 0 for h in self.hidden.split(",")),
+             f"--hidden must be positive integers like 64,64, got {self.hidden!r}"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise UserError(message)
+
+    @property
+    def variant(self):
+        return {(False, False): "trpo", (True, True): "trpo_ou",
+                (True, False): "trpo_ou_start", (False, True): "trpo_ou_explore"}[
+                    (self.ou_start, self.ou_explore)]
+
+
+class UserError(Exception):
+    """Bad input: main() prints it as one line and exits non-zero."""
+
+
+# ---------------------------------------------------------------------------- env
+class OUStartStates(gym.Wrapper):
+    """[OU] part 1: reset, then T steps of actions clip(a_0 + scale x_t), a_0 = 0 (eq. 4).
+
+    Sits under the TimeLimit, so the agent still gets its full episode. A warm-up that
+    ends the episode (the robot fell) resets again, at most ``retries`` times, then falls
+    back to a plain reset. ``steps_taken`` counts every warm-up simulator step. ``scale``
+    is the action half-range, so sigma is relative to it.
+    """
+
+    def __init__(self, env, steps, scale, retries=10, theta=0.15, sigma=0.2, dt=1e-2, rng=None):
+        super().__init__(env)
+        self.noise = OUNoise(env.action_space.shape, theta=theta, sigma=sigma, dt=dt, rng=rng)
+        self.steps, self.scale, self.retries = steps, scale, retries
+        self.low, self.high = env.action_space.low, env.action_space.high
+        self.a0 = np.clip(np.zeros(self.low.shape), self.low, self.high)
+        self.steps_taken, self.falls = 0, 0
+
+    def reset(self, *, seed=None, options=None):
+        for attempt in range(self.retries + 1):
+            obs, info = self.env.reset(seed=seed if attempt == 0 else None, options=options)
+            self.noise.reset()
+            for _ in range(self.steps):
+                action = np.clip(self.a0 + self.scale * self.noise.sample(), self.low, self.high)
+                obs, _, terminated, truncated, info = self.env.step(action)
+                self.steps_taken += 1
+                if terminated or truncated:
+                    self.falls += 1
+                    break
+            else:
+                return obs, info
+        return self.env.reset(options=options)
+
+    def state_dict(self):
+        return {"x": self.noise.x, "rng": self.noise.rng.bit_generator.state,
+                "steps_taken": self.steps_taken, "falls": self.falls}
+
+    def load_state_dict(self, s):
+        self.noise.x, self.noise.rng.bit_generator.state = s["x"], s["rng"]
+        self.steps_taken, self.falls = s["steps_taken"], s["falls"]
+
+
+def action_map(space):
+    """The affine map from the policy's box [-1, 1]^d to the env's action box, as
+    (mid, scale, bound): env_action = mid + scale * clip(u, -bound, bound).
+    Unbounded dimensions pass through (scale 1, bound inf)."""
+    finite = np.isfinite(space.low) & np.isfinite(space.high)
+    mid = np.where(finite, (space.high + space.low) / 2, 0.0)
+    scale = np.where(finite, (space.high - space.low) / 2, 1.0)
+    return mid, scale, np.where(finite, 1.0, np.inf)
+
+
+def make_env(env_id, start_states=None, render_mode=None):
+    """Build an env with Box spaces. ``start_states``, a dict of OUStartStates arguments,
+    gives the stack TimeLimit(OUStartStates(env)), so warm-up does not eat the episode."""
+    try:
+        spec = gym.spec(env_id)
+        env = gym.make(env_id, max_episode_steps=-1, disable_env_checker=True,
+                       render_mode=render_mode)
+    except gym.error.DependencyNotInstalled as e:
+        raise UserError(f"{env_id} needs MuJoCo: pip install 'gymnasium[mujoco]' mujoco ({e})")
+    except gym.error.Error as e:
+        raise UserError(str(e).strip().splitlines()[0])
+    if not isinstance(env.observation_space, gym.spaces.Box) or \
+            not isinstance(env.action_space, gym.spaces.Box):
+        raise UserError(f"{env_id} has {type(env.observation_space).__name__} observations and "
+                        f"{type(env.action_space).__name__} actions; TRPO-OU needs Box for both")
+    if start_states is not None:
+        env = OUStartStates(env, scale=action_map(env.action_space)[1], **start_states)  # [OU]
+    if spec.max_episode_steps is not None:
+        env = gym.wrappers.TimeLimit(env, spec.max_episode_steps)
+    return env
+
+
+def get_env_state(env):
+    """Everything needed to continue the current episode bit for bit after a restart:
+    the env's RNG, the simulator state (MuJoCo or classic-control ``state``) and the
+    wrappers' counters."""
+    u = env.unwrapped
+    state = {"np_random": u.np_random.bit_generator.state, "wrappers": []}
+    if hasattr(u, "model") and hasattr(u, "data"):
+        import mujoco
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION
+        buf = np.empty(mujoco.mj_stateSize(u.model, kind))
+        mujoco.mj_getState(u.model, u.data, buf, kind)
+        state["mujoco"] = buf
+    elif hasattr(u, "state"):
+        state["state"] = np.array(u.state, copy=True)
+    w = env
+    while isinstance(w, gym.Wrapper):
+        if isinstance(w, gym.wrappers.TimeLimit):
+            state["wrappers"].append(w._elapsed_steps)
+        elif isinstance(w, OUStartStates):
+            state["wrappers"].append(w.state_dict())
+        w = w.env
+    return state
+
+
+def set_env_state(env, state):
+    u = env.unwrapped
+    u.np_random.bit_generator.state = state["np_random"]
+    if "mujoco" in state:
+        import mujoco
+        mujoco.mj_setState(u.model, u.data, state["mujoco"], mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(u.model, u.data)
+    elif "state" in state:
+        u.state = state["state"].copy()
+    w, saved = env, iter(state["wrappers"])
+    while isinstance(w, gym.Wrapper):
+        if isinstance(w, gym.wrappers.TimeLimit):
+            w._elapsed_steps = next(saved)
+        elif isinstance(w, OUStartStates):
+            w.load_state_dict(next(saved))
+        w = w.env
+
+
+def clip(x, low, high):
+    """np.clip, but about 3x faster on the small arrays of a single env step."""
+    return np.minimum(np.maximum(x, low), high)
+
+
+class RunningMeanStd:
+    """Running mean and variance over batches (Chan et al. parallel update), float64."""
+
+    def __init__(self, shape=()):
+        self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
+
+    def update(self, x):  # x: (n, *shape)
+        batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
+        delta, total = batch_mean - self.mean, self.count + n
+        self.mean = self.mean + delta * n / total
+        self.var = (self.var * self.count + batch_var * n
+                    + delta ** 2 * self.count * n / total) / total
+        self.count = total
+
+    def state_dict(self):
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, s):
+        self.mean, self.var, self.count = s["mean"], s["var"], s["count"]
+
+
+class ObsNormalizer(RunningMeanStd):
+    """Observation normaliser. Its statistics are frozen while a batch is collected and
+    updated after it, so the stored observations are exactly what the policy saw."""
+
+    def __init__(self, shape, limit, enabled=True):
+        super().__init__(shape)
+        self.limit, self.enabled = limit, enabled
+
+    def __call__(self, obs):
+        if not self.enabled:
+            return obs
+        return clip((obs - self.mean) / np.sqrt(self.var + 1e-8), -self.limit, self.limit)
+
+
+# ----------------------------------------------------------------------- networks
+def mlp(sizes, out_gain):
+    """Tanh MLP with orthogonal init (gain sqrt 2 inside, ``out_gain`` on the last layer)."""
+    layers = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        linear = nn.Linear(n_in, n_out)
+        last = i == len(sizes) - 2
+        nn.init.orthogonal_(linear.weight, out_gain if last else math.sqrt(2))
+        nn.init.zeros_(linear.bias)
+        layers += [linear] if last else [linear, nn.Tanh()]
+    return nn.Sequential(*layers)
+
+
+class GaussianPolicy(nn.Module):
+    """pi(a|s) = N(mean(s), diag(exp(log_std))^2) over the normalised action box [-1, 1]^d.
+    ``log_std`` is state-independent and a trust-region parameter like the weights."""
+
+    def __init__(self, obs_dim, act_dim, hidden, log_std_init=0.0):
+        super().__init__()
+        self.mean = mlp([obs_dim, *hidden, act_dim], out_gain=0.01)
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+
+    def forward(self, obs):  # (n, obs_dim) -> mean (n, act_dim), log_std (act_dim,)
+        return self.mean(obs), self.log_std
+
+    def numpy_mean(self):
+        """A float64 numpy copy of the mean net for acting one step at a time: about 5x
+        faster than a torch forward on a single observation."""
+        layers = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy())
+                  for m in self.mean if isinstance(m, nn.Linear)]
+
+        def mean(obs):
+            h = obs
+            for i, (w, b) in enumerate(layers):
+                h = h @ w + b
+                if i < len(layers) - 1:
+                    h = np.tanh(h)
+            return h
+        return mean
+
+
+LOG_2PI = math.log(2 * math.pi)
+
+
+def gaussian_log_prob(actions, mean, log_std):  # -> (n,)
+    z = (actions - mean) * torch.exp(-log_std)
+    return (-0.5 * z ** 2 - log_std - 0.5 * LOG_2PI).sum(-1)
+
+
+def gaussian_kl(mean0, log_std0, mean1, log_std1):  # KL(N0 || N1) per row, (n,)
+    var0, var1 = torch.exp(2 * log_std0), torch.exp(2 * log_std1)
+    return (log_std1 - log_std0 + (var0 + (mean0 - mean1) ** 2) / (2 * var1) - 0.5).sum(-1)
+
+
+def gaussian_entropy(log_std):
+    return (log_std + 0.5 * (1 + LOG_2PI)).sum(-1)
+
+
+# --------------------------------------------------------------- TRPO machinery
+def flat_grad(y, params, **kwargs):
+    return torch.cat([g.reshape(-1) for g in torch.autograd.grad(y, params, **kwargs)])
+
+
+def conjugate_gradient(Avp, b, iters=10, residual_tol=1e-10):
+    """Approximately solve A x = b for symmetric positive-definite A given only v -> A v."""
+    x = torch.zeros_like(b)
+    r, p = b.clone(), b.clone()
+    rr = r @ r
+    for _ in range(iters):
+        if rr < residual_tol:  # solved (or b = 0)
+            break
+        Ap = Avp(p)
+        alpha = rr / (p @ Ap)
+        x += alpha * p
+        r -= alpha * Ap
+        rr_new = r @ r
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+def fisher_vector_product(kl, params, damping):
+    """v -> (F + damping I) v with F the Hessian of the scalar mean ``kl`` at the current
+    parameters (the Fisher matrix when kl = KL(old||new) at new = old), by double backprop.
+    The first backward pass is done once and reused by every call."""
+    grad_kl = flat_grad(kl, params, create_graph=True)
+
+    def fvp(v):
+        return flat_grad(grad_kl @ v, params, retain_graph=True) + damping * v
+    return fvp
+
+
+def line_search(evaluate, x0, full_step, max_kl, backtrack_coef=0.8, max_backtracks=10):
+    """Backtracking along ``full_step`` from flat parameters ``x0``.
+
+    ``evaluate(x) -> (surrogate, kl)``. Accepts the first x0 + coef^k full_step whose
+    surrogate and KL are finite, KL <= max_kl and surrogate > surrogate(x0).
+    Returns (x, kl, backtracks, accepted); x is x0 when nothing is accepted.
+    """
+    surr0, _ = evaluate(x0)
+    for k in range(max_backtracks):
+        x = x0 + backtrack_coef ** k * full_step
+        surr, kl = evaluate(x)
+        if math.isfinite(surr) and math.isfinite(kl) and kl <= max_kl and surr > surr0:
+            return x, kl, k, True
+    return x0, 0.0, max_backtracks, False
+
+
+def trpo_update(policy, obs, actions, advantages, cfg):
+    """One natural-gradient step with line search on the policy. Tensors: obs (n, obs_dim),
+    actions (n, act_dim) the policy samples a_t, advantages (n,). Returns a stats dict;
+    the parameters are untouched unless a step is accepted."""
+    assert advantages.shape == (obs.shape[0],) and actions.shape[0] == obs.shape[0]
+    params = list(policy.parameters())
+    with torch.no_grad():  # clone: forward returns the log_std parameter itself
+        old_mean, old_log_std = (t.clone() for t in policy(obs))
+        old_logp = gaussian_log_prob(actions, old_mean, old_log_std)
+
+    def surrogate_and_kl():
+        mean, log_std = policy(obs)
+        ratio = torch.exp(gaussian_log_prob(actions, mean, log_std) - old_logp)
+        return (ratio * advantages).mean(), gaussian_kl(old_mean, old_log_std, mean, log_std).mean()
+
+    x0 = parameters_to_vector(params).detach()
+    reject = {"kl": 0.0, "backtracks": cfg.backtrack_iters, "nonfinite": 1}
+    surr, kl = surrogate_and_kl()
+    g = flat_grad(surr, params, retain_graph=True)
+    if not torch.isfinite(g).all():
+        return reject
+    fvp = fisher_vector_product(kl, params, cfg.damping)
+    step_dir = conjugate_gradient(fvp, g, cfg.cg_iters)  # x ~ F^-1 g
+    xFx = step_dir @ fvp(step_dir)
+    if not (torch.isfinite(step_dir).all() and torch.isfinite(xFx)):
+        return reject
+    full_step = torch.sqrt(2 * cfg.max_kl / torch.clamp(xFx, min=1e-8)) * step_dir
+
+    def evaluate(x):
+        vector_to_parameters(x, params)
+        with torch.no_grad():
+            s, k = surrogate_and_kl()
+        return s.item(), k.item()
+    x, kl, backtracks, accepted = line_search(evaluate, x0, full_step, cfg.max_kl,
+                                              cfg.backtrack_coef, cfg.backtrack_iters)
+    vector_to_parameters(x, params)
+    return {"kl": kl, "backtracks": backtracks, "nonfinite": 0}
+
+
+def compute_gae(rewards, values, next_values, terminated, chain_ends, gamma, lam):
+    """GAE(gamma, lambda) over a batch of consecutive steps, numpy arrays of shape (n,).
+
+    next_values[t] = V(s_{t+1}), with s_{t+1} the true next state (the final observation
+    on truncation); it is ignored where terminated[t] (a death is worth 0). chain_ends[t]
+    marks the last step of an episode segment (terminated, truncated, or end of batch):
+    advantages never flow across it. Returns (advantages, returns = advantages + values).
+    """
+    n = len(rewards)
+    assert all(a.shape == (n,) for a in (values, next_values, terminated, chain_ends))
+    deltas = rewards + gamma * next_values * (1.0 - terminated) - values
+    advantages, running = np.zeros(n), 0.0
+    for t in reversed(range(n)):
+        running = deltas[t] + (0.0 if chain_ends[t] else gamma * lam * running)
+        advantages[t] = running
+    return advantages, advantages + values
+
+
+# ------------------------------------------------------------------------ rollout
+class Sampler:
+    """Owns the training env and the state that lives across batches: the current
+    observation, the episode in progress, the exploration noise and the RNG."""
+
+    def __init__(self, cfg, seed_seq):
+        env_seed, start_seed, explore_seed, rng_seed = seed_seq.spawn(4)
+        ou = dict(theta=cfg.ou_theta, sigma=cfg.ou_sigma, dt=cfg.ou_dt)
+        start_states = (dict(steps=cfg.warmup_steps, retries=cfg.warmup_retries,  # [OU] part 1
+                             rng=np.random.default_rng(start_seed), **ou)
+                        if cfg.ou_start else None)
+        self.env = make_env(cfg.env, start_states)
+        self.warmup = self.env.env if cfg.ou_start else None
+        self.mid, self.scale, self.bound = action_map(self.env.action_space)
+        self.explore = (OUNoise(self.env.action_space.shape, rng=np.random.default_rng(explore_seed),
+                                **ou) if cfg.ou_explore else None)  # [OU] part 2
+        self.rng = np.random.default_rng(rng_seed)
+        self.gamma = cfg.gamma
+        self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))
+        self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
+
+    @property
+    def warmup_steps(self):
+        return self.warmup.steps_taken if self.warmup else 0
+
+    def collect(self, policy, normalize, n):
+        """n agent steps with the current policy; returns a dict of numpy arrays."""
+        mean_fn, std = policy.numpy_mean(), np.exp(policy.log_std.detach().double().numpy())
+        obs_dim, act_dim = self.obs.shape[0], std.shape[0]
+        batch = {"obs": np.zeros((n, obs_dim)), "actions": np.zeros((n, act_dim)),
+                 "rewards": np.zeros(n), "terminated": np.zeros(n), "chain_ends": np.zeros(n),
+                 "discounted_returns": np.zeros(n)}
+        final_obs = {}  # step index -> observation that V must be evaluated on (bootstrap)
+        returns, lengths = [], []
+        eps = self.rng.standard_normal((n, act_dim))  # drawn at once: cheaper than per step
+        for t in range(n):
+            action = mean_fn(normalize(self.obs)) + std * eps[t]  # a_t ~ pi(.|s_t)
+            out = action + self.explore.sample() if self.explore else action  # [OU] eq. 5
+            next_obs, reward, terminated, truncated, _ = self.env.step(
+                self.mid + self.scale * clip(out, -self.bound, self.bound))
+            batch["obs"][t], batch["actions"][t], batch["rewards"][t] = self.obs, action, reward
+            self.episode_return += reward
+            self.episode_length += 1
+            self.discounted_return = self.discounted_return * self.gamma + reward
+            batch["discounted_returns"][t] = self.discounted_return
+            if terminated or truncated:
+                batch["terminated"][t], batch["chain_ends"][t] = float(terminated), 1.0
+                if not terminated:
+                    final_obs[t] = next_obs
+                returns.append(self.episode_return)
+                lengths.append(self.episode_length)
+                self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
+                next_obs, _ = self.env.reset()
+                if self.explore:
+                    self.explore.reset()  # [OU] fresh noise each episode
+            self.obs = next_obs
+        if not batch["chain_ends"][n - 1]:
+            batch["chain_ends"][n - 1] = 1.0
+            final_obs[n - 1] = self.obs  # bootstrap V(s_n) at the batch boundary
+        batch["final_obs"] = final_obs
+        return batch, returns, lengths
+
+    def state_dict(self):
+        return {"env": get_env_state(self.env), "obs": self.obs, "rng": self.rng.bit_generator.state,
+                "episode": (self.episode_return, self.episode_length, self.discounted_return),
+                "explore": (self.explore.x, self.explore.rng.bit_generator.state)
+                if self.explore else None}
+
+    def load_state_dict(self, s):
+        set_env_state(self.env, s["env"])
+        self.obs, self.rng.bit_generator.state = s["obs"], s["rng"]
+        self.episode_return, self.episode_length, self.discounted_return = s["episode"]
+        if self.explore:
+            self.explore.x, self.explore.rng.bit_generator.state = s["explore"]
+
+
+# --------------------------------------------------------------------- evaluation
+def evaluate(env, policy, normalize, episodes, seed, frames=None, max_length=100_000):
+    """Deterministic returns and lengths of ``episodes`` episodes from env seeds seed, seed+1,
+    ...: mean action, plain reset, no OU (neither part). With ``frames`` (a list), the
+    rendered frames of the first episode are appended to it."""
+    mean_fn = policy.numpy_mean()
+    mid, scale, bound = action_map(env.action_space)
+    returns, lengths = [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        episode_return, length, done = 0.0, 0, False
+        while not done and length < max_length:
+            if frames is not None and i == 0:
+                frames.append(env.render())
+            u = mean_fn(normalize(obs))
+            obs, reward, terminated, truncated, _ = env.step(mid + scale * np.clip(u, -bound, bound))
+            episode_return, length, done = episode_return + reward, length + 1, terminated or truncated
+        returns.append(episode_return)
+        lengths.append(length)
+    return np.array(returns), np.array(lengths)
+
+
+# ---------------------------------------------------------------------- training
+def fit_value(value_net, optimizer, obs, returns, epochs, minibatch, rng):
+    """Regress V(obs) (n, 1) on returns (n,) with Adam over shuffled minibatches."""
+    n = obs.shape[0]
+    for _ in range(epochs):
+        perm = torch.as_tensor(rng.permutation(n))
+        for start in range(0, n, minibatch):
+            idx = perm[start:start + minibatch]
+            loss = ((value_net(obs[idx]).squeeze(-1) - returns[idx]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+
+
+COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return", "train_length",
+           "eval_return", "eval_std", "kl", "backtracks", "nonfinite", "value_loss", "entropy",
+           "explained_variance", "fps", "time_s"]
+
+
+class Trainer:
+    """All training state and one ``iterate()`` = collect a batch, TRPO step, critic fit."""
+
+    def __init__(self, cfg):
+        cfg.validate()
+        self.cfg = cfg
+        torch.manual_seed(cfg.seed)
+        self.sampler = Sampler(cfg, np.random.SeedSequence(cfg.seed))
+        obs_dim = self.sampler.env.observation_space.shape[0]
+        act_dim = self.sampler.env.action_space.shape[0]
+        hidden = [int(h) for h in cfg.hidden.split(",")]
+        self.policy = GaussianPolicy(obs_dim, act_dim, hidden, cfg.log_std_init)
+        self.value = mlp([obs_dim, *hidden, 1], out_gain=1.0)
+        self.vf_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.vf_lr, fused=True)
+        self.obs_norm = ObsNormalizer(obs_dim, cfg.obs_clip, cfg.norm_obs)
+        self.return_rms = RunningMeanStd()
+        self.eval_env = make_env(cfg.env)
+        self.iteration, self.agent_steps, self.episodes, self.time_s = 0, 0, 0, 0.0
+        self.next_eval = cfg.eval_every
+
+    @property
+    def env_steps(self):
+        """Simulator steps so far, the x-axis of every comparison: agent + [OU] warm-up."""
+        return self.agent_steps + self.sampler.warmup_steps
+
+    def iterate(self):
+        cfg, t0 = self.cfg, time.perf_counter()
+        steps_before = self.env_steps
+        batch, ep_returns, ep_lengths = self.sampler.collect(self.policy, self.obs_norm,
+                                                             cfg.batch_steps)
+        self.agent_steps += cfg.batch_steps
+        self.episodes += len(ep_returns)
+        self.iteration += 1
+
+        # Normalise with the statistics the policy acted on, then update them.
+        obs = torch.as_tensor(self.obs_norm(batch["obs"]), dtype=torch.float32)
+        ends = sorted(batch["final_obs"])
+        final_obs = np.array([batch["final_obs"][t] for t in ends]).reshape(len(ends), obs.shape[1])
+        final_obs = torch.as_tensor(self.obs_norm(final_obs), dtype=torch.float32)
+        if cfg.norm_obs:
+            self.obs_norm.update(batch["obs"])
+        rewards = batch["rewards"]
+        if cfg.norm_reward:
+            self.return_rms.update(batch["discounted_returns"])
+            rewards = np.clip(rewards / math.sqrt(self.return_rms.var + 1e-8),
+                              -cfg.obs_clip, cfg.obs_clip)
+        with torch.no_grad():
+            values = self.value(obs).squeeze(-1).double().numpy()
+            next_values = np.append(values[1:], 0.0)
+            next_values[ends] = self.value(final_obs).squeeze(-1).double().numpy()
+        advantages, returns = compute_gae(rewards, values, next_values, batch["terminated"],
+                                          batch["chain_ends"], cfg.gamma, cfg.gae_lambda)
+        explained_var = 1 - np.var(returns - values) / max(np.var(returns), 1e-12)
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+        stats = trpo_update(self.policy, obs, torch.as_tensor(batch["actions"], dtype=torch.float32),
+                            torch.as_tensor(advantages, dtype=torch.float32), cfg)
+        returns_t = torch.as_tensor(returns, dtype=torch.float32)
+        if torch.isfinite(returns_t).all():
+            fit_value(self.value, self.vf_optimizer, obs, returns_t, cfg.vf_epochs,
+                      cfg.vf_minibatch, self.sampler.rng)
+        else:
+            stats["nonfinite"] += 1
+        with torch.no_grad():
+            value_loss = ((self.value(obs).squeeze(-1) - returns_t) ** 2).mean().item()
+
+        row = {"iteration": self.iteration, "env_steps": self.env_steps,
+               "warmup_steps": self.sampler.warmup_steps, "episodes": self.episodes,
+               "train_return": np.mean(ep_returns) if ep_returns else "",
+               "train_length": np.mean(ep_lengths) if ep_lengths else "",
+               "eval_return": "", "eval_std": "", **stats, "value_loss": value_loss,
+               "entropy": gaussian_entropy(self.policy.log_std).item(),
+               "explained_variance": explained_var}
+        done = self.env_steps >= cfg.total_steps
+        if done or (cfg.eval_every and self.env_steps >= self.next_eval):
+            eval_returns, _ = evaluate(self.eval_env, self.policy, self.obs_norm,
+                                       cfg.eval_episodes, cfg.eval_seed)
+            row["eval_return"], row["eval_std"] = eval_returns.mean(), eval_returns.std()
+            while cfg.eval_every and self.next_eval <= self.env_steps:
+                self.next_eval += cfg.eval_every
+        elapsed = time.perf_counter() - t0
+        self.time_s += elapsed
+        row["fps"], row["time_s"] = (self.env_steps - steps_before) / elapsed, self.time_s
+        return row
+
+    def state_dict(self):
+        return {"config": dataclasses.asdict(self.cfg), "policy": self.policy.state_dict(),
+                "value": self.value.state_dict(), "vf_optimizer": self.vf_optimizer.state_dict(),
+                "obs_norm": self.obs_norm.state_dict(), "return_rms": self.return_rms.state_dict(),
+                "sampler": self.sampler.state_dict(), "torch_rng": torch.get_rng_state(),
+                "counters": (self.iteration, self.agent_steps, self.episodes, self.time_s,
+                             self.next_eval)}
+
+    def load_state_dict(self, s):
+        self.policy.load_state_dict(s["policy"])
+        self.value.load_state_dict(s["value"])
+        self.vf_optimizer.load_state_dict(s["vf_optimizer"])
+        self.obs_norm.load_state_dict(s["obs_norm"])
+        self.return_rms.load_state_dict(s["return_rms"])
+        self.sampler.load_state_dict(s["sampler"])
+        torch.set_rng_state(s["torch_rng"])
+        self.iteration, self.agent_steps, self.episodes, self.time_s, self.next_eval = s["counters"]
+
+
+# ------------------------------------------------------------- files and resume
+def atomic_write(path, write):
+    """write(tmp_path), then rename over ``path``: a crash never leaves a half file."""
+    tmp = f"{path}.tmp"
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path):
+    if os.path.isdir(path):
+        path = os.path.join(path, "checkpoint.pt")
+    if not os.path.isfile(path):
+        raise UserError(f"no checkpoint at {path}")
+    try:
+        ckpt = torch.load(path, weights_only=False)
+        Config(**ckpt["config"])
+        ckpt["policy"], ckpt["counters"]
+    except Exception as e:
+        raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: {e}")
+    return ckpt
+
+
+def read_progress(path, last_iteration):
+    """Rows of progress.csv up to ``last_iteration``; partial or later rows are dropped."""
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if None not in r.values() and None not in r]
+    return [r for r in rows if r["iteration"].isdigit() and int(r["iteration"]) <= last_iteration]
+
+
+def versions():
+    import mujoco
+    return {"python": sys.version.split()[0], "torch": torch.__version__,
+            "gymnasium": gym.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__}
+
+
+class StopFlag:
+    """SIGINT/SIGTERM handler: the first signal asks to stop after the current iteration
+    (with a checkpoint); a second one stops at once."""
+
+    def __init__(self):
+        self.signum = None
+        self.previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def __call__(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def restore(self):
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+
+
+def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
+    """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer."""
+    progress_path = os.path.join(run_dir, "progress.csv")
+    ckpt_path = os.path.join(run_dir, "checkpoint.pt")
+    if resume:
+        ckpt = load_checkpoint(ckpt_path)
+        cfg = Config(**ckpt["config"])
+        with open(os.path.join(run_dir, "config.json")) as f:
+            logged_env = json.load(f).get("env")
+        if logged_env != cfg.env:
+            raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for {logged_env}")
+        trainer = Trainer(cfg)
+        try:
+            trainer.load_state_dict(ckpt)
+        except Exception as e:
+            raise UserError(f"checkpoint {ckpt_path} does not fit {cfg.env}: {e}")
+        rows = read_progress(progress_path, trainer.iteration) if os.path.exists(progress_path) else []
+    else:
+        if not overwrite and any(os.path.exists(p) for p in (progress_path, ckpt_path)):
+            raise UserError(f"{run_dir} already holds a run: --resume it, or pass --overwrite")
+        trainer = Trainer(cfg)
+        os.makedirs(run_dir, exist_ok=True)
+        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions()}
+        atomic_write(os.path.join(run_dir, "config.json"),
+                     lambda p: open(p, "w").write(json.dumps(config, indent=2) + "\n"))
+        rows = []
+
+    def write_rows(p):
+        with open(p, "w", newline="") as f:
+            w = csv.DictWriter(f, COLUMNS)
+            w.writeheader()
+            w.writerows(rows)
+    atomic_write(progress_path, write_rows)
+    save = lambda: atomic_write(ckpt_path, lambda p: torch.save(trainer.state_dict(), p))  # noqa: E731
+
+    stop = StopFlag()
+    try:
+        with open(progress_path, "a", newline="") as f:
+            writer = csv.DictWriter(f, COLUMNS)
+            while trainer.env_steps < cfg.total_steps:
+                row = trainer.iterate()
+                writer.writerow(row)
+                f.flush()
+                done = trainer.env_steps >= cfg.total_steps
+                if done or trainer.iteration % cfg.checkpoint_every == 0 or stop.signum:
+                    save()
+                if not quiet:
+                    print(progress_line(row, cfg), flush=True)
+                if stop.signum and not done:
+                    print(f"stopped by signal {stop.signum} at {trainer.env_steps} steps; "
+                          f"continue with: python trpo_ou.py --resume {run_dir}", file=sys.stderr)
+                    raise SystemExit(128 + stop.signum)
+    finally:
+        stop.restore()
+    return trainer
+
+
+def progress_line(row, cfg):
+    fmt = lambda v: f"{v:8.1f}" if v != "" else "       -"  # noqa: E731
+    left = (cfg.total_steps - row["env_steps"]) / max(row["fps"], 1e-9)
+    return (f"it {row['iteration']:4d}  steps {row['env_steps']:8d}  train {fmt(row['train_return'])}"
+            f"  eval {fmt(row['eval_return'])}  kl {row['kl']:.4f}  {row['fps']:6.0f} steps/s"
+            f"  left {max(left, 0) / 60:5.1f} min")
+
+
+# --------------------------------------------------------------- watch a policy
+def write_video(frames, path, fps):
+    """GIF through Pillow (a matplotlib dependency); MP4 through matplotlib's ffmpeg writer."""
+    if path.endswith(".gif"):
+        from PIL import Image
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 / fps, loop=0)
+    elif path.endswith(".mp4"):
+        from matplotlib import animation
+        if not animation.writers.is_available("ffmpeg"):
+            raise UserError("writing .mp4 needs ffmpeg (apt-get install ffmpeg); "
+                            "or ask for a .gif")
+        import matplotlib.pyplot as plt
+        fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
+        fig.figimage(frames[0])
+        writer = animation.FFMpegWriter(fps=fps)
+        with writer.saving(fig, path, dpi=100):
+            for frame in frames:
+                fig.images[0].set_data(frame)
+                writer.grab_frame()
+        plt.close(fig)
+    else:
+        raise UserError(f"--video must end in .gif or .mp4, got {path}")
+
+
+def watch(path, episodes=10, video=None, render=False, seed=None):
+    """Score a saved policy (deterministic, plain resets; by default from the run's own
+    evaluation seeds); optionally record or show it."""
+    ckpt = load_checkpoint(path)
+    cfg = Config(**ckpt["config"])
+    seed = cfg.eval_seed if seed is None else seed
+    render_mode = "human" if render else "rgb_array" if video else None
+    if render_mode == "rgb_array" and not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    env = make_env(cfg.env, render_mode=render_mode)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    policy = GaussianPolicy(obs_dim, act_dim, [int(h) for h in cfg.hidden.split(",")])
+    normalize = ObsNormalizer(obs_dim, cfg.obs_clip, cfg.norm_obs)
+    try:
+        policy.load_state_dict(ckpt["policy"])
+        normalize.load_state_dict(ckpt["obs_norm"])
+    except Exception as e:
+        raise UserError(f"checkpoint does not fit {cfg.env}: {e}")
+    frames = [] if video else None
+    try:
+        returns, lengths = evaluate(env, policy, normalize, episodes, seed, frames)
+    except Exception as e:  # no display, no EGL/OSMesa, ...
+        if render_mode is None:
+            raise
+        raise UserError(f"rendering failed ({type(e).__name__}: {e}); headless, try MUJOCO_GL=egl")
+    print(f"{cfg.env}: {episodes} episodes, return {returns.mean():.1f} +- {returns.std():.1f} "
+          f"(min {returns.min():.1f}, max {returns.max():.1f}), length {lengths.mean():.0f} "
+          f"(min {lengths.min()}, max {lengths.max()})")
+    if video:
+        write_video(frames, video, env.metadata.get("render_fps", 30))
+        print(f"wrote {video} ({len(frames)} frames)")
+    env.close()
+    return returns, lengths
+
+
+# ------------------------------------------------------------------------- CLI
+def build_parser():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--ou", action="store_true",
+                   help="[OU] the paper's strategy: both --ou-start and --ou-explore")
+    for f in dataclasses.fields(Config):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type is bool or f.type == "bool":
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
+                           help=f.metadata["help"])
+        else:
+            p.add_argument(flag, type=type(f.default), default=f.default, help=f.metadata["help"])
+    p.add_argument("--logdir", default=None,
+                   help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
+    p.add_argument("--overwrite", action="store_true", help="reuse a run directory that holds a run")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR to its budget")
+    p.add_argument("--eval", metavar="PATH", help="score a run directory or checkpoint file")
+    p.add_argument("--episodes", type=int, default=10, help="episodes for --eval")
+    p.add_argument("--video", metavar="FILE", help="with --eval: record one episode (.gif, .mp4)")
+    p.add_argument("--render", action="store_true", help="with --eval: show it in a window")
+    p.add_argument("--quiet", action="store_true", help="no progress line per iteration")
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
+    try:
+        if args.eval:
+            if args.episodes <= 0:
+                raise UserError("--episodes must be positive")
+            watch(args.eval, args.episodes, args.video, args.render)
+            return
+        if args.resume:
+            train(None, args.resume, resume=True, quiet=args.quiet)
+            return
+        cfg = Config(**{f.name: getattr(args, f.name) for f in dataclasses.fields(Config)})
+        if args.ou:
+            cfg.ou_start = cfg.ou_explore = True  # [OU]
+        cfg.validate()
+        run_dir = args.logdir or os.path.join(
+            "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
+        train(cfg, run_dir, overwrite=args.overwrite, quiet=args.quiet)
+    except UserError as e:
+        sys.exit(f"trpo_ou.py: error: {e}")
+
+
+if __name__ == "__main__":
+    main()
