@@ -98,6 +98,13 @@ class OUNoise:
         self.x = self.mu + self._decay * (self.x - self.mu) + self._noise_std * n
         return self.x.copy()
 
+    def state_dict(self):
+        """The state and the RNG's, to continue the same sample path after a restart."""
+        return {"x": self.x.copy(), "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, s):
+        self.x, self.rng.bit_generator.state = s["x"].copy(), s["rng"]
+
     def __repr__(self):
         return (f"OUNoise(size={self.shape}, theta={self.theta}, sigma={self.sigma}, "
                 f"dt={self.dt}, method={self.method!r})")

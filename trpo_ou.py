@@ -144,12 +144,11 @@ class OUStartStates(gym.Wrapper):
         return self.env.reset(options=options)
 
     def state_dict(self):
-        return {"x": self.noise.x, "rng": self.noise.rng.bit_generator.state,
-                "steps_taken": self.steps_taken, "falls": self.falls}
+        return {"noise": self.noise.state_dict(), "counts": (self.steps_taken, self.falls)}
 
     def load_state_dict(self, s):
-        self.noise.x, self.noise.rng.bit_generator.state = s["x"], s["rng"]
-        self.steps_taken, self.falls = s["steps_taken"], s["falls"]
+        self.noise.load_state_dict(s["noise"])
+        self.steps_taken, self.falls = s["counts"]
 
 
 def action_map(space):
@@ -184,27 +183,29 @@ def make_env(env_id, start_states=None, render_mode=None):
     return env
 
 
+def wrappers(env):
+    """The stateful wrappers of our env stack, outermost first."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, (gym.wrappers.TimeLimit, OUStartStates)):
+            yield env
+        env = env.env
+
+
 def get_env_state(env):
-    """Everything needed to continue the current episode bit for bit after a restart:
-    the env's RNG, the simulator state (MuJoCo or classic-control ``state``) and the
-    wrappers' counters."""
+    """What it takes to continue the current episode bit for bit after a restart: the env's
+    RNG, the simulator state (MuJoCo, or a classic-control ``state``) and the wrappers'."""
     u = env.unwrapped
     state = {"np_random": u.np_random.bit_generator.state, "wrappers": []}
     if hasattr(u, "model") and hasattr(u, "data"):
         import mujoco
         kind = mujoco.mjtState.mjSTATE_INTEGRATION
-        buf = np.empty(mujoco.mj_stateSize(u.model, kind))
-        mujoco.mj_getState(u.model, u.data, buf, kind)
-        state["mujoco"] = buf
+        state["mujoco"] = np.empty(mujoco.mj_stateSize(u.model, kind))
+        mujoco.mj_getState(u.model, u.data, state["mujoco"], kind)
     elif hasattr(u, "state"):
         state["state"] = np.array(u.state, copy=True)
-    w = env
-    while isinstance(w, gym.Wrapper):
-        if isinstance(w, gym.wrappers.TimeLimit):
-            state["wrappers"].append(w._elapsed_steps)
-        elif isinstance(w, OUStartStates):
-            state["wrappers"].append(w.state_dict())
-        w = w.env
+    for w in wrappers(env):
+        state["wrappers"].append(w._elapsed_steps if isinstance(w, gym.wrappers.TimeLimit)
+                                 else w.state_dict())
     return state
 
 
@@ -217,13 +218,11 @@ def set_env_state(env, state):
         mujoco.mj_forward(u.model, u.data)
     elif "state" in state:
         u.state = state["state"].copy()
-    w, saved = env, iter(state["wrappers"])
-    while isinstance(w, gym.Wrapper):
+    for w, saved in zip(wrappers(env), state["wrappers"], strict=True):
         if isinstance(w, gym.wrappers.TimeLimit):
-            w._elapsed_steps = next(saved)
-        elif isinstance(w, OUStartStates):
-            w.load_state_dict(next(saved))
-        w = w.env
+            w._elapsed_steps = saved
+        else:
+            w.load_state_dict(saved)
 
 
 def clip(x, low, high):
@@ -231,11 +230,16 @@ def clip(x, low, high):
     return np.minimum(np.maximum(x, low), high)
 
 
-class RunningMeanStd:
-    """Running mean and variance over batches (Chan et al. parallel update), float64."""
+class RunningNorm:
+    """Running mean and variance over batches (Chan et al.'s parallel update), float64.
+    ``norm(x)`` standardises and clips to +-limit. As observation normaliser, its statistics
+    are frozen while a batch is collected and updated after it, so the stored observations
+    are exactly what the policy saw."""
 
-    def __init__(self, shape=()):
+    def __init__(self, shape=(), limit=np.inf, enabled=True):
         self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
+        self.limit, self.enabled = limit, enabled
+        self.std = np.sqrt(self.var + 1e-8)
 
     def update(self, x):  # x: (n, *shape)
         batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
@@ -244,26 +248,17 @@ class RunningMeanStd:
         self.var = (self.var * self.count + batch_var * n
                     + delta ** 2 * self.count * n / total) / total
         self.count = total
+        self.std = np.sqrt(self.var + 1e-8)  # cached: __call__ runs once per env step
+
+    def __call__(self, x):
+        return clip((x - self.mean) / self.std, -self.limit, self.limit) if self.enabled else x
 
     def state_dict(self):
         return {"mean": self.mean, "var": self.var, "count": self.count}
 
     def load_state_dict(self, s):
         self.mean, self.var, self.count = s["mean"], s["var"], s["count"]
-
-
-class ObsNormalizer(RunningMeanStd):
-    """Observation normaliser. Its statistics are frozen while a batch is collected and
-    updated after it, so the stored observations are exactly what the policy saw."""
-
-    def __init__(self, shape, limit, enabled=True):
-        super().__init__(shape)
-        self.limit, self.enabled = limit, enabled
-
-    def __call__(self, obs):
-        if not self.enabled:
-            return obs
-        return clip((obs - self.mean) / np.sqrt(self.var + 1e-8), -self.limit, self.limit)
+        self.std = np.sqrt(self.var + 1e-8)
 
 
 # ----------------------------------------------------------------------- networks
@@ -460,24 +455,24 @@ class Sampler:
         """n agent steps with the current policy; returns a dict of numpy arrays."""
         mean_fn, std = policy.numpy_mean(), np.exp(policy.log_std.detach().double().numpy())
         obs_dim, act_dim = self.obs.shape[0], std.shape[0]
-        batch = {"obs": np.zeros((n, obs_dim)), "actions": np.zeros((n, act_dim)),
-                 "rewards": np.zeros(n), "terminated": np.zeros(n), "chain_ends": np.zeros(n),
-                 "discounted_returns": np.zeros(n)}
+        obs_buf, act_buf = np.zeros((n, obs_dim)), np.zeros((n, act_dim))
+        rew_buf, disc_buf, term_buf, end_buf = np.zeros((4, n))
         final_obs = {}  # step index -> observation that V must be evaluated on (bootstrap)
         returns, lengths = [], []
         eps = self.rng.standard_normal((n, act_dim))  # drawn at once: cheaper than per step
+        low, high = -self.bound, self.bound
         for t in range(n):
             action = mean_fn(normalize(self.obs)) + std * eps[t]  # a_t ~ pi(.|s_t)
             out = action + self.explore.sample() if self.explore else action  # [OU] eq. 5
             next_obs, reward, terminated, truncated, _ = self.env.step(
-                self.mid + self.scale * clip(out, -self.bound, self.bound))
-            batch["obs"][t], batch["actions"][t], batch["rewards"][t] = self.obs, action, reward
+                self.mid + self.scale * clip(out, low, high))
+            obs_buf[t], act_buf[t], rew_buf[t] = self.obs, action, reward
             self.episode_return += reward
             self.episode_length += 1
             self.discounted_return = self.discounted_return * self.gamma + reward
-            batch["discounted_returns"][t] = self.discounted_return
+            disc_buf[t] = self.discounted_return
             if terminated or truncated:
-                batch["terminated"][t], batch["chain_ends"][t] = float(terminated), 1.0
+                term_buf[t], end_buf[t] = float(terminated), 1.0
                 if not terminated:
                     final_obs[t] = next_obs
                 returns.append(self.episode_return)
@@ -487,24 +482,24 @@ class Sampler:
                 if self.explore:
                     self.explore.reset()  # [OU] fresh noise each episode
             self.obs = next_obs
-        if not batch["chain_ends"][n - 1]:
-            batch["chain_ends"][n - 1] = 1.0
+        if not end_buf[n - 1]:
+            end_buf[n - 1] = 1.0
             final_obs[n - 1] = self.obs  # bootstrap V(s_n) at the batch boundary
-        batch["final_obs"] = final_obs
+        batch = {"obs": obs_buf, "actions": act_buf, "rewards": rew_buf, "terminated": term_buf,
+                 "chain_ends": end_buf, "discounted_returns": disc_buf, "final_obs": final_obs}
         return batch, returns, lengths
 
     def state_dict(self):
         return {"env": get_env_state(self.env), "obs": self.obs, "rng": self.rng.bit_generator.state,
                 "episode": (self.episode_return, self.episode_length, self.discounted_return),
-                "explore": (self.explore.x, self.explore.rng.bit_generator.state)
-                if self.explore else None}
+                "explore": self.explore.state_dict() if self.explore else None}
 
     def load_state_dict(self, s):
         set_env_state(self.env, s["env"])
         self.obs, self.rng.bit_generator.state = s["obs"], s["rng"]
         self.episode_return, self.episode_length, self.discounted_return = s["episode"]
         if self.explore:
-            self.explore.x, self.explore.rng.bit_generator.state = s["explore"]
+            self.explore.load_state_dict(s["explore"])
 
 
 # --------------------------------------------------------------------- evaluation
@@ -562,8 +557,8 @@ class Trainer:
         self.policy = GaussianPolicy(obs_dim, act_dim, hidden, cfg.log_std_init)
         self.value = mlp([obs_dim, *hidden, 1], out_gain=1.0)
         self.vf_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.vf_lr, fused=True)
-        self.obs_norm = ObsNormalizer(obs_dim, cfg.obs_clip, cfg.norm_obs)
-        self.return_rms = RunningMeanStd()
+        self.obs_norm = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
+        self.return_norm = RunningNorm()  # of the discounted return, for reward scaling
         self.eval_env = make_env(cfg.env)
         self.iteration, self.agent_steps, self.episodes, self.time_s = 0, 0, 0, 0.0
         self.next_eval = cfg.eval_every
@@ -591,9 +586,8 @@ class Trainer:
             self.obs_norm.update(batch["obs"])
         rewards = batch["rewards"]
         if cfg.norm_reward:
-            self.return_rms.update(batch["discounted_returns"])
-            rewards = np.clip(rewards / math.sqrt(self.return_rms.var + 1e-8),
-                              -cfg.obs_clip, cfg.obs_clip)
+            self.return_norm.update(batch["discounted_returns"])
+            rewards = np.clip(rewards / self.return_norm.std, -cfg.obs_clip, cfg.obs_clip)
         with torch.no_grad():
             values = self.value(obs).squeeze(-1).double().numpy()
             next_values = np.append(values[1:], 0.0)
@@ -636,7 +630,7 @@ class Trainer:
     def state_dict(self):
         return {"config": dataclasses.asdict(self.cfg), "policy": self.policy.state_dict(),
                 "value": self.value.state_dict(), "vf_optimizer": self.vf_optimizer.state_dict(),
-                "obs_norm": self.obs_norm.state_dict(), "return_rms": self.return_rms.state_dict(),
+                "obs_norm": self.obs_norm.state_dict(), "return_norm": self.return_norm.state_dict(),
                 "sampler": self.sampler.state_dict(), "torch_rng": torch.get_rng_state(),
                 "counters": (self.iteration, self.agent_steps, self.episodes, self.time_s,
                              self.next_eval)}
@@ -646,7 +640,7 @@ class Trainer:
         self.value.load_state_dict(s["value"])
         self.vf_optimizer.load_state_dict(s["vf_optimizer"])
         self.obs_norm.load_state_dict(s["obs_norm"])
-        self.return_rms.load_state_dict(s["return_rms"])
+        self.return_norm.load_state_dict(s["return_norm"])
         self.sampler.load_state_dict(s["sampler"])
         torch.set_rng_state(s["torch_rng"])
         self.iteration, self.agent_steps, self.episodes, self.time_s, self.next_eval = s["counters"]
@@ -687,24 +681,6 @@ def versions():
             "gymnasium": gym.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__}
 
 
-class StopFlag:
-    """SIGINT/SIGTERM handler: the first signal asks to stop after the current iteration
-    (with a checkpoint); a second one stops at once."""
-
-    def __init__(self):
-        self.signum = None
-        self.previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def __call__(self, signum, frame):
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def restore(self):
-        for s, handler in self.previous.items():
-            signal.signal(s, handler)
-
-
 def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer."""
     progress_path = os.path.join(run_dir, "progress.csv")
@@ -740,7 +716,13 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
     atomic_write(progress_path, write_rows)
     save = lambda: atomic_write(ckpt_path, lambda p: torch.save(trainer.state_dict(), p))  # noqa: E731
 
-    stop = StopFlag()
+    stop = []  # the first SIGINT/SIGTERM asks to stop after this iteration, a second at once
+
+    def on_signal(signum, frame):
+        if stop:
+            raise KeyboardInterrupt
+        stop.append(signum)
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with open(progress_path, "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
@@ -749,16 +731,17 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
                 writer.writerow(row)
                 f.flush()
                 done = trainer.env_steps >= cfg.total_steps
-                if done or trainer.iteration % cfg.checkpoint_every == 0 or stop.signum:
+                if done or trainer.iteration % cfg.checkpoint_every == 0 or stop:
                     save()
                 if not quiet:
                     print(progress_line(row, cfg), flush=True)
-                if stop.signum and not done:
-                    print(f"stopped by signal {stop.signum} at {trainer.env_steps} steps; "
+                if stop and not done:
+                    print(f"stopped by signal {stop[0]} at {trainer.env_steps} steps; "
                           f"continue with: python trpo_ou.py --resume {run_dir}", file=sys.stderr)
-                    raise SystemExit(128 + stop.signum)
+                    raise SystemExit(128 + stop[0])
     finally:
-        stop.restore()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return trainer
 
 
@@ -807,7 +790,7 @@ def watch(path, episodes=10, video=None, render=False, seed=None):
     env = make_env(cfg.env, render_mode=render_mode)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     policy = GaussianPolicy(obs_dim, act_dim, [int(h) for h in cfg.hidden.split(",")])
-    normalize = ObsNormalizer(obs_dim, cfg.obs_clip, cfg.norm_obs)
+    normalize = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
     try:
         policy.load_state_dict(ckpt["policy"])
         normalize.load_state_dict(ckpt["obs_norm"])

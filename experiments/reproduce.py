@@ -7,6 +7,7 @@ command can simply be started again after an interruption.
 
     python experiments/reproduce.py                 # the whole grid
     python experiments/reproduce.py --envs Walker2d-v5 --seeds 0 1 --jobs 1
+    python experiments/reproduce.py --envs Walker2d-v5 --variants trpo_ou_start trpo_ou_explore
 """
 
 import argparse
@@ -18,7 +19,9 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-VARIANTS = {"trpo": [], "trpo_ou": ["--ou"]}
+# The paper's comparison, and the two halves of the strategy for the ablation.
+VARIANTS = {"trpo": [], "trpo_ou": ["--ou"], "trpo_ou_start": ["--ou-start"],
+            "trpo_ou_explore": ["--ou-explore"]}
 
 
 def last_env_steps(run_dir):
@@ -52,7 +55,7 @@ def run(env, variant, seed, total_steps):
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--envs", nargs="+", default=["Walker2d-v5", "Humanoid-v5"])
-    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--variants", nargs="+", default=["trpo", "trpo_ou"], choices=list(VARIANTS))
     p.add_argument("--seeds", nargs="+", type=int, default=list(range(5)))
     p.add_argument("--total-steps", type=int, default=1_000_000)
     p.add_argument("--jobs", type=int, default=2)

@@ -1,0 +1,115 @@
+"""Training throughput of trpo_ou against the simulator floor and sb3-contrib's TRPO.
+
+For each env it measures, each in a fresh process (so peak memory is per measurement):
+  raw       random actions through the same env stack trpo_ou trains on (the floor);
+  trpo      trpo_ou training, plain, evaluation off;
+  trpo_ou   trpo_ou training with --ou (both parts of the strategy);
+  sb3       sb3-contrib TRPO with the same samples per update (if installed).
+Repetitions are interleaved (raw, trpo, trpo_ou, sb3, raw, ...) so that drift in the
+machine's speed hits all of them alike; the table shows medians and ratios.
+
+    pip install -r benchmarks/requirements.txt
+    python benchmarks/throughput.py                      # about 4 minutes on 2 cores
+    python benchmarks/throughput.py --envs Walker2d-v5 --steps 20480 --repeats 3
+"""
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def measure(kind, env_id, steps, batch):
+    """Run one measurement in this process; returns steps/s and peak RSS in MiB."""
+    import numpy as np
+    import torch
+    torch.set_num_threads(1)
+    import trpo_ou
+    if kind == "raw":
+        env = trpo_ou.make_env(env_id)
+        rng = np.random.default_rng(0)
+        low, high = env.action_space.low, env.action_space.high
+        env.reset(seed=0)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, terminated, truncated, _ = env.step(rng.uniform(low, high))
+            if terminated or truncated:
+                env.reset()
+        elapsed = time.perf_counter() - t0
+    elif kind in ("trpo", "trpo_ou"):
+        ou = kind == "trpo_ou"
+        cfg = trpo_ou.Config(env=env_id, batch_steps=batch, total_steps=10 ** 9, eval_every=0,
+                             ou_start=ou, ou_explore=ou)
+        trainer = trpo_ou.Trainer(cfg)
+        t0 = time.perf_counter()
+        while trainer.env_steps < steps:
+            trainer.iterate()
+        elapsed, steps = time.perf_counter() - t0, trainer.env_steps
+    elif kind == "sb3":
+        from sb3_contrib import TRPO
+        model = TRPO("MlpPolicy", env_id, n_steps=batch, device="cpu", seed=0)
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=steps)
+        elapsed = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"steps_per_s": steps / elapsed, "peak_mib": peak}
+
+
+def run_child(kind, env_id, steps, batch):
+    out = subprocess.run([sys.executable, __file__, "--child", kind, env_id, str(steps), str(batch)],
+                         capture_output=True, text=True, cwd=ROOT, check=False)
+    if out.returncode != 0:
+        raise RuntimeError(f"{kind} on {env_id} failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--envs", nargs="+", default=["Walker2d-v5", "Humanoid-v5"])
+    p.add_argument("--steps", type=int, default=20_480, help="simulator steps per measurement")
+    p.add_argument("--batch", type=int, default=2048, help="samples per update (both TRPOs)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child:
+        kind, env_id, steps, batch = args.child
+        print(json.dumps(measure(kind, env_id, int(steps), int(batch))))
+        return
+    try:
+        import sb3_contrib  # noqa: F401
+        kinds = ["raw", "trpo", "trpo_ou", "sb3"]
+    except ImportError:
+        print("sb3-contrib not installed (pip install -r benchmarks/requirements.txt): skipped")
+        kinds = ["raw", "trpo", "trpo_ou"]
+    results = {(e, k): [] for e in args.envs for k in kinds}
+    for r in range(args.repeats):
+        for env_id in args.envs:
+            for kind in kinds:
+                m = run_child(kind, env_id, args.steps, args.batch)
+                results[env_id, kind].append(m)
+                print(f"  repeat {r}: {env_id:12s} {kind:8s} {m['steps_per_s']:7.0f} steps/s "
+                      f"{m['peak_mib']:5.0f} MiB", flush=True)
+    print(f"\n{time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, {args.steps} steps x {args.repeats} repeats, medians\n")
+    print("| env | measurement | steps/s | peak MiB | / raw | trpo_ou / sb3 |")
+    print("|---|---|---:|---:|---:|---:|")
+    for env_id in args.envs:
+        med = {k: statistics.median(m["steps_per_s"] for m in results[env_id, k]) for k in kinds}
+        for k in kinds:
+            peak = max(m["peak_mib"] for m in results[env_id, k])
+            vs_sb3 = f"{med[k] / med['sb3']:.2f}x" if "sb3" in med and k in ("trpo", "trpo_ou") else ""
+            print(f"| {env_id} | {k} | {med[k]:.0f} | {peak:.0f} | {med[k] / med['raw']:.0%} | "
+                  f"{vs_sb3} |")
+        print(f"| {env_id} | --ou cost vs plain | | | {1 - med['trpo_ou'] / med['trpo']:+.1%} | |")
+
+
+if __name__ == "__main__":
+    main()
