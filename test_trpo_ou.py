@@ -5,8 +5,10 @@ Run:  python -m pytest -q test_trpo_ou.py
 """
 
 import csv
+import json
 import math
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -39,7 +41,7 @@ def read_rows(path, drop=TIMING):
 
 def run_cli(*args, timeout=120):
     return subprocess.run([sys.executable, os.path.join(HERE, "trpo_ou.py"), *args],
-                          capture_output=True, text=True, timeout=timeout, cwd=HERE)
+                          capture_output=True, text=True, timeout=timeout, cwd=HERE, check=False)
 
 
 # ------------------------------------------------------------------ TRPO math
@@ -323,20 +325,75 @@ def test_exploration_noise_reaches_the_env_but_not_the_batch():
     np.testing.assert_allclose(sent[0], expected)
 
 
-def test_env_state_round_trip_continues_bit_for_bit():
-    env = trpo_ou.make_env("Walker2d-v5")
+def test_exploration_noise_restarts_from_zero_each_episode():
+    cfg = tiny_config(ou_explore=True, ou_sigma=0.5, norm_obs=False)
+    sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
+    states = []
+    sample = sampler.explore.sample
+    sampler.explore.sample = lambda: (states.append(sampler.explore.x.copy()), sample())[1]
+    sampler.collect(trpo_ou.GaussianPolicy(3, 1, [8]), lambda o: o, 450)  # Pendulum: 200 steps
+    states = np.array(states)[:, 0]  # the state before each draw
+    assert states[0] == 0 and states[200] == 0 and states[400] == 0
+    assert np.all(states[1:200] != 0) and np.all(states[201:400] != 0)
+
+
+def test_truncation_bootstraps_from_the_true_final_observation():
+    sampler = trpo_ou.Sampler(tiny_config(norm_obs=False), np.random.SeedSequence(1))
+    first_obs = []
+    reset = sampler.env.reset
+
+    def recording_reset(**kw):
+        out = reset(**kw)
+        first_obs.append(out[0])
+        return out
+    sampler.env.reset = recording_reset
+    batch, _, lengths = sampler.collect(trpo_ou.GaussianPolicy(3, 1, [8]), lambda o: o, 450)
+    assert batch["bootstrap_at"] == [199, 399, 449] and lengths == [200, 200]
+    assert list(np.flatnonzero(batch["chain_ends"])) == [199, 399, 449]
+    assert not batch["terminated"].any()  # Pendulum only truncates
+    # s_200 (the reset observation) is stored as obs[200]; V must see the final s_200' instead.
+    np.testing.assert_array_equal(batch["obs"][200], first_obs[0])
+    assert not np.allclose(batch["final_obs"][0], batch["obs"][200])
+    np.testing.assert_array_equal(batch["final_obs"][2], sampler.obs)
+
+
+def test_observation_statistics_are_frozen_during_a_batch():
+    trainer = trpo_ou.Trainer(tiny_config())
+    seen = []
+    norm, collect = trainer.obs_norm, trainer.sampler.collect
+
+    def recording_collect(policy, obs_norm, n):
+        seen.append(obs_norm.mean.copy())
+        return collect(policy, obs_norm, n)
+    trainer.sampler.collect = recording_collect
+    trainer.iterate()
+    trainer.iterate()
+    np.testing.assert_array_equal(seen[0], np.zeros(3))  # first batch: initial statistics
+    assert not np.allclose(seen[1], 0) and norm.count > 400
+
+
+@pytest.mark.parametrize("env_id", ["Walker2d-v5", "Humanoid-v5", "Pendulum-v1"])
+def test_env_state_round_trip_continues_bit_for_bit(env_id):
+    start = {"steps": 5, "rng": 0}
+    env = trpo_ou.make_env(env_id, start)
     env.reset(seed=3)
     rng = np.random.default_rng(0)
+    low, high = env.action_space.low, env.action_space.high
     for _ in range(30):
-        env.step(rng.uniform(-1, 1, 6))
-    state = trpo_ou.get_env_state(env)
-    actions = rng.uniform(-1, 1, (40, 6))
-    first = [env.step(a)[0] for a in actions] + [env.reset()[0]]
-    other = trpo_ou.make_env("Walker2d-v5")
+        env.step(rng.uniform(low, high))
+    state = pickle.loads(pickle.dumps(trpo_ou.get_env_state(env)))  # as in a checkpoint
+    actions = rng.uniform(low, high, (40, *low.shape))
+
+    def run(e):  # observations and rewards (Humanoid's reads derived positions), then a reset
+        steps = [e.step(a)[:2] for a in actions]
+        return [o for o, _ in steps] + [e.reset()[0]], [r for _, r in steps]
+    first = run(env)
+    other = trpo_ou.make_env(env_id, start)
     other.reset(seed=99)
     trpo_ou.set_env_state(other, state)
-    second = [other.step(a)[0] for a in actions] + [other.reset()[0]]
-    np.testing.assert_array_equal(np.array(first), np.array(second))
+    second = run(other)
+    np.testing.assert_array_equal(np.array(first[0]), np.array(second[0]))
+    assert first[1] == second[1]
 
 
 # ------------------------------------------------- runs: determinism and resume
@@ -351,8 +408,9 @@ def test_same_seed_gives_identical_progress(tmp_path):
     assert read_rows(tmp_path / "c" / "progress.csv") != a
 
 
-def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(tmp_path, monkeypatch):
-    cfg = tiny_config(env="Hopper-v5", ou_start=True, ou_explore=True, total_steps=3000)
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Humanoid-v5"])
+def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(tmp_path, monkeypatch, env_id):
+    cfg = tiny_config(env=env_id, ou_start=True, ou_explore=True, total_steps=3000)
     trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
     original = trpo_ou.Trainer.iterate
 
@@ -407,6 +465,59 @@ def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
     assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr
 
 
+def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
+    run = str(tmp_path / "run")
+    trpo_ou.train(tiny_config(seed=1), run, quiet=True)
+    original = trpo_ou.Trainer.iterate
+
+    def stop_at_once(self):
+        raise KeyboardInterrupt
+    trpo_ou.Trainer.iterate = stop_at_once
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            trpo_ou.train(tiny_config(seed=2), run, overwrite=True, quiet=True)
+    finally:
+        trpo_ou.Trainer.iterate = original
+    assert not os.path.exists(os.path.join(run, "checkpoint.pt"))  # no stale run to resume
+    out = run_cli("--resume", run)
+    assert out.returncode != 0 and "no checkpoint" in out.stderr
+    # A run killed mid-row: the torn last line is dropped and recomputed.
+    whole = str(tmp_path / "whole")
+    trpo_ou.train(tiny_config(checkpoint_every=1), whole, quiet=True)
+    expected = read_rows(os.path.join(whole, "progress.csv"))
+    ckpt = torch.load(os.path.join(whole, "checkpoint.pt"), weights_only=False)
+    cut = str(tmp_path / "cut")
+    trpo_ou.train(tiny_config(checkpoint_every=1, total_steps=1200), cut, quiet=True)
+    with open(os.path.join(cut, "progress.csv"), "a") as f:
+        f.write("4,1600,0,8,-1200.5,20")  # half a row, no newline
+    ckpt = torch.load(os.path.join(cut, "checkpoint.pt"), weights_only=False)
+    ckpt["config"]["total_steps"] = 2000  # continue the same run to the longer budget
+    torch.save(ckpt, os.path.join(cut, "checkpoint.pt"))
+    trpo_ou.train(None, cut, resume=True, quiet=True)
+    assert read_rows(os.path.join(cut, "progress.csv")) == expected
+
+
+class NoLimitEnv(FallingEnv):
+    """Registered without max_episode_steps: there is no TimeLimit in the stack."""
+
+    def __init__(self, render_mode=None):
+        super().__init__(falls=0)
+
+
+gym.register("NoLimit-v0", entry_point=NoLimitEnv)
+
+
+def test_env_without_time_limit_trains_with_the_strategy():
+    env = trpo_ou.make_env("NoLimit-v0", {"steps": 3, "rng": 0})
+    assert isinstance(env, trpo_ou.OUStartStates) and not trpo_ou.find_wrapper(
+        env, gym.wrappers.TimeLimit)
+    trainer = trpo_ou.Trainer(tiny_config(env="NoLimit-v0", ou_start=True, ou_explore=True,
+                                          eval_every=0))
+    row = trainer.iterate()
+    assert row["warmup_steps"] == 10 and row["env_steps"] == 410  # no episode ends: one warm-up
+    trpo_ou.set_env_state(trainer.sampler.env, trpo_ou.get_env_state(trainer.sampler.env))
+
+
 def test_damaged_checkpoint_and_existing_run_are_refused_without_damage(tmp_path):
     run = tmp_path / "run"
     assert run_cli("--env", "Pendulum-v1", "--total-steps", "400", "--batch-steps", "200",
@@ -433,7 +544,6 @@ def test_command_line_run_logs_every_column_and_evaluates(tmp_path):
     assert [r["eval_return"] != "" for r in rows] == [False, True, False, True]
     steps = [int(r["env_steps"]) for r in rows]
     assert steps[-1] >= 1000 and steps[-1] == 4 * 250 + int(rows[-1]["warmup_steps"])
-    import json
     config = json.loads((run / "config.json").read_text())
     assert config["ou_start"] and config["ou_explore"] and "mujoco" in config["versions"]
     scored = run_cli("--eval", str(run), "--episodes", "2")
@@ -441,13 +551,17 @@ def test_command_line_run_logs_every_column_and_evaluates(tmp_path):
 
 
 def test_eval_of_a_checkpoint_uses_the_saved_normaliser(tmp_path):
-    trainer = trpo_ou.train(tiny_config(), str(tmp_path / "run"), quiet=True)
-    returns, lengths = trpo_ou.watch(str(tmp_path / "run" / "checkpoint.pt"), episodes=2,
-                                     seed=trainer.cfg.eval_seed)
-    expected, _ = trpo_ou.evaluate(trainer.eval_env, trainer.policy, trainer.obs_norm, 2,
-                                   trainer.cfg.eval_seed)
-    np.testing.assert_allclose(returns, expected)
-    assert list(lengths) == [200, 200]
+    trainer = trpo_ou.train(tiny_config(env="Hopper-v5"), str(tmp_path / "run"), quiet=True)
+    returns, lengths = trpo_ou.watch(str(tmp_path / "run" / "checkpoint.pt"), episodes=3)
+    expected, expected_lengths = trpo_ou.evaluate(trainer.eval_env, trainer.policy,
+                                                  trainer.obs_norm, 3, trainer.cfg.eval_seed)
+    np.testing.assert_array_equal(returns, expected)
+    np.testing.assert_array_equal(lengths, expected_lengths)
+    # Without its normaliser the same policy acts differently.
+    trainer.obs_norm.enabled = False
+    unnormalised, _ = trpo_ou.evaluate(trainer.eval_env, trainer.policy, trainer.obs_norm, 3,
+                                       trainer.cfg.eval_seed)
+    assert not np.allclose(unnormalised, expected)
 
 
 def test_video_is_written(tmp_path):
@@ -468,8 +582,7 @@ def test_learns_inverted_pendulum():
     cfg = trpo_ou.Config(env="InvertedPendulum-v5", total_steps=25_000, batch_steps=1000,
                          eval_every=0, eval_episodes=5)
     trainer = trpo_ou.Trainer(cfg)
-    first = None
+    first = trainer.iterate()["train_return"]  # 1000 steps of InvertedPendulum: many episodes
     while trainer.env_steps < cfg.total_steps:
         row = trainer.iterate()
-        first = first if first is not None else row["train_return"]
-    assert row["eval_return"] >= 10 * first and row["eval_return"] >= 500
+    assert first < 50 and row["eval_return"] >= 500

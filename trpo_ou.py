@@ -10,7 +10,7 @@ samples are collected; every line that does so carries the tag ``[OU]``
    process, and begin the episode from the state reached (``OUStartStates``);
 2. exploration (eq. 5): the env receives a_t + x_t instead of the policy's a_t
    (``Sampler.collect``). The noise is treated as part of the environment: the batch
-   stores a_t and log pi(a_t|s), so TRPO's likelihood ratios stay exact.
+   stores a_t, and TRPO's likelihood ratios pi_new(a_t|s) / pi_old(a_t|s) stay exact.
 
 The OU process itself (eq. 6-7, and the typo in eq. 4 and 7) lives in ``ou_noise.py``.
 
@@ -22,11 +22,14 @@ Run:
 """
 
 import argparse
+import copy
 import csv
 import dataclasses
+import itertools
 import json
 import math
 import os
+import pickle
 import signal
 import sys
 import time
@@ -35,7 +38,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 import torch
-import torch.nn as nn
+from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from ou_noise import OUNoise
@@ -66,13 +69,14 @@ class Config:
     vf_minibatch: int = arg(256, "critic minibatch size")
     norm_obs: bool = arg(True, "running observation normalisation (saved with the model)")
     norm_reward: bool = arg(True, "scale rewards by the running std of the discounted return")
-    obs_clip: float = arg(10.0, "clip of normalised observations and scaled rewards")
+    obs_clip: float = arg(10.0, "clip of normalised observations")
+    reward_clip: float = arg(10.0, "clip of scaled rewards")
     ou_start: bool = arg(False, "[OU] part 1: OU warm-up start states (eq. 4)")
     ou_explore: bool = arg(False, "[OU] part 2: OU exploration noise on actions (eq. 5)")
     ou_theta: float = arg(0.15, "[OU] mean-reversion rate theta (> 0)")
     ou_sigma: float = arg(0.2, "[OU] sigma, in units of the action half-range (>= 0)")
     ou_dt: float = arg(1e-2, "[OU] time step dt (> 0)")
-    warmup_steps: int = arg(10, "[OU] warm-up steps T per episode start (>= 0)")
+    warmup_steps: int = arg(10, "[OU] warm-up length T, in steps per episode start (>= 0)")
     warmup_retries: int = arg(10, "[OU] re-resets after a fallen warm-up, then a plain reset")
     eval_every: int = arg(25_000, "evaluate every this many simulator steps (0: only at the end)")
     eval_episodes: int = arg(5, "deterministic evaluation episodes")
@@ -80,30 +84,39 @@ class Config:
     checkpoint_every: int = arg(10, "checkpoint every this many iterations (and at the end)")
 
     def validate(self):
-        checks = [
+        hidden_ok = all(h.strip().isdigit() and int(h) > 0 for h in self.hidden.split(","))
+        checks = [  # written as "not (x > 0)" style so that NaN fails too
             (self.total_steps > 0, "--total-steps must be positive"),
             (self.batch_steps > 0, "--batch-steps must be positive"),
-            (self.vf_minibatch > 0 and self.vf_epochs >= 0, "critic epochs/minibatch invalid"),
-            (self.max_kl > 0, "--max-kl must be positive"),
+            (hidden_ok, f"--hidden must be positive integers like 64,64, got {self.hidden!r}"),
             (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "gamma, lambda must be in [0, 1]"),
+            (self.max_kl > 0, "--max-kl must be positive"),
+            (self.damping >= 0, "--damping must be >= 0"),
+            (self.cg_iters >= 1 and self.backtrack_iters >= 1, "CG and line search need >= 1 try"),
+            (0 < self.backtrack_coef < 1, "--backtrack-coef must be in (0, 1)"),
+            (self.vf_lr > 0 and self.vf_epochs >= 0 and self.vf_minibatch > 0,
+             "critic settings: --vf-lr and --vf-minibatch positive, --vf-epochs >= 0"),
+            (self.obs_clip > 0 and self.reward_clip > 0, "clips must be positive"),
             (self.ou_sigma >= 0, "--ou-sigma must be >= 0"),
             (self.ou_theta > 0, "--ou-theta must be > 0"),
             (self.ou_dt > 0, "--ou-dt must be > 0"),
             (self.warmup_steps >= 0, "--warmup-steps must be >= 0"),
+            (self.warmup_retries >= 0, "--warmup-retries must be >= 0"),
             (self.eval_every >= 0 and self.eval_episodes > 0, "evaluation settings invalid"),
             (self.checkpoint_every > 0, "--checkpoint-every must be positive"),
-            (all(h.strip().isdigit() and int(h) > 0 for h in self.hidden.split(",")),
-             f"--hidden must be positive integers like 64,64, got {self.hidden!r}"),
         ]
         for ok, message in checks:
             if not ok:
                 raise UserError(message)
 
     @property
+    def hidden_sizes(self):
+        return [int(h) for h in self.hidden.split(",")]
+
+    @property
     def variant(self):
-        return {(False, False): "trpo", (True, True): "trpo_ou",
-                (True, False): "trpo_ou_start", (False, True): "trpo_ou_explore"}[
-                    (self.ou_start, self.ou_explore)]
+        return "trpo" + {(True, True): "_ou", (True, False): "_ou_start",
+                         (False, True): "_ou_explore"}.get((self.ou_start, self.ou_explore), "")
 
 
 class UserError(Exception):
@@ -146,9 +159,9 @@ class OUStartStates(gym.Wrapper):
     def state_dict(self):
         return {"noise": self.noise.state_dict(), "counts": (self.steps_taken, self.falls)}
 
-    def load_state_dict(self, s):
-        self.noise.load_state_dict(s["noise"])
-        self.steps_taken, self.falls = s["counts"]
+    def load_state_dict(self, state):
+        self.noise.load_state_dict(state["noise"])
+        self.steps_taken, self.falls = state["counts"]
 
 
 def action_map(space):
@@ -172,57 +185,54 @@ def make_env(env_id, start_states=None, render_mode=None):
         raise UserError(f"{env_id} needs MuJoCo: pip install 'gymnasium[mujoco]' mujoco ({e})")
     except gym.error.Error as e:
         raise UserError(str(e).strip().splitlines()[0])
-    if not isinstance(env.observation_space, gym.spaces.Box) or \
-            not isinstance(env.action_space, gym.spaces.Box):
-        raise UserError(f"{env_id} has {type(env.observation_space).__name__} observations and "
-                        f"{type(env.action_space).__name__} actions; TRPO-OU needs Box for both")
+    obs_space, act_space = env.observation_space, env.action_space
+    if not (isinstance(obs_space, gym.spaces.Box) and isinstance(act_space, gym.spaces.Box)
+            and len(obs_space.shape) == 1 and len(act_space.shape) == 1):
+        raise UserError(f"{env_id} has {obs_space} observations and {act_space} actions; "
+                        "TRPO-OU needs flat Box spaces for both")
     if start_states is not None:
-        env = OUStartStates(env, scale=action_map(env.action_space)[1], **start_states)  # [OU]
+        env = OUStartStates(env, scale=action_map(act_space)[1], **start_states)  # [OU]
     if spec.max_episode_steps is not None:
         env = gym.wrappers.TimeLimit(env, spec.max_episode_steps)
     return env
 
 
-def wrappers(env):
-    """The stateful wrappers of our env stack, outermost first."""
+def find_wrapper(env, kind):
     while isinstance(env, gym.Wrapper):
-        if isinstance(env, (gym.wrappers.TimeLimit, OUStartStates)):
-            yield env
+        if isinstance(env, kind):
+            return env
         env = env.env
+    return None
 
 
 def get_env_state(env):
     """What it takes to continue the current episode bit for bit after a restart: the env's
-    RNG, the simulator state (MuJoCo, or a classic-control ``state``) and the wrappers'."""
-    u = env.unwrapped
-    state = {"np_random": u.np_random.bit_generator.state, "wrappers": []}
-    if hasattr(u, "model") and hasattr(u, "data"):
-        import mujoco
-        kind = mujoco.mjtState.mjSTATE_INTEGRATION
-        state["mujoco"] = np.empty(mujoco.mj_stateSize(u.model, kind))
-        mujoco.mj_getState(u.model, u.data, state["mujoco"], kind)
-    elif hasattr(u, "state"):
-        state["state"] = np.array(u.state, copy=True)
-    for w in wrappers(env):
-        state["wrappers"].append(w._elapsed_steps if isinstance(w, gym.wrappers.TimeLimit)
-                                 else w.state_dict())
+    RNG, the simulator state and the wrappers' counters. For MuJoCo it is the whole MjData,
+    derived quantities included (Humanoid's reward reads body positions before stepping)."""
+    base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
+    warmup = find_wrapper(env, OUStartStates)
+    state = {"np_random": base.np_random.bit_generator.state,
+             "elapsed": limit._elapsed_steps if limit else None,
+             "warmup": warmup.state_dict() if warmup else None}
+    if hasattr(base, "model") and hasattr(base, "data"):
+        state["mujoco"] = copy.copy(base.data)
+    elif hasattr(base, "state"):  # classic control
+        state["state"] = copy.deepcopy(base.state)
     return state
 
 
 def set_env_state(env, state):
-    u = env.unwrapped
-    u.np_random.bit_generator.state = state["np_random"]
+    base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
+    base.np_random.bit_generator.state = state["np_random"]
+    if limit:
+        limit._elapsed_steps = state["elapsed"]
+    if state["warmup"] is not None:
+        find_wrapper(env, OUStartStates).load_state_dict(state["warmup"])
     if "mujoco" in state:
         import mujoco
-        mujoco.mj_setState(u.model, u.data, state["mujoco"], mujoco.mjtState.mjSTATE_INTEGRATION)
-        mujoco.mj_forward(u.model, u.data)
+        mujoco.mj_copyData(base.data, base.model, state["mujoco"])
     elif "state" in state:
-        u.state = state["state"].copy()
-    for w, saved in zip(wrappers(env), state["wrappers"], strict=True):
-        if isinstance(w, gym.wrappers.TimeLimit):
-            w._elapsed_steps = saved
-        else:
-            w.load_state_dict(saved)
+        base.state = copy.deepcopy(state["state"])
 
 
 def clip(x, low, high):
@@ -237,18 +247,15 @@ class RunningNorm:
     are exactly what the policy saw."""
 
     def __init__(self, shape=(), limit=np.inf, enabled=True):
-        self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
         self.limit, self.enabled = limit, enabled
-        self.std = np.sqrt(self.var + 1e-8)
+        self.load_state_dict({"mean": np.zeros(shape), "var": np.ones(shape), "count": 1e-4})
 
     def update(self, x):  # x: (n, *shape)
         batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
         delta, total = batch_mean - self.mean, self.count + n
-        self.mean = self.mean + delta * n / total
-        self.var = (self.var * self.count + batch_var * n
-                    + delta ** 2 * self.count * n / total) / total
-        self.count = total
-        self.std = np.sqrt(self.var + 1e-8)  # cached: __call__ runs once per env step
+        self.load_state_dict({"mean": self.mean + delta * n / total, "count": total,
+                              "var": (self.var * self.count + batch_var * n
+                                      + delta ** 2 * self.count * n / total) / total})
 
     def __call__(self, x):
         return clip((x - self.mean) / self.std, -self.limit, self.limit) if self.enabled else x
@@ -256,16 +263,16 @@ class RunningNorm:
     def state_dict(self):
         return {"mean": self.mean, "var": self.var, "count": self.count}
 
-    def load_state_dict(self, s):
-        self.mean, self.var, self.count = s["mean"], s["var"], s["count"]
-        self.std = np.sqrt(self.var + 1e-8)
+    def load_state_dict(self, state):
+        self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
+        self.std = np.sqrt(self.var + 1e-8)  # cached: __call__ runs once per env step
 
 
 # ----------------------------------------------------------------------- networks
 def mlp(sizes, out_gain):
     """Tanh MLP with orthogonal init (gain sqrt 2 inside, ``out_gain`` on the last layer)."""
     layers = []
-    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
         linear = nn.Linear(n_in, n_out)
         last = i == len(sizes) - 2
         nn.init.orthogonal_(linear.weight, out_gain if last else math.sqrt(2))
@@ -294,11 +301,9 @@ class GaussianPolicy(nn.Module):
 
         def mean(obs):
             h = obs
-            for i, (w, b) in enumerate(layers):
-                h = h @ w + b
-                if i < len(layers) - 1:
-                    h = np.tanh(h)
-            return h
+            for w, b in layers[:-1]:
+                h = np.tanh(h @ w + b)
+            return h @ layers[-1][0] + layers[-1][1]
         return mean
 
 
@@ -324,7 +329,7 @@ def flat_grad(y, params, **kwargs):
     return torch.cat([g.reshape(-1) for g in torch.autograd.grad(y, params, **kwargs)])
 
 
-def conjugate_gradient(Avp, b, iters=10, residual_tol=1e-10):
+def conjugate_gradient(matvec, b, iters=10, residual_tol=1e-10):
     """Approximately solve A x = b for symmetric positive-definite A given only v -> A v."""
     x = torch.zeros_like(b)
     r, p = b.clone(), b.clone()
@@ -332,7 +337,7 @@ def conjugate_gradient(Avp, b, iters=10, residual_tol=1e-10):
     for _ in range(iters):
         if rr < residual_tol:  # solved (or b = 0)
             break
-        Ap = Avp(p)
+        Ap = matvec(p)
         alpha = rr / (p @ Ap)
         x += alpha * p
         r -= alpha * Ap
@@ -353,20 +358,22 @@ def fisher_vector_product(kl, params, damping):
     return fvp
 
 
-def line_search(evaluate, x0, full_step, max_kl, backtrack_coef=0.8, max_backtracks=10):
-    """Backtracking along ``full_step`` from flat parameters ``x0``.
+def line_search(surrogate_and_kl_at, params0, full_step, max_kl, backtrack_coef=0.8,
+                max_backtracks=10):
+    """Backtracking along ``full_step`` from the flat parameters ``params0``.
 
-    ``evaluate(x) -> (surrogate, kl)``. Accepts the first x0 + coef^k full_step whose
-    surrogate and KL are finite, KL <= max_kl and surrogate > surrogate(x0).
-    Returns (x, kl, backtracks, accepted); x is x0 when nothing is accepted.
+    ``surrogate_and_kl_at(params) -> (surrogate, kl)``. Accepts the first
+    params0 + coef^k full_step whose surrogate and KL are finite, KL <= max_kl and
+    surrogate > surrogate(params0). Returns (params, kl, backtracks, accepted); params is
+    params0 when nothing is accepted.
     """
-    surr0, _ = evaluate(x0)
+    surr0, _ = surrogate_and_kl_at(params0)
     for k in range(max_backtracks):
-        x = x0 + backtrack_coef ** k * full_step
-        surr, kl = evaluate(x)
+        params = params0 + backtrack_coef ** k * full_step
+        surr, kl = surrogate_and_kl_at(params)
         if math.isfinite(surr) and math.isfinite(kl) and kl <= max_kl and surr > surr0:
-            return x, kl, k, True
-    return x0, 0.0, max_backtracks, False
+            return params, kl, k, True
+    return params0, 0.0, max_backtracks, False
 
 
 def trpo_update(policy, obs, actions, advantages, cfg):
@@ -384,27 +391,24 @@ def trpo_update(policy, obs, actions, advantages, cfg):
         ratio = torch.exp(gaussian_log_prob(actions, mean, log_std) - old_logp)
         return (ratio * advantages).mean(), gaussian_kl(old_mean, old_log_std, mean, log_std).mean()
 
-    x0 = parameters_to_vector(params).detach()
-    reject = {"kl": 0.0, "backtracks": cfg.backtrack_iters, "nonfinite": 1}
     surr, kl = surrogate_and_kl()
     g = flat_grad(surr, params, retain_graph=True)
-    if not torch.isfinite(g).all():
-        return reject
     fvp = fisher_vector_product(kl, params, cfg.damping)
     step_dir = conjugate_gradient(fvp, g, cfg.cg_iters)  # x ~ F^-1 g
-    xFx = step_dir @ fvp(step_dir)
-    if not (torch.isfinite(step_dir).all() and torch.isfinite(xFx)):
-        return reject
-    full_step = torch.sqrt(2 * cfg.max_kl / torch.clamp(xFx, min=1e-8)) * step_dir
+    curvature = step_dir @ fvp(step_dir)  # x^T F x
+    if not (torch.isfinite(step_dir).all() and torch.isfinite(curvature)):  # NaN g ends here too
+        return {"kl": 0.0, "backtracks": cfg.backtrack_iters, "nonfinite": 1}
+    full_step = torch.sqrt(2 * cfg.max_kl / torch.clamp(curvature, min=1e-8)) * step_dir
 
-    def evaluate(x):
-        vector_to_parameters(x, params)
+    def surrogate_and_kl_at(flat):
+        vector_to_parameters(flat, params)
         with torch.no_grad():
-            s, k = surrogate_and_kl()
-        return s.item(), k.item()
-    x, kl, backtracks, accepted = line_search(evaluate, x0, full_step, cfg.max_kl,
-                                              cfg.backtrack_coef, cfg.backtrack_iters)
-    vector_to_parameters(x, params)
+            surr, kl = surrogate_and_kl()
+        return surr.item(), kl.item()
+    flat, kl, backtracks, _ = line_search(surrogate_and_kl_at, parameters_to_vector(params).detach(),
+                                          full_step, cfg.max_kl, cfg.backtrack_coef,
+                                          cfg.backtrack_iters)
+    vector_to_parameters(flat, params)
     return {"kl": kl, "backtracks": backtracks, "nonfinite": 0}
 
 
@@ -433,26 +437,29 @@ class Sampler:
 
     def __init__(self, cfg, seed_seq):
         env_seed, start_seed, explore_seed, rng_seed = seed_seq.spawn(4)
-        ou = dict(theta=cfg.ou_theta, sigma=cfg.ou_sigma, dt=cfg.ou_dt)
-        start_states = (dict(steps=cfg.warmup_steps, retries=cfg.warmup_retries,  # [OU] part 1
-                             rng=np.random.default_rng(start_seed), **ou)
+        ou = {"theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt}
+        start_states = ({"steps": cfg.warmup_steps, "retries": cfg.warmup_retries,  # [OU] part 1
+                         "rng": np.random.default_rng(start_seed), **ou}
                         if cfg.ou_start else None)
         self.env = make_env(cfg.env, start_states)
-        self.warmup = self.env.env if cfg.ou_start else None
+        self.warmup = find_wrapper(self.env, OUStartStates)  # [OU] None without part 1
         self.mid, self.scale, self.bound = action_map(self.env.action_space)
         self.explore = (OUNoise(self.env.action_space.shape, rng=np.random.default_rng(explore_seed),
                                 **ou) if cfg.ou_explore else None)  # [OU] part 2
-        self.rng = np.random.default_rng(rng_seed)
+        self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
         self.gamma = cfg.gamma
         self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))
         self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
 
     @property
-    def warmup_steps(self):
-        return self.warmup.steps_taken if self.warmup else 0
+    def warmup_steps_taken(self):
+        return self.warmup.steps_taken if self.warmup else 0  # [OU]
 
-    def collect(self, policy, normalize, n):
-        """n agent steps with the current policy; returns a dict of numpy arrays."""
+    def collect(self, policy, obs_norm, n):
+        """n agent steps with the current policy. Returns a dict of numpy arrays (raw
+        observations, policy samples a_t, rewards, flags, discounted returns, and the
+        final observations to bootstrap from with their step indices), and the returns
+        and lengths of the episodes finished."""
         mean_fn, std = policy.numpy_mean(), np.exp(policy.log_std.detach().double().numpy())
         obs_dim, act_dim = self.obs.shape[0], std.shape[0]
         obs_buf, act_buf = np.zeros((n, obs_dim)), np.zeros((n, act_dim))
@@ -462,7 +469,7 @@ class Sampler:
         eps = self.rng.standard_normal((n, act_dim))  # drawn at once: cheaper than per step
         low, high = -self.bound, self.bound
         for t in range(n):
-            action = mean_fn(normalize(self.obs)) + std * eps[t]  # a_t ~ pi(.|s_t)
+            action = mean_fn(obs_norm(self.obs)) + std * eps[t]  # a_t ~ pi(.|s_t)
             out = action + self.explore.sample() if self.explore else action  # [OU] eq. 5
             next_obs, reward, terminated, truncated, _ = self.env.step(
                 self.mid + self.scale * clip(out, low, high))
@@ -485,8 +492,10 @@ class Sampler:
         if not end_buf[n - 1]:
             end_buf[n - 1] = 1.0
             final_obs[n - 1] = self.obs  # bootstrap V(s_n) at the batch boundary
+        ends = sorted(final_obs)
         batch = {"obs": obs_buf, "actions": act_buf, "rewards": rew_buf, "terminated": term_buf,
-                 "chain_ends": end_buf, "discounted_returns": disc_buf, "final_obs": final_obs}
+                 "chain_ends": end_buf, "discounted_returns": disc_buf, "bootstrap_at": ends,
+                 "final_obs": np.array([final_obs[t] for t in ends]).reshape(len(ends), obs_dim)}
         return batch, returns, lengths
 
     def state_dict(self):
@@ -494,16 +503,16 @@ class Sampler:
                 "episode": (self.episode_return, self.episode_length, self.discounted_return),
                 "explore": self.explore.state_dict() if self.explore else None}
 
-    def load_state_dict(self, s):
-        set_env_state(self.env, s["env"])
-        self.obs, self.rng.bit_generator.state = s["obs"], s["rng"]
-        self.episode_return, self.episode_length, self.discounted_return = s["episode"]
+    def load_state_dict(self, state):
+        set_env_state(self.env, state["env"])
+        self.obs, self.rng.bit_generator.state = state["obs"], state["rng"]
+        self.episode_return, self.episode_length, self.discounted_return = state["episode"]
         if self.explore:
-            self.explore.load_state_dict(s["explore"])
+            self.explore.load_state_dict(state["explore"])
 
 
 # --------------------------------------------------------------------- evaluation
-def evaluate(env, policy, normalize, episodes, seed, frames=None, max_length=100_000):
+def evaluate(env, policy, obs_norm, episodes, seed, frames=None, max_length=100_000):
     """Deterministic returns and lengths of ``episodes`` episodes from env seeds seed, seed+1,
     ...: mean action, plain reset, no OU (neither part). With ``frames`` (a list), the
     rendered frames of the first episode are appended to it."""
@@ -516,8 +525,8 @@ def evaluate(env, policy, normalize, episodes, seed, frames=None, max_length=100
         while not done and length < max_length:
             if frames is not None and i == 0:
                 frames.append(env.render())
-            u = mean_fn(normalize(obs))
-            obs, reward, terminated, truncated, _ = env.step(mid + scale * np.clip(u, -bound, bound))
+            u = mean_fn(obs_norm(obs))
+            obs, reward, terminated, truncated, _ = env.step(mid + scale * clip(u, -bound, bound))
             episode_return, length, done = episode_return + reward, length + 1, terminated or truncated
         returns.append(episode_return)
         lengths.append(length)
@@ -546,16 +555,17 @@ COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return",
 class Trainer:
     """All training state and one ``iterate()`` = collect a batch, TRPO step, critic fit."""
 
+    STATE = ("policy", "value", "vf_optimizer", "obs_norm", "return_norm", "sampler")
+
     def __init__(self, cfg):
         cfg.validate()
         self.cfg = cfg
-        torch.manual_seed(cfg.seed)
+        torch.manual_seed(cfg.seed)  # network init; nothing later draws from torch's RNG
         self.sampler = Sampler(cfg, np.random.SeedSequence(cfg.seed))
         obs_dim = self.sampler.env.observation_space.shape[0]
         act_dim = self.sampler.env.action_space.shape[0]
-        hidden = [int(h) for h in cfg.hidden.split(",")]
-        self.policy = GaussianPolicy(obs_dim, act_dim, hidden, cfg.log_std_init)
-        self.value = mlp([obs_dim, *hidden, 1], out_gain=1.0)
+        self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_init)
+        self.value = mlp([obs_dim, *cfg.hidden_sizes, 1], out_gain=1.0)
         self.vf_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.vf_lr, fused=True)
         self.obs_norm = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
         self.return_norm = RunningNorm()  # of the discounted return, for reward scaling
@@ -566,7 +576,7 @@ class Trainer:
     @property
     def env_steps(self):
         """Simulator steps so far, the x-axis of every comparison: agent + [OU] warm-up."""
-        return self.agent_steps + self.sampler.warmup_steps
+        return self.agent_steps + self.sampler.warmup_steps_taken
 
     def iterate(self):
         cfg, t0 = self.cfg, time.perf_counter()
@@ -579,19 +589,17 @@ class Trainer:
 
         # Normalise with the statistics the policy acted on, then update them.
         obs = torch.as_tensor(self.obs_norm(batch["obs"]), dtype=torch.float32)
-        ends = sorted(batch["final_obs"])
-        final_obs = np.array([batch["final_obs"][t] for t in ends]).reshape(len(ends), obs.shape[1])
-        final_obs = torch.as_tensor(self.obs_norm(final_obs), dtype=torch.float32)
+        final_obs = torch.as_tensor(self.obs_norm(batch["final_obs"]), dtype=torch.float32)
         if cfg.norm_obs:
             self.obs_norm.update(batch["obs"])
         rewards = batch["rewards"]
         if cfg.norm_reward:
             self.return_norm.update(batch["discounted_returns"])
-            rewards = np.clip(rewards / self.return_norm.std, -cfg.obs_clip, cfg.obs_clip)
+            rewards = np.clip(rewards / self.return_norm.std, -cfg.reward_clip, cfg.reward_clip)
         with torch.no_grad():
             values = self.value(obs).squeeze(-1).double().numpy()
             next_values = np.append(values[1:], 0.0)
-            next_values[ends] = self.value(final_obs).squeeze(-1).double().numpy()
+            next_values[batch["bootstrap_at"]] = self.value(final_obs).squeeze(-1).double().numpy()
         advantages, returns = compute_gae(rewards, values, next_values, batch["terminated"],
                                           batch["chain_ends"], cfg.gamma, cfg.gae_lambda)
         explained_var = 1 - np.var(returns - values) / max(np.var(returns), 1e-12)
@@ -609,7 +617,7 @@ class Trainer:
             value_loss = ((self.value(obs).squeeze(-1) - returns_t) ** 2).mean().item()
 
         row = {"iteration": self.iteration, "env_steps": self.env_steps,
-               "warmup_steps": self.sampler.warmup_steps, "episodes": self.episodes,
+               "warmup_steps": self.sampler.warmup_steps_taken, "episodes": self.episodes,
                "train_return": np.mean(ep_returns) if ep_returns else "",
                "train_length": np.mean(ep_lengths) if ep_lengths else "",
                "eval_return": "", "eval_std": "", **stats, "value_loss": value_loss,
@@ -628,25 +636,23 @@ class Trainer:
         return row
 
     def state_dict(self):
-        return {"config": dataclasses.asdict(self.cfg), "policy": self.policy.state_dict(),
-                "value": self.value.state_dict(), "vf_optimizer": self.vf_optimizer.state_dict(),
-                "obs_norm": self.obs_norm.state_dict(), "return_norm": self.return_norm.state_dict(),
-                "sampler": self.sampler.state_dict(), "torch_rng": torch.get_rng_state(),
+        return {"config": dataclasses.asdict(self.cfg),
+                **{name: getattr(self, name).state_dict() for name in self.STATE},
                 "counters": (self.iteration, self.agent_steps, self.episodes, self.time_s,
                              self.next_eval)}
 
-    def load_state_dict(self, s):
-        self.policy.load_state_dict(s["policy"])
-        self.value.load_state_dict(s["value"])
-        self.vf_optimizer.load_state_dict(s["vf_optimizer"])
-        self.obs_norm.load_state_dict(s["obs_norm"])
-        self.return_norm.load_state_dict(s["return_norm"])
-        self.sampler.load_state_dict(s["sampler"])
-        torch.set_rng_state(s["torch_rng"])
-        self.iteration, self.agent_steps, self.episodes, self.time_s, self.next_eval = s["counters"]
+    def load_state_dict(self, state):
+        for name in self.STATE:
+            getattr(self, name).load_state_dict(state[name])
+        self.iteration, self.agent_steps, self.episodes, self.time_s, self.next_eval = \
+            state["counters"]
 
 
 # ------------------------------------------------------------- files and resume
+CHECKPOINT_ERRORS = (OSError, EOFError, RuntimeError, KeyError, TypeError, ValueError,
+                     AttributeError, IndexError, pickle.UnpicklingError)
+
+
 def atomic_write(path, write):
     """write(tmp_path), then rename over ``path``: a crash never leaves a half file."""
     tmp = f"{path}.tmp"
@@ -655,17 +661,18 @@ def atomic_write(path, write):
 
 
 def load_checkpoint(path):
+    """The checkpoint dict of a checkpoint file or run directory, and its Config."""
     if os.path.isdir(path):
         path = os.path.join(path, "checkpoint.pt")
     if not os.path.isfile(path):
         raise UserError(f"no checkpoint at {path}")
     try:
-        ckpt = torch.load(path, weights_only=False)
-        Config(**ckpt["config"])
-        ckpt["policy"], ckpt["counters"]
-    except Exception as e:
+        ckpt = torch.load(path, weights_only=False)  # our own file: it holds numpy RNG states
+        cfg = Config(**ckpt["config"])
+        ckpt["policy"], ckpt["obs_norm"], ckpt["counters"]  # present?
+    except CHECKPOINT_ERRORS as e:
         raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: {e}")
-    return ckpt
+    return ckpt, cfg
 
 
 def read_progress(path, last_iteration):
@@ -675,37 +682,50 @@ def read_progress(path, last_iteration):
     return [r for r in rows if r["iteration"].isdigit() and int(r["iteration"]) <= last_iteration]
 
 
+def write_json(path, data):
+    with open(path, "w") as f:
+        json.dump(data, f, indent=2)
+
+
 def versions():
-    import mujoco
+    try:
+        import mujoco
+        mujoco_version = mujoco.__version__
+    except ImportError:
+        mujoco_version = None
     return {"python": sys.version.split()[0], "torch": torch.__version__,
-            "gymnasium": gym.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__}
+            "gymnasium": gym.__version__, "mujoco": mujoco_version, "numpy": np.__version__}
 
 
 def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer."""
-    progress_path = os.path.join(run_dir, "progress.csv")
-    ckpt_path = os.path.join(run_dir, "checkpoint.pt")
+    paths = {name: os.path.join(run_dir, name)
+             for name in ("config.json", "progress.csv", "checkpoint.pt")}
     if resume:
-        ckpt = load_checkpoint(ckpt_path)
-        cfg = Config(**ckpt["config"])
-        with open(os.path.join(run_dir, "config.json")) as f:
-            logged_env = json.load(f).get("env")
+        ckpt, cfg = load_checkpoint(paths["checkpoint.pt"])
+        try:
+            with open(paths["config.json"]) as f:
+                logged_env = json.load(f)["env"]
+        except (OSError, ValueError, KeyError) as e:
+            raise UserError(f"{run_dir} has no readable config.json ({e})")
         if logged_env != cfg.env:
             raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for {logged_env}")
         trainer = Trainer(cfg)
         try:
             trainer.load_state_dict(ckpt)
-        except Exception as e:
-            raise UserError(f"checkpoint {ckpt_path} does not fit {cfg.env}: {e}")
-        rows = read_progress(progress_path, trainer.iteration) if os.path.exists(progress_path) else []
+        except CHECKPOINT_ERRORS as e:
+            raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
+        rows = (read_progress(paths["progress.csv"], trainer.iteration)
+                if os.path.exists(paths["progress.csv"]) else [])
     else:
-        if not overwrite and any(os.path.exists(p) for p in (progress_path, ckpt_path)):
+        if not overwrite and any(os.path.exists(paths[p]) for p in ("progress.csv", "checkpoint.pt")):
             raise UserError(f"{run_dir} already holds a run: --resume it, or pass --overwrite")
         trainer = Trainer(cfg)
         os.makedirs(run_dir, exist_ok=True)
+        if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
+            os.remove(paths["checkpoint.pt"])
         config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions()}
-        atomic_write(os.path.join(run_dir, "config.json"),
-                     lambda p: open(p, "w").write(json.dumps(config, indent=2) + "\n"))
+        atomic_write(paths["config.json"], lambda p: write_json(p, config))
         rows = []
 
     def write_rows(p):
@@ -713,8 +733,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
             w = csv.DictWriter(f, COLUMNS)
             w.writeheader()
             w.writerows(rows)
-    atomic_write(progress_path, write_rows)
-    save = lambda: atomic_write(ckpt_path, lambda p: torch.save(trainer.state_dict(), p))  # noqa: E731
+    atomic_write(paths["progress.csv"], write_rows)
 
     stop = []  # the first SIGINT/SIGTERM asks to stop after this iteration, a second at once
 
@@ -724,21 +743,22 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
         stop.append(signum)
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with open(progress_path, "a", newline="") as f:
+        with open(paths["progress.csv"], "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
             while trainer.env_steps < cfg.total_steps:
                 row = trainer.iterate()
                 writer.writerow(row)
                 f.flush()
-                done = trainer.env_steps >= cfg.total_steps
-                if done or trainer.iteration % cfg.checkpoint_every == 0 or stop:
-                    save()
+                done, stopping = trainer.env_steps >= cfg.total_steps, list(stop)  # read once
+                if done or stopping or trainer.iteration % cfg.checkpoint_every == 0:
+                    atomic_write(paths["checkpoint.pt"],
+                                 lambda p: torch.save(trainer.state_dict(), p))
                 if not quiet:
                     print(progress_line(row, cfg), flush=True)
-                if stop and not done:
-                    print(f"stopped by signal {stop[0]} at {trainer.env_steps} steps; "
+                if stopping and not done:
+                    print(f"stopped by signal {stopping[0]} at {trainer.env_steps} steps; "
                           f"continue with: python trpo_ou.py --resume {run_dir}", file=sys.stderr)
-                    raise SystemExit(128 + stop[0])
+                    raise SystemExit(128 + stopping[0])
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -746,7 +766,8 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
 
 
 def progress_line(row, cfg):
-    fmt = lambda v: f"{v:8.1f}" if v != "" else "       -"  # noqa: E731
+    def fmt(v):
+        return f"{v:8.1f}" if v != "" else "       -"
     left = (cfg.total_steps - row["env_steps"]) / max(row["fps"], 1e-9)
     return (f"it {row['iteration']:4d}  steps {row['env_steps']:8d}  train {fmt(row['train_return'])}"
             f"  eval {fmt(row['eval_return'])}  kl {row['kl']:.4f}  {row['fps']:6.0f} steps/s"
@@ -754,53 +775,72 @@ def progress_line(row, cfg):
 
 
 # --------------------------------------------------------------- watch a policy
+def load_policy(path):
+    """(config, policy, obs_norm) saved in a checkpoint file or run directory."""
+    ckpt, cfg = load_checkpoint(path)
+    try:
+        obs_dim, act_dim = len(ckpt["obs_norm"]["mean"]), len(ckpt["policy"]["log_std"])
+        policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes)
+        policy.load_state_dict(ckpt["policy"])
+    except CHECKPOINT_ERRORS as e:
+        raise UserError(f"damaged policy in checkpoint {path}: {e}")
+    obs_norm = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
+    obs_norm.load_state_dict(ckpt["obs_norm"])
+    return cfg, policy, obs_norm
+
+
 def write_video(frames, path, fps):
-    """GIF through Pillow (a matplotlib dependency); MP4 through matplotlib's ffmpeg writer."""
+    """GIF through Pillow (a matplotlib dependency), at 25 frames/s and half resolution to
+    stay small; MP4, at full rate and size, through matplotlib's ffmpeg writer."""
     if path.endswith(".gif"):
         from PIL import Image
-        images = [Image.fromarray(f) for f in frames]
-        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 / fps, loop=0)
-    elif path.endswith(".mp4"):
-        from matplotlib import animation
-        if not animation.writers.is_available("ffmpeg"):
-            raise UserError("writing .mp4 needs ffmpeg (apt-get install ffmpeg); "
-                            "or ask for a .gif")
-        import matplotlib.pyplot as plt
-        fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
-        fig.figimage(frames[0])
-        writer = animation.FFMpegWriter(fps=fps)
-        with writer.saving(fig, path, dpi=100):
-            for frame in frames:
-                fig.images[0].set_data(frame)
-                writer.grab_frame()
-        plt.close(fig)
-    else:
-        raise UserError(f"--video must end in .gif or .mp4, got {path}")
+        step = max(1, round(fps / 25))  # GIF viewers slow down frames shorter than 20 ms
+        images = [Image.fromarray(f).reduce(2) for f in frames[::step]]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 * step / fps,
+                       loop=0)
+        return
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+    fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
+    image = fig.figimage(frames[0])
+    writer = animation.FFMpegWriter(fps=fps)
+    with writer.saving(fig, path, dpi=100):
+        for frame in frames:
+            image.set_data(frame)
+            writer.grab_frame()
+    plt.close(fig)
 
 
 def watch(path, episodes=10, video=None, render=False, seed=None):
     """Score a saved policy (deterministic, plain resets; by default from the run's own
-    evaluation seeds); optionally record or show it."""
-    ckpt = load_checkpoint(path)
-    cfg = Config(**ckpt["config"])
-    seed = cfg.eval_seed if seed is None else seed
+    evaluation seeds); optionally record one episode to ``video`` or show it on screen."""
+    if video and render:
+        raise UserError("--video and --render do not go together")
+    if video and not video.endswith((".gif", ".mp4")):
+        raise UserError(f"--video must end in .gif or .mp4, got {video}")
+    if video and video.endswith(".mp4"):
+        from matplotlib import animation
+        if not animation.writers.is_available("ffmpeg"):
+            raise UserError("writing .mp4 needs ffmpeg (apt-get install ffmpeg); or ask for a .gif")
+    cfg, policy, obs_norm = load_policy(path)
     render_mode = "human" if render else "rgb_array" if video else None
     if render_mode == "rgb_array" and not os.environ.get("DISPLAY"):
         os.environ.setdefault("MUJOCO_GL", "egl")
     env = make_env(cfg.env, render_mode=render_mode)
-    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    policy = GaussianPolicy(obs_dim, act_dim, [int(h) for h in cfg.hidden.split(",")])
-    normalize = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
-    try:
-        policy.load_state_dict(ckpt["policy"])
-        normalize.load_state_dict(ckpt["obs_norm"])
-    except Exception as e:
-        raise UserError(f"checkpoint does not fit {cfg.env}: {e}")
+    if (env.observation_space.shape[0], env.action_space.shape[0]) != \
+            (len(obs_norm.mean), len(policy.log_std)):
+        raise UserError(f"checkpoint {path} does not fit the spaces of {cfg.env}")
+    renderer = getattr(env.unwrapped, "mujoco_renderer", None)
+    if renderer is not None:  # Gymnasium 1.4's default free camera does not follow the robot
+        import mujoco
+        track = mujoco.mj_name2id(env.unwrapped.model, mujoco.mjtObj.mjOBJ_CAMERA, "track")
+        renderer.camera_id = track if track != -1 else renderer.camera_id
     frames = [] if video else None
     try:
-        returns, lengths = evaluate(env, policy, normalize, episodes, seed, frames)
-    except Exception as e:  # no display, no EGL/OSMesa, ...
-        if render_mode is None:
+        returns, lengths = evaluate(env, policy, obs_norm, episodes,
+                                    cfg.eval_seed if seed is None else seed, frames)
+    except (RuntimeError, OSError, ImportError, AttributeError, gym.error.Error) as e:
+        if render_mode is None:  # no display, no EGL/OSMesa, ...: only rendering may fail
             raise
         raise UserError(f"rendering failed ({type(e).__name__}: {e}); headless, try MUJOCO_GL=egl")
     print(f"{cfg.env}: {episodes} episodes, return {returns.mean():.1f} +- {returns.std():.1f} "
@@ -821,11 +861,11 @@ def build_parser():
                    help="[OU] the paper's strategy: both --ou-start and --ou-explore")
     for f in dataclasses.fields(Config):
         flag = "--" + f.name.replace("_", "-")
-        if f.type is bool or f.type == "bool":
+        if f.type is bool:
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
                            help=f.metadata["help"])
         else:
-            p.add_argument(flag, type=type(f.default), default=f.default, help=f.metadata["help"])
+            p.add_argument(flag, type=f.type, default=f.default, help=f.metadata["help"])
     p.add_argument("--logdir", default=None,
                    help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
     p.add_argument("--overwrite", action="store_true", help="reuse a run directory that holds a run")
@@ -846,17 +886,16 @@ def main(argv=None):
             if args.episodes <= 0:
                 raise UserError("--episodes must be positive")
             watch(args.eval, args.episodes, args.video, args.render)
-            return
-        if args.resume:
+        elif args.resume:
             train(None, args.resume, resume=True, quiet=args.quiet)
-            return
-        cfg = Config(**{f.name: getattr(args, f.name) for f in dataclasses.fields(Config)})
-        if args.ou:
-            cfg.ou_start = cfg.ou_explore = True  # [OU]
-        cfg.validate()
-        run_dir = args.logdir or os.path.join(
-            "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
-        train(cfg, run_dir, overwrite=args.overwrite, quiet=args.quiet)
+        else:
+            cfg = Config(**{f.name: getattr(args, f.name) for f in dataclasses.fields(Config)})
+            if args.ou:
+                cfg.ou_start = cfg.ou_explore = True  # [OU]
+            cfg.validate()
+            run_dir = args.logdir or os.path.join(
+                "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
+            train(cfg, run_dir, overwrite=args.overwrite, quiet=args.quiet)
     except UserError as e:
         sys.exit(f"trpo_ou.py: error: {e}")
 
