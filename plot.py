@@ -34,8 +34,11 @@ from ou_noise import OUNoise
 
 matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend lazily)
 
-LABELS = {"trpo": "TRPO", "trpo_ou": "TRPO + OU"}
-COLORS = {"trpo": "tab:blue", "trpo_ou": "tab:red"}
+LABELS = {"trpo": "TRPO", "trpo_ou": "TRPO + OU", "trpo_ou_start": "TRPO + OU start states only",
+          "trpo_ou_explore": "TRPO + OU exploration only"}
+COLORS = {"trpo": "tab:blue", "trpo_ou": "tab:red", "trpo_ou_start": "tab:orange",
+          "trpo_ou_explore": "tab:green"}
+PAPER_VARIANTS = ("trpo", "trpo_ou")  # Figures 6 and 7 compare these two; the rest is ablation
 PAPER_FIGURES = {"Walker2d-v5": "fig6_walker2d.png", "Humanoid-v5": "fig7_humanoid.png"}
 N_BOOT, GRID = 2000, 200
 
@@ -302,9 +305,10 @@ def results_table(runs, envs, last):
             seeds = f"{len(group)}" + (f" ({running} in progress)" if running else "")
             lines.append(f"| {env} | {LABELS.get(v, v)} | {seeds} | "
                          f"{fmt_ci(metrics[v][0], 0)} | {fmt_ci(metrics[v][1], 0)} |")
-        if "trpo" in metrics and "trpo_ou" in metrics:
-            (fa, aa), (fb, ab) = metrics["trpo"], metrics["trpo_ou"]
-            lines.append(f"| {env} | TRPO + OU - TRPO | | {fmt_diff(fa, fb)} | {fmt_diff(aa, ab)} |")
+        for v in [v for v in metrics if v != "trpo" and "trpo" in metrics]:
+            (fa, aa), (fb, ab) = metrics["trpo"], metrics[v]
+            lines.append(f"| {env} | {LABELS.get(v, v)} - TRPO | | {fmt_diff(fa, fb)} | "
+                         f"{fmt_diff(aa, ab)} |")
     note = "Mean across seeds [95% percentile bootstrap CI over seeds]; p: Welch's t-test."
     return "\n".join([*lines, "", note])
 
@@ -330,8 +334,12 @@ def main(argv=None):
         if env not in envs:
             warn(f"no results for {env}: {name} not drawn")
     for env in envs:
-        name = PAPER_FIGURES.get(env, f"curves_{env}.png")
-        plot_curves(env, [r for r in runs if r.env == env], figures / name)
+        env_runs = [r for r in runs if r.env == env]
+        paper_runs = [r for r in env_runs if r.variant in PAPER_VARIANTS]
+        if paper_runs:
+            plot_curves(env, paper_runs, figures / PAPER_FIGURES.get(env, f"curves_{env}.png"))
+        if len(paper_runs) < len(env_runs):  # ablation variants: all of them on one figure
+            plot_curves(env, env_runs, figures / f"ablation_{env}.png")
     table = results_table(runs, envs, args.last)
     print(table)
     (figures / "results_table.md").write_text(table + "\n")

@@ -99,7 +99,7 @@ def main():
                       f"{m['peak_mib']:5.0f} MiB", flush=True)
     print(f"\n{time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, {args.steps} steps x {args.repeats} repeats, medians\n")
-    print("| env | measurement | steps/s | peak MiB | / raw | trpo_ou / sb3 |")
+    print("| env | measurement | steps/s | peak MiB | / raw | / sb3 |")
     print("|---|---|---:|---:|---:|---:|")
     for env_id in args.envs:
         med = {k: statistics.median(m["steps_per_s"] for m in results[env_id, k]) for k in kinds}
@@ -108,7 +108,7 @@ def main():
             vs_sb3 = f"{med[k] / med['sb3']:.2f}x" if "sb3" in med and k in ("trpo", "trpo_ou") else ""
             print(f"| {env_id} | {k} | {med[k]:.0f} | {peak:.0f} | {med[k] / med['raw']:.0%} | "
                   f"{vs_sb3} |")
-        print(f"| {env_id} | --ou cost vs plain | | | {1 - med['trpo_ou'] / med['trpo']:+.1%} | |")
+        print(f"| {env_id} | trpo_ou / trpo | {med['trpo_ou'] / med['trpo']:.3f} | | | |")
 
 
 if __name__ == "__main__":
