@@ -447,6 +447,51 @@ def test_sigterm_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     assert ckpt["counters"][0] == len(read_rows(run / "progress.csv"))
 
 
+def test_a_nan_batch_is_rejected_and_the_run_goes_on(monkeypatch):
+    trainer = trpo_ou.Trainer(tiny_config())
+    trainer.iterate()
+    original = trpo_ou.compute_gae
+
+    def poisoned(rewards, *args):
+        rewards = rewards.copy()
+        rewards[7] = float("nan")  # one NaN reward: NaN advantages and value targets
+        return original(rewards, *args)
+    monkeypatch.setattr(trpo_ou, "compute_gae", poisoned)
+    before = [p.detach().clone() for p in [*trainer.policy.parameters(), *trainer.value.parameters()]]
+    row = trainer.iterate()
+    after = [*trainer.policy.parameters(), *trainer.value.parameters()]
+    assert row["nonfinite"] == 2 and row["kl"] == 0.0  # the policy step and the critic fit
+    assert all(torch.equal(b, a) for b, a in zip(before, after))
+    monkeypatch.setattr(trpo_ou, "compute_gae", original)
+    row = trainer.iterate()
+    assert row["nonfinite"] == 0 and row["kl"] > 0
+    assert all(torch.isfinite(p).all() for p in trainer.policy.parameters())
+
+
+def test_kill_9_leaves_a_resumable_run(tmp_path):
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
+                             "Pendulum-v1", "--total-steps", "6000", "--batch-steps", "200",
+                             "--checkpoint-every", "2", "--logdir", str(run), "--quiet"], cwd=HERE)
+    deadline = time.time() + 60
+    while time.time() < deadline and (not (run / "progress.csv").exists()
+                                      or len(read_rows(run / "progress.csv")) < 5):
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait(timeout=30)
+    assert run_cli("--resume", str(run)).returncode == 0
+    rows = read_rows(run / "progress.csv")
+    assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
+
+
+def test_a_checkpoint_of_another_env_is_refused(tmp_path):
+    trpo_ou.train(tiny_config(), str(tmp_path / "pendulum"), quiet=True)
+    trpo_ou.train(tiny_config(env="Hopper-v5"), str(tmp_path / "hopper"), quiet=True)
+    os.replace(tmp_path / "pendulum" / "checkpoint.pt", tmp_path / "hopper" / "checkpoint.pt")
+    out = run_cli("--resume", str(tmp_path / "hopper"))
+    assert out.returncode != 0 and "is for Pendulum-v1" in out.stderr and "Traceback" not in out.stderr
+
+
 # --------------------------------------------------------------- bad input
 @pytest.mark.parametrize(("args", "message"), [
     (["--env", "Walkr2d-v5"], "Walkr2d"),
