@@ -292,24 +292,27 @@ def fmt_diff(a, b):
             f"p = {'n/a' if math.isnan(p) else f'{p:.3f}'}")
 
 
-def results_table(runs, envs, last):
-    header = f"| env | variant | seeds | final return (last {last} evals) | mean eval return (AUC) |"
-    lines = [header, "|---|---|---|---|---|"]
+def results_table(runs, envs, last, last_train=10):
+    header = (f"| env | variant | seeds | final return (last {last} evals) | mean eval return (AUC) "
+              f"| final training return (last {last_train} iterations) |")
+    lines = [header, "|---|---|---|---|---|---|"]
     for env in envs:
         metrics = {}
         for v in ordered({r.variant for r in runs if r.env == env}, LABELS):
             group = [r for r in runs if r.env == env and r.variant == v]
             metrics[v] = ([r.eval_return[-last:].mean() for r in group],
-                          [mean_eval_return(r) for r in group])
+                          [mean_eval_return(r) for r in group],
+                          [r.train_return[-last_train:].mean() for r in group])
             running = sum(r.in_progress for r in group)  # their "final" return is not final
             seeds = f"{len(group)}" + (f" ({running} in progress)" if running else "")
             lines.append(f"| {env} | {LABELS.get(v, v)} | {seeds} | "
-                         f"{fmt_ci(metrics[v][0], 0)} | {fmt_ci(metrics[v][1], 0)} |")
+                         + " | ".join(fmt_ci(m, 0) for m in metrics[v]) + " |")
         for v in [v for v in metrics if v != "trpo" and "trpo" in metrics]:
-            (fa, aa), (fb, ab) = metrics["trpo"], metrics[v]
-            lines.append(f"| {env} | {LABELS.get(v, v)} - TRPO | | {fmt_diff(fa, fb)} | "
-                         f"{fmt_diff(aa, ab)} |")
-    note = "Mean across seeds [95% percentile bootstrap CI over seeds]; p: Welch's t-test."
+            lines.append(f"| {env} | {LABELS.get(v, v)} - TRPO | | " + " | ".join(
+                fmt_diff(a, b) for a, b in zip(metrics["trpo"], metrics[v])) + " |")
+    note = ("Mean across seeds [95% percentile bootstrap CI over seeds]; p: Welch's t-test. "
+            "Evaluation: deterministic policy from plain resets; training return: the "
+            "training episodes themselves, with the variant's own start states and noise.")
     return "\n".join([*lines, "", note])
 
 
