@@ -563,6 +563,16 @@ def test_env_without_time_limit_trains_with_the_strategy():
     trpo_ou.set_env_state(trainer.sampler.env, trpo_ou.get_env_state(trainer.sampler.env))
 
 
+def test_missing_mujoco_says_how_to_install_it(tmp_path):
+    (tmp_path / "mujoco.py").write_text("raise ImportError('no mujoco here')\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}  # shadows the real package
+    out = subprocess.run([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env", "Walker2d-v5",
+                          "--logdir", str(tmp_path / "run")], capture_output=True, text=True,
+                         env=env, cwd=HERE, timeout=120, check=False)
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "pip install" in out.stderr
+
+
 def test_damaged_checkpoint_and_existing_run_are_refused_without_damage(tmp_path):
     run = tmp_path / "run"
     assert run_cli("--env", "Pendulum-v1", "--total-steps", "400", "--batch-steps", "200",

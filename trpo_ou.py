@@ -181,8 +181,8 @@ def make_env(env_id, start_states=None, render_mode=None):
         spec = gym.spec(env_id)
         env = gym.make(env_id, max_episode_steps=-1, disable_env_checker=True,
                        render_mode=render_mode)
-    except gym.error.DependencyNotInstalled as e:
-        raise UserError(f"{env_id} needs MuJoCo: pip install 'gymnasium[mujoco]' mujoco ({e})")
+    except gym.error.DependencyNotInstalled as e:  # its message says what to pip install
+        raise UserError(f"{env_id} needs a package that is missing: {str(e).strip().splitlines()[0]}")
     except gym.error.Error as e:
         raise UserError(str(e).strip().splitlines()[0])
     obs_space, act_space = env.observation_space, env.action_space

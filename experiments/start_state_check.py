@@ -11,7 +11,9 @@ trained only from warm-up states may never have seen a robot at rest.
 """
 
 import argparse
+import csv
 import glob
+import json
 import os
 import sys
 
@@ -20,22 +22,23 @@ import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-import trpo_ou  # noqa: E402
+import trpo_ou
+
+
+def finished(run_dir):
+    with open(os.path.join(run_dir, "progress.csv"), newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("env_steps", "").isdigit()]
+    with open(os.path.join(run_dir, "config.json")) as f:
+        return bool(rows) and int(rows[-1]["env_steps"]) >= json.load(f)["total_steps"]
 
 
 def score(run_dir, episodes, warmup):
     """Mean deterministic return of the run's final policy from plain or warm-up starts."""
-    ckpt = trpo_ou.load_checkpoint(run_dir)
-    cfg = trpo_ou.Config(**ckpt["config"])
+    cfg, policy, obs_norm = trpo_ou.load_policy(run_dir)
     start = ({"steps": cfg.warmup_steps, "retries": cfg.warmup_retries, "theta": cfg.ou_theta,
               "sigma": cfg.ou_sigma, "dt": cfg.ou_dt, "rng": 0} if warmup else None)
-    env = trpo_ou.make_env(cfg.env, start)
-    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    policy = trpo_ou.GaussianPolicy(obs_dim, act_dim, [int(h) for h in cfg.hidden.split(",")])
-    policy.load_state_dict(ckpt["policy"])
-    norm = trpo_ou.RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
-    norm.load_state_dict(ckpt["obs_norm"])
-    returns, _ = trpo_ou.evaluate(env, policy, norm, episodes, cfg.eval_seed)
+    returns, _ = trpo_ou.evaluate(trpo_ou.make_env(cfg.env, start), policy, obs_norm, episodes,
+                                  cfg.eval_seed)
     return returns.mean()
 
 
@@ -46,13 +49,14 @@ def main():
     p.add_argument("--out", default=os.path.join(ROOT, "results", "start_state_check.md"))
     args = p.parse_args()
     torch.set_num_threads(1)
-    lines = [f"Final policies, {args.episodes} deterministic episodes each, mean over seeds "
-             "(+- std across seeds). Written by experiments/start_state_check.py.", "",
+    lines = [(f"Final policies, {args.episodes} deterministic episodes each, mean over seeds "
+              "(+- std across seeds). Written by experiments/start_state_check.py."), "",
              "| env | variant | seeds | from plain resets | from OU warm-up starts |",
              "|---|---|---:|---:|---:|"]
     for env in args.envs:
         for variant_dir in sorted(glob.glob(os.path.join(ROOT, "results", env, "*"))):
-            runs = sorted(glob.glob(os.path.join(variant_dir, "seed*", "checkpoint.pt")))
+            runs = [r for r in sorted(glob.glob(os.path.join(variant_dir, "seed*", "checkpoint.pt")))
+                    if finished(os.path.dirname(r))]
             if not runs:
                 continue
             plain = np.array([score(os.path.dirname(r), args.episodes, False) for r in runs])
