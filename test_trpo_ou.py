@@ -503,6 +503,8 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--ou-dt", "0"], "--ou-dt"),
     (["--warmup-steps", "-1"], "--warmup-steps"),
     (["--resume", "no/such/dir"], "no checkpoint"),
+    (["--total-steps", "many"], "invalid int"),
+    (["--no-such-flag"], "unrecognized"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
     out = run_cli(*args, "--logdir", str(tmp_path / "run"))

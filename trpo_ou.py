@@ -875,6 +875,7 @@ def build_parser():
     p.add_argument("--video", metavar="FILE", help="with --eval: record one episode (.gif, .mp4)")
     p.add_argument("--render", action="store_true", help="with --eval: show it in a window")
     p.add_argument("--quiet", action="store_true", help="no progress line per iteration")
+    p.error = lambda message: sys.exit(f"trpo_ou.py: error: {message} (see --help)")  # one line
     return p
 
 
