@@ -33,13 +33,14 @@ def finished(run_dir):
 
 
 def score(run_dir, episodes, warmup):
-    """Mean deterministic return of the run's final policy from plain or warm-up starts."""
+    """Mean deterministic return and length of the run's final policy from plain or warm-up
+    starts."""
     cfg, policy, obs_norm = trpo_ou.load_policy(run_dir)
     start = ({"steps": cfg.warmup_steps, "retries": cfg.warmup_retries, "theta": cfg.ou_theta,
               "sigma": cfg.ou_sigma, "dt": cfg.ou_dt, "rng": 0} if warmup else None)
-    returns, _ = trpo_ou.evaluate(trpo_ou.make_env(cfg.env, start), policy, obs_norm, episodes,
-                                  cfg.eval_seed)
-    return returns.mean()
+    returns, lengths = trpo_ou.evaluate(trpo_ou.make_env(cfg.env, start), policy, obs_norm,
+                                        episodes, cfg.eval_seed)
+    return returns.mean(), lengths.mean()
 
 
 def main():
@@ -51,8 +52,9 @@ def main():
     torch.set_num_threads(1)
     lines = [(f"Final policies, {args.episodes} deterministic episodes each, mean over seeds "
               "(+- std across seeds). Written by experiments/start_state_check.py."), "",
-             "| env | variant | seeds | from plain resets | from OU warm-up starts |",
-             "|---|---|---:|---:|---:|"]
+             ("| env | variant | seeds | return from plain resets | from OU warm-up starts "
+             "| length from plain resets | from OU warm-up starts |"),
+             "|---|---|---:|---:|---:|---:|---:|"]
     for env in args.envs:
         for variant_dir in sorted(glob.glob(os.path.join(ROOT, "results", env, "*"))):
             runs = [r for r in sorted(glob.glob(os.path.join(variant_dir, "seed*", "checkpoint.pt")))
@@ -61,8 +63,10 @@ def main():
                 continue
             plain = np.array([score(os.path.dirname(r), args.episodes, False) for r in runs])
             warm = np.array([score(os.path.dirname(r), args.episodes, True) for r in runs])
+            cells = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}"
+                     for i in (0, 1) for x in (plain, warm)]  # returns, then lengths
             lines.append(f"| {env} | {os.path.basename(variant_dir)} | {len(runs)} | "
-                         f"{plain.mean():.0f} +- {plain.std():.0f} | {warm.mean():.0f} +- {warm.std():.0f} |")
+                         + " | ".join(cells) + " |")
             print(lines[-1], flush=True)
     with open(args.out, "w") as f:
         f.write("\n".join(lines) + "\n")
