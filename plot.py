@@ -112,6 +112,19 @@ def load_runs(results):
     return runs
 
 
+def warn_missing_seeds(runs):
+    """Name the seeds a variant lacks that another variant of the same env has."""
+    seeds = {}
+    for r in runs:
+        seeds.setdefault(r.env, {}).setdefault(r.variant, set()).add(r.name.rsplit("/seed", 1)[1])
+    for env, by_variant in seeds.items():
+        every = set().union(*by_variant.values())
+        for variant, have in sorted(by_variant.items()):
+            if have != every:
+                missing = ", ".join(sorted(every - have, key=int))
+                warn(f"{env}/{variant} lacks seed {missing}, which other variants have")
+
+
 def ordered(keys, first):
     """The paper's envs/variants first, in the paper's order, then the others sorted."""
     return [k for k in first if k in keys] + sorted(set(keys) - set(first))
@@ -333,6 +346,7 @@ def main(argv=None):
               "progress.csv; train some first (python experiments/reproduce.py)", file=sys.stderr)
         sys.exit(1)
     envs = ordered({r.env for r in runs}, PAPER_FIGURES)
+    warn_missing_seeds(runs)
     for env, name in PAPER_FIGURES.items():
         if env not in envs:
             warn(f"no results for {env}: {name} not drawn")
