@@ -213,7 +213,6 @@ def band(curves, seed):
 
 def plot_curves(env, runs, path):
     variants = ordered({r.variant for r in runs}, LABELS)
-    counts = {v: sum(r.variant == v for r in runs) for v in variants}
     longest = max(r.last_step for r in runs)
     short = [r.name for r in runs if r.last_step < 0.99 * longest]
     if short:
@@ -237,8 +236,7 @@ def plot_curves(env, runs, path):
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper left")
-    seeds = ", ".join(f"{LABELS.get(v, v)}: {n} seed{'s' * (n != 1)}" for v, n in counts.items())
-    fig.suptitle(f"{env}: mean over seeds, 95% bootstrap band ({seeds})")
+    fig.suptitle(f"{env}: mean over seeds (n in the legends), 95% bootstrap band")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -302,7 +300,7 @@ def fmt_diff(a, b):
     low, high = ci95(bootstrap_means(b, seed=2) - bootstrap_means(a, seed=1))
     p = welch_test(a, b)[2]
     return (f"{np.mean(b) - np.mean(a):+.1f} [{low:+.1f}, {high:+.1f}], "
-            f"p = {'n/a' if math.isnan(p) else f'{p:.3f}'}")
+            f"p {'= n/a' if math.isnan(p) else '< 0.001' if p < 0.001 else f'= {p:.3f}'}")
 
 
 def results_table(runs, envs, last, last_train=10):
