@@ -11,7 +11,6 @@ trained only from warm-up states may never have seen a robot at rest.
 """
 
 import argparse
-import csv
 import glob
 import json
 import os
@@ -21,15 +20,15 @@ import numpy as np
 import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
+sys.path[:0] = [ROOT, os.path.join(ROOT, "experiments")]
+from reproduce import last_env_steps  # the same reading of progress.csv
+
 import trpo_ou
 
 
 def finished(run_dir):
-    with open(os.path.join(run_dir, "progress.csv"), newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get("env_steps", "").isdigit()]
     with open(os.path.join(run_dir, "config.json")) as f:
-        return bool(rows) and int(rows[-1]["env_steps"]) >= json.load(f)["total_steps"]
+        return last_env_steps(run_dir) >= json.load(f)["total_steps"]
 
 
 def score(run_dir, episodes, warmup):
