@@ -36,6 +36,9 @@ Usage::
     noise = OUNoise(6, theta=0.15, sigma=0.2, dt=1e-2, rng=0)
     noise.reset()          # back to x0 (zeros by default), e.g. at each episode start
     x = noise.sample()     # advance one step, returns an array of shape (6,)
+
+``WhiteNoise`` has the same interface and draws i.i.d. N(0, std^2): with std set to the OU's
+stationary std it is the control that tells what the OU's correlation does.
 """
 
 import math
@@ -52,8 +55,12 @@ class OUNoise:
         sigma: diffusion scale (>= 0); stationary std is sigma / sqrt(2 theta).
         mu: long-term mean (scalar or array broadcastable to ``size``).
         dt: time step (> 0).
-        x0: state after ``reset()``; zeros (not mu) by default, as the paper starts
-            from a zero action.
+        x0: state after ``reset()``: zeros by default, so the noise starts at nothing and
+            grows toward its stationary std (at theta 0.15, sigma 0.2, dt 0.01 its std
+            is 0.020 after 1 step, 0.063 after 10, 0.365 stationary). This is the
+            process's own start, not the paper's a_0 = 0, the action the noise is added
+            to. ``"stationary"`` draws x0 anew at each reset from N(mu, sigma^2 / (2 theta)),
+            so the noise has its full size from the first step.
         rng: a ``numpy.random.Generator`` or an int seed (None: fresh entropy).
         method: ``"exact"`` (default) or ``"euler"``; see the module docstring.
     """
@@ -71,7 +78,8 @@ class OUNoise:
         self.shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
         self.theta, self.sigma, self.dt, self.method = theta, sigma, dt, method
         self.mu = np.broadcast_to(np.asarray(mu, dtype=np.float64), self.shape).copy()
-        self.x0 = (np.zeros(self.shape) if x0 is None
+        self.stationary = isinstance(x0, str) and x0 == "stationary"
+        self.x0 = (np.zeros(self.shape) if x0 is None or self.stationary
                    else np.broadcast_to(np.asarray(x0, dtype=np.float64), self.shape).copy())
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         if method == "exact":
@@ -88,8 +96,11 @@ class OUNoise:
         return self.sigma / math.sqrt(2 * self.theta)
 
     def reset(self):
-        """Put the state back to x0."""
-        self.x = self.x0.copy()
+        """Put the state back to x0 (or draw it from the stationary law)."""
+        if self.stationary:
+            self.x = self.mu + self.stationary_std * self.rng.standard_normal(self.shape)
+        else:
+            self.x = self.x0.copy()
 
     def sample(self):
         """Advance one step of dt and return (a copy of) the new state, shape ``size``."""
@@ -108,3 +119,24 @@ class OUNoise:
     def __repr__(self):
         return (f"OUNoise(size={self.shape}, theta={self.theta}, sigma={self.sigma}, "
                 f"dt={self.dt}, method={self.method!r})")
+
+
+class WhiteNoise:
+    """I.i.d. N(0, std^2) noise with OUNoise's interface (``reset`` does nothing)."""
+
+    def __init__(self, size, std, rng=None):
+        self.shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        self.std = std
+        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+
+    def reset(self):
+        pass
+
+    def sample(self):
+        return self.std * self.rng.standard_normal(self.shape)
+
+    def state_dict(self):
+        return {"rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, s):
+        self.rng.bit_generator.state = s["rng"]

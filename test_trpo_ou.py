@@ -5,6 +5,7 @@ Run:  python -m pytest -q test_trpo_ou.py
 """
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -21,7 +22,7 @@ import torch
 from torch.distributions import Normal, kl_divergence
 
 import trpo_ou
-from ou_noise import OUNoise
+from ou_noise import OUNoise, WhiteNoise
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TIMING = {"fps", "time_s"}  # wall-clock columns, the only ones allowed to differ between runs
@@ -110,15 +111,16 @@ def test_gae_against_a_plain_loop_with_termination_and_truncation():
     rng = np.random.default_rng(0)
     n, gamma, lam = 30, 0.97, 0.9
     rewards, values, next_values = rng.standard_normal((3, n))
-    terminated, chain_ends = np.zeros(n), np.zeros(n)
-    terminated[7] = chain_ends[7] = 1  # a death
-    chain_ends[18] = 1  # a time limit: bootstrap next_values[18]
-    chain_ends[n - 1] = 1  # end of the batch: bootstrap too
-    adv, ret = trpo_ou.compute_gae(rewards, values, next_values, terminated, chain_ends, gamma, lam)
+    terminated, episode_ends = np.zeros(n), np.zeros(n)
+    terminated[7] = episode_ends[7] = 1  # a death
+    episode_ends[18] = 1  # a time limit: bootstrap next_values[18]
+    episode_ends[n - 1] = 1  # end of the batch: bootstrap too
+    adv, ret = trpo_ou.compute_gae(rewards, values, next_values, terminated, episode_ends,
+                                   gamma, lam)
     # Reference: A_t = sum_l (gamma lam)^l delta_{t+l} up to the end of t's episode segment.
     expected = np.zeros(n)
     for t in range(n):
-        end = next(e for e in range(t, n) if chain_ends[e])
+        end = next(e for e in range(t, n) if episode_ends[e])
         for k in range(t, end + 1):
             boot = 0.0 if terminated[k] else next_values[k]
             delta = rewards[k] + gamma * boot - values[k]
@@ -159,35 +161,61 @@ def _policy_batch(seed=0, n=64):
     return policy, obs, actions
 
 
-def test_trpo_update_respects_trust_region_and_improves_surrogate():
-    policy, obs, actions = _policy_batch()
-    adv = torch.randn(obs.shape[0])
-    cfg = trpo_ou.Config(max_kl=0.01)
-    with torch.no_grad():
-        old_mean, old_log_std = (t.clone() for t in policy(obs))
-    stats = trpo_ou.trpo_update(policy, obs, actions, adv, cfg)
+def _kl_and_ratio(policy, obs, actions, old):
     with torch.no_grad():
         mean, log_std = policy(obs)
-        kl = trpo_ou.gaussian_kl(old_mean, old_log_std, mean, log_std).mean().item()
+        kl = trpo_ou.gaussian_kl(*old, mean, log_std).mean().item()
         ratio = torch.exp(trpo_ou.gaussian_log_prob(actions, mean, log_std)
-                          - trpo_ou.gaussian_log_prob(actions, old_mean, old_log_std))
-    assert stats["nonfinite"] == 0 and 0 < kl <= cfg.max_kl
-    assert math.isclose(stats["kl"], kl, rel_tol=1e-4)
-    assert (ratio * adv).mean().item() > adv.mean().item()
-    assert not torch.equal(log_std, old_log_std)  # log_std is inside the trust region
+                          - trpo_ou.gaussian_log_prob(actions, *old))
+    return kl, ratio
 
 
-@pytest.mark.parametrize("bad", ["nan", "zero"])
-def test_trpo_update_leaves_parameters_when_no_step_is_accepted(bad):
-    policy, obs, actions = _policy_batch(seed=3)
+def test_trpo_update_takes_the_full_natural_step_to_the_trust_region_edge():
+    # Small max_kl: the quadratic KL model is accurate, so the full step sqrt(2 delta / x^T F x) x
+    # lands at KL = delta (less the tiny damping share) and the line search takes it at once.
+    policy, obs, actions = _policy_batch()
     adv = torch.randn(obs.shape[0])
+    cfg = trpo_ou.Config(max_kl=1e-4, damping=1e-4, cg_iters=50)
+    with torch.no_grad():
+        old = tuple(t.clone() for t in policy(obs))
+    stats = trpo_ou.trpo_update(policy, obs, actions, adv, cfg)
+    kl, ratio = _kl_and_ratio(policy, obs, actions, old)
+    assert stats["nonfinite"] == 0 and stats["backtracks"] == 0
+    assert 0.9 * cfg.max_kl < kl <= cfg.max_kl and math.isclose(stats["kl"], kl, rel_tol=1e-4)
+    assert (ratio * adv).mean().item() > adv.mean().item()  # the surrogate improved
+    assert not torch.equal(policy.log_std, old[1])  # log_std is inside the trust region
+
+
+def _overshooting_problem():
+    # Without damping, CG's x ~ F^-1 g grows along the ill-conditioned directions of F: here
+    # the full step's KL is about 4 against max_kl 0.02, while its surrogate still improves.
+    policy, obs, actions = _policy_batch(seed=0)
+    adv = torch.linspace(-1, 1, obs.shape[0])
+    return policy, obs, actions, adv, trpo_ou.Config(max_kl=0.02, damping=0.0, cg_iters=50)
+
+
+def test_trpo_update_backtracks_when_the_full_step_overshoots():
+    policy, obs, actions, adv, cfg = _overshooting_problem()
+    with torch.no_grad():
+        old = tuple(t.clone() for t in policy(obs))
+    stats = trpo_ou.trpo_update(policy, obs, actions, adv, cfg)
+    kl, _ = _kl_and_ratio(policy, obs, actions, old)
+    assert stats["backtracks"] >= 1 and 0 < kl <= cfg.max_kl
+
+
+@pytest.mark.parametrize("bad", ["nan", "overshoot"])
+def test_trpo_update_leaves_parameters_when_no_step_is_accepted(bad):
     if bad == "nan":
+        policy, obs, actions = _policy_batch(seed=3)
+        adv, cfg = torch.randn(obs.shape[0]), trpo_ou.Config()
         adv[5] = float("nan")
-    else:
-        adv.zero_()  # g = 0: no step improves the surrogate
+    else:  # a real, non-zero step, but its one try leaves the trust region
+        policy, obs, actions, adv, cfg = _overshooting_problem()
+        cfg.backtrack_iters = 1
     before = [p.detach().clone() for p in policy.parameters()]
-    stats = trpo_ou.trpo_update(policy, obs, actions, adv, trpo_ou.Config())
+    stats = trpo_ou.trpo_update(policy, obs, actions, adv, cfg)
     assert stats["kl"] == 0.0 and stats["nonfinite"] == (bad == "nan")
+    assert stats["backtracks"] == cfg.backtrack_iters
     assert all(torch.equal(b, p) for b, p in zip(before, policy.parameters()))
 
 
@@ -254,6 +282,21 @@ def test_ou_seeding_reset_shape_and_validation():
             OUNoise(1, **kw)
 
 
+def test_ou_stationary_start_and_white_noise_control():
+    chains = 20_000
+    noise = OUNoise(chains, theta=0.15, sigma=0.2, dt=1e-2, x0="stationary", rng=8)
+    std = noise.stationary_std  # 0.365
+    first = noise.x.copy()
+    assert abs(first.std() - std) < 5 * std / math.sqrt(2 * chains) and abs(first.mean()) < 0.02
+    assert abs(noise.sample().std() - std) < 5 * std / math.sqrt(2 * chains)  # stays stationary
+    noise.reset()
+    assert abs(np.corrcoef(first, noise.x)[0, 1]) < 0.05  # each reset draws anew
+    white = WhiteNoise(chains, std=0.3, rng=9)
+    a, b = white.sample(), white.sample()
+    assert abs(a.std() - 0.3) < 5 * 0.3 / math.sqrt(2 * chains)
+    assert abs(np.corrcoef(a, b)[0, 1]) < 5 / math.sqrt(chains)  # no memory at all
+
+
 # ----------------------------------------------------------- the OU strategy
 class FallingEnv(gym.Env):
     """Terminates at the 5th step after each of its first ``falls`` resets."""
@@ -296,6 +339,17 @@ def test_warmup_counts_steps_and_rereset_after_a_fall():
     assert env.resets == 4 and wrapped.steps_taken == 15 and obs[0] == 0
 
 
+@pytest.mark.parametrize("prob", [0.0, 0.3, 1.0])
+def test_warmup_prob_gives_that_share_of_episodes_a_warm_up(prob):
+    env = FallingEnv(falls=0)
+    wrapped = trpo_ou.OUStartStates(env, steps=4, scale=np.ones(2), prob=prob, rng=0)
+    n = 2000
+    for _ in range(n):
+        wrapped.reset()
+    share = wrapped.steps_taken / (4 * n)
+    assert env.resets == n and abs(share - prob) <= 5 * math.sqrt(prob * (1 - prob) / n)
+
+
 def test_warmup_sits_under_the_time_limit():
     start = {"steps": 10, "retries": 3, "rng": 0}
     env = trpo_ou.make_env("Pendulum-v1", start_states=start)
@@ -319,9 +373,9 @@ def test_exploration_noise_reaches_the_env_but_not_the_batch():
     batch_plain, _, _ = plain.collect(policy, lambda o: o, 50)
     batch_noisy, _, _ = noisy.collect(policy, lambda o: o, 50)
     # Same seed: the policy samples a_t of the first step agree; the env got a_t + x_t.
-    np.testing.assert_allclose(batch_noisy["actions"][0], batch_plain["actions"][0])
+    np.testing.assert_allclose(batch_noisy.actions[0], batch_plain.actions[0])
     x1 = OUNoise(1, sigma=0.5, rng=np.random.default_rng(np.random.SeedSequence(0).spawn(4)[2]))
-    expected = 2.0 * np.clip(batch_noisy["actions"][0] + x1.sample(), -1, 1)  # Pendulum: +-2
+    expected = 2.0 * np.clip(batch_noisy.actions[0] + x1.sample(), -1, 1)  # Pendulum: +-2
     np.testing.assert_allclose(sent[0], expected)
 
 
@@ -337,6 +391,32 @@ def test_exploration_noise_restarts_from_zero_each_episode():
     assert np.all(states[1:200] != 0) and np.all(states[201:400] != 0)
 
 
+def test_white_noise_control_replaces_the_ou_with_its_stationary_std():
+    sampler = trpo_ou.Sampler(tiny_config(ou_explore=True, explore_noise="white", ou_sigma=0.3,
+                                          ou_theta=0.5), np.random.SeedSequence(0))
+    assert isinstance(sampler.explore, WhiteNoise)
+    assert math.isclose(sampler.explore.std, OUNoise(1, theta=0.5, sigma=0.3).stationary_std)
+
+
+def test_correlated_policy_noise_is_a_unit_ar1_within_episodes():
+    rho = 0.9
+    sampler = trpo_ou.Sampler(tiny_config(policy_noise_rho=rho, norm_obs=False),
+                              np.random.SeedSequence(3))
+    policy = trpo_ou.GaussianPolicy(3, 1, [8])
+    with torch.no_grad():
+        policy.mean[-1].weight.zero_()  # mean 0, std 1: the stored actions are eps_t itself
+    batch, _, _ = sampler.collect(policy, lambda o: o, 4000)  # Pendulum: 20 episodes of 200
+    eps = batch.actions[:, 0].reshape(20, 200)
+    assert abs(eps.var() - 1) < 0.15
+    lag1 = (eps[:, :-1] * eps[:, 1:]).mean() / eps.var()
+    assert abs(lag1 - rho) < 0.03
+    assert abs(np.corrcoef(eps[:-1, -1], eps[1:, 0])[0, 1]) < 0.6  # fresh at episode starts
+    white = trpo_ou.Sampler(tiny_config(norm_obs=False), np.random.SeedSequence(3))
+    plain, _, _ = white.collect(policy, lambda o: o, 400)
+    np.testing.assert_array_equal(plain.actions, white.rng.__class__(  # rho 0: i.i.d. draws
+        np.random.PCG64(np.random.SeedSequence(3).spawn(4)[3])).standard_normal((400, 1)))
+
+
 def test_truncation_bootstraps_from_the_true_final_observation():
     sampler = trpo_ou.Sampler(tiny_config(norm_obs=False), np.random.SeedSequence(1))
     first_obs = []
@@ -348,28 +428,101 @@ def test_truncation_bootstraps_from_the_true_final_observation():
         return out
     sampler.env.reset = recording_reset
     batch, _, lengths = sampler.collect(trpo_ou.GaussianPolicy(3, 1, [8]), lambda o: o, 450)
-    assert batch["bootstrap_at"] == [199, 399, 449] and lengths == [200, 200]
-    assert list(np.flatnonzero(batch["chain_ends"])) == [199, 399, 449]
-    assert not batch["terminated"].any()  # Pendulum only truncates
+    assert lengths == [200, 200] and list(np.flatnonzero(batch.episode_ends)) == [199, 399, 449]
+    assert not batch.terminated.any()  # Pendulum only truncates
     # s_200 (the reset observation) is stored as obs[200]; V must see the final s_200' instead.
-    np.testing.assert_array_equal(batch["obs"][200], first_obs[0])
-    assert not np.allclose(batch["final_obs"][0], batch["obs"][200])
-    np.testing.assert_array_equal(batch["final_obs"][2], sampler.obs)
+    np.testing.assert_array_equal(batch.obs[200], first_obs[0])
+    assert not np.allclose(batch.next_obs[199], batch.obs[200])
+    np.testing.assert_array_equal(batch.next_obs[:199], batch.obs[1:200])  # within an episode
+    np.testing.assert_array_equal(batch.next_obs[449], sampler.obs)  # the batch boundary
 
 
-def test_observation_statistics_are_frozen_during_a_batch():
+def test_observation_statistics_are_frozen_during_a_batch(monkeypatch):
+    # What the policy acted on must be exactly what the update sees as observations.
     trainer = trpo_ou.Trainer(tiny_config())
-    seen = []
-    norm, collect = trainer.obs_norm, trainer.sampler.collect
+    acted_on, updated_on = [], []
+    numpy_mean = trainer.policy.numpy_mean
 
-    def recording_collect(policy, obs_norm, n):
-        seen.append(obs_norm.mean.copy())
-        return collect(policy, obs_norm, n)
-    trainer.sampler.collect = recording_collect
+    def recording_numpy_mean():
+        mean = numpy_mean()
+        return lambda obs: (acted_on[-1].append(obs.copy()), mean(obs))[1]
+    monkeypatch.setattr(trainer.policy, "numpy_mean", recording_numpy_mean)
+    original = trpo_ou.trpo_update
+
+    def recording_update(policy, obs, *args):
+        updated_on.append(obs.clone())
+        return original(policy, obs, *args)
+    monkeypatch.setattr(trpo_ou, "trpo_update", recording_update)
+    for _ in range(2):
+        acted_on.append([])
+        trainer.iterate()
+    for seen, used in zip(acted_on, updated_on):
+        torch.testing.assert_close(torch.as_tensor(np.array(seen[:400]), dtype=torch.float32),
+                                   used, rtol=0, atol=0)
+    assert not torch.allclose(updated_on[0], updated_on[1][:1]) and trainer.obs_norm.count > 800
+
+
+def test_running_norm_merge_equals_the_statistics_of_all_data():
+    rng = np.random.default_rng(4)
+    chunks = [rng.normal(3.0, 2.0, (n, 5)) for n in (1, 7, 300, 64)]
+    norm = trpo_ou.RunningNorm(5)
+    for chunk in chunks:
+        norm.update(chunk)
+    data = np.concatenate(chunks)
+    # The prior (mean 0, var 1, count 1e-4) weighs 1e-4 / 372 of the result.
+    np.testing.assert_allclose(norm.mean, data.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(norm.var, data.var(0), rtol=1e-5)
+    assert math.isclose(norm.count, len(data) + 1e-4)
+    x = rng.normal(3.0, 2.0, (4, 5))
+    np.testing.assert_allclose(norm(x), np.clip((x - norm.mean) / np.sqrt(norm.var + 1e-8),
+                                                -np.inf, np.inf))
+
+
+def test_reward_scaling_against_a_plain_loop(monkeypatch):
+    trainer = trpo_ou.Trainer(tiny_config(env="InvertedPendulum-v5", batch_steps=300))
+    seen = []
+    collect, gae = trainer.sampler.collect, trpo_ou.compute_gae
+    monkeypatch.setattr(trainer.sampler, "collect",
+                        lambda *a: (seen.append(collect(*a)), seen[-1])[1])
+    monkeypatch.setattr(trpo_ou, "compute_gae", lambda r, *a: (seen.append(r), gae(r, *a))[1])
     trainer.iterate()
-    trainer.iterate()
-    np.testing.assert_array_equal(seen[0], np.zeros(3))  # first batch: initial statistics
-    assert not np.allclose(seen[1], 0) and norm.count > 400
+    (batch, returns, _), scaled = seen
+    assert len(returns) > 3  # several episodes in the batch: the running return restarts
+    running, expected = 0.0, []
+    for r, end in zip(batch.rewards, batch.episode_ends):
+        running = trainer.cfg.gamma * running + r
+        expected.append(running)
+        running = 0.0 if end else running
+    np.testing.assert_allclose(batch.discounted_returns, expected, rtol=1e-12)
+    std = np.std(expected)  # the running statistics after one batch, up to the tiny prior
+    np.testing.assert_allclose(scaled, np.clip(batch.rewards / std, -10, 10), rtol=1e-5)
+
+
+def test_the_batch_stores_the_policy_sample_and_the_env_gets_it_clipped():
+    sampler = trpo_ou.Sampler(tiny_config(norm_obs=False), np.random.SeedSequence(2))
+    sent = []
+    step = sampler.env.step
+    sampler.env.step = lambda a: (sent.append(np.array(a)), step(a))[1]
+    policy = trpo_ou.GaussianPolicy(3, 1, [8], log_std_init=1.0)  # std e: many samples > 1
+    batch, _, _ = sampler.collect(policy, lambda o: o, 100)
+    assert (np.abs(batch.actions) > 1).mean() > 0.3
+    np.testing.assert_allclose(np.array(sent), 2.0 * np.clip(batch.actions, -1, 1))  # +-2
+
+
+def test_evaluation_uses_neither_part_of_the_strategy(monkeypatch):
+    trainer = trpo_ou.Trainer(tiny_config(ou_start=True, ou_explore=True, batch_steps=1000,
+                                          eval_every=1000, eval_episodes=2))
+    assert trpo_ou.find_wrapper(trainer.eval_env, trpo_ou.OUStartStates) is None
+    draws = []
+    sample = trainer.sampler.explore.sample
+    monkeypatch.setattr(trainer.sampler.explore, "sample", lambda: (draws.append(1), sample())[1])
+    row = trainer.iterate()
+    warmup_steps, explore_draws = trainer.sampler.warmup_steps_taken, len(draws)
+    assert row["eval_return"] != "" and explore_draws == 1000  # the training steps only
+    expected, _ = trpo_ou.evaluate(trpo_ou.make_env("Pendulum-v1"), trainer.policy,
+                                   trainer.obs_norm, 2, trainer.cfg.eval_seed)
+    assert row["eval_return"] == expected.mean()
+    assert trainer.sampler.warmup_steps_taken == warmup_steps and len(draws) == explore_draws
 
 
 @pytest.mark.parametrize("env_id", ["Walker2d-v5", "Humanoid-v5", "Pendulum-v1"])
@@ -410,7 +563,8 @@ def test_same_seed_gives_identical_progress(tmp_path):
 
 @pytest.mark.parametrize("env_id", ["Hopper-v5", "Humanoid-v5"])
 def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(tmp_path, monkeypatch, env_id):
-    cfg = tiny_config(env=env_id, ou_start=True, ou_explore=True, total_steps=3000)
+    cfg = tiny_config(env=env_id, ou_start=True, ou_explore=True, total_steps=3000,
+                      policy_noise_rho=0.5)  # its noise state crosses the checkpoint too
     trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
     original = trpo_ou.Trainer.iterate
 
@@ -503,11 +657,22 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--ou-dt", "0"], "--ou-dt"),
     (["--warmup-steps", "-1"], "--warmup-steps"),
     (["--resume", "no/such/dir"], "no checkpoint"),
-    (["--total-steps", "many"], "invalid int"),
+    (["--total-steps", "many"], "not a whole number"),
+    (["--total-steps", "1e5.5"], "not a whole number"),
+    (["--env", "Walker2d-v3"], "use Walker2d-v5"),
+    (["--video", "x.gif"], "--video works only with --eval"),
+    (["--episodes", "3", "--render"], "--episodes, --render work only with --eval"),
+    (["--eval", "x", "--env", "Hopper-v5"], "--env does nothing with --eval"),
+    (["--resume", "x", "--env", "Walker2d-v5"], "--env is not for --resume"),
+    (["--resume", "x", "--eval", "y"], "do not go together"),
+    (["--policy-noise-rho", "1"], "--policy-noise-rho"),
+    (["--warmup-prob", "1.5"], "--warmup-prob"),
+    (["--ou-x0", "one"], "invalid choice"),
     (["--no-such-flag"], "unrecognized"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
-    out = run_cli(*args, "--logdir", str(tmp_path / "run"))
+    logdir = [] if {"--resume", "--eval"} & set(args) else ["--logdir", str(tmp_path / "run")]
+    out = run_cli(*args, *logdir)
     assert out.returncode != 0 and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr
 
@@ -562,7 +727,12 @@ def test_env_without_time_limit_trains_with_the_strategy():
                                           eval_every=0))
     row = trainer.iterate()
     assert row["warmup_steps"] == 10 and row["env_steps"] == 410  # no episode ends: one warm-up
-    trpo_ou.set_env_state(trainer.sampler.env, trpo_ou.get_env_state(trainer.sampler.env))
+    state = trpo_ou.get_env_state(trainer.sampler.env)
+    assert state["elapsed"] is None and state["warmup"]["counts"] == (10, 0)  # no TimeLimit
+    other = trpo_ou.make_env("NoLimit-v0", {"steps": 3, "rng": 1})
+    trpo_ou.set_env_state(other, state)
+    assert other.steps_taken == 10 and other.np_random.bit_generator.state == \
+        trainer.sampler.env.np_random.bit_generator.state
 
 
 def test_missing_mujoco_says_how_to_install_it(tmp_path):
@@ -621,17 +791,82 @@ def test_eval_of_a_checkpoint_uses_the_saved_normaliser(tmp_path):
     assert not np.allclose(unnormalised, expected)
 
 
-def test_video_is_written(tmp_path):
-    os.environ.setdefault("MUJOCO_GL", "egl")
+def test_video_is_written(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", "egl"))
     trpo_ou.train(tiny_config(env="InvertedPendulum-v5", total_steps=400, batch_steps=200),
                   str(tmp_path / "run"), quiet=True)
     path = str(tmp_path / "clip.gif")
     try:
-        trpo_ou.watch(str(tmp_path / "run"), episodes=1, video=path)
+        returns, lengths = trpo_ou.watch(str(tmp_path / "run"), video=path)
     except trpo_ou.UserError as e:
         pytest.skip(f"rendering unavailable here: {e}")
+    assert len(returns) == 1  # with a video, only the filmed episode is played
     with open(path, "rb") as f:
         assert f.read(6) in (b"GIF89a", b"GIF87a")
+    from PIL import Image
+    with Image.open(path) as gif:
+        frames = gif.n_frames
+    # InvertedPendulum renders at 25 frames/s: every step is a GIF frame.
+    assert frames == lengths[0] and f"({frames} frames of a {lengths[0]}-step" in \
+        capsys.readouterr().out
+
+
+def test_step_counts_accept_scientific_and_underscored_forms():
+    assert [trpo_ou.count(t) for t in ("100000", "100_000", "1e5", "1.5e5")] == \
+        [100_000, 100_000, 100_000, 150_000]
+
+
+def test_help_shows_each_default_once():
+    out = run_cli("--help")
+    assert out.returncode == 0 and "(default: None)" not in out.stdout
+    text = " ".join(out.stdout.split())  # argparse wraps help lines
+    # One per setting, plus --logdir and --episodes.
+    assert text.count("(default: ") == len(dataclasses.fields(trpo_ou.Config)) + 2
+    assert "(default: 1000000)" in text and "(default: runs/ENV_VARIANT_seedSEED_TIME)" in text
+
+
+def test_resume_says_what_it_does_and_extends_the_budget(tmp_path):
+    args = ["--env", "Pendulum-v1", "--batch-steps", "200", "--eval-every", "500",
+            "--eval-episodes", "1", "--hidden", "16,16", "--quiet"]
+    short, long = str(tmp_path / "short"), str(tmp_path / "long")
+    out = run_cli(*args, "--total-steps", "1200", "--logdir", short)
+    assert out.returncode == 0 and f"training trpo on Pendulum-v1, seed 0, for 1,200 steps " \
+        f"into {short}" in out.stdout and f"--eval {short}" in out.stdout
+    out = run_cli("--resume", short)
+    assert out.returncode == 0 and "is finished (1,200 of 1,200 steps)" in out.stdout
+    out = run_cli("--resume", short, "--total-steps", "1e3")
+    assert out.returncode != 0 and "already has 1,200 steps" in out.stderr
+    out = run_cli("--resume", short, "--total-steps", "2_000", "--quiet")
+    assert out.returncode == 0 and "1,200 of 2,000 steps done, 800 left" in out.stdout
+    assert run_cli(*args, "--total-steps", "2000", "--logdir", long).returncode == 0
+    extended, whole = read_rows(tmp_path / "short" / "progress.csv"), read_rows(
+        tmp_path / "long" / "progress.csv")
+    # Identical, but for the evaluation that the short budget's end added at 1,200 steps.
+    assert len(extended) == len(whole) == 10 and extended[5]["eval_return"] != ""
+    assert whole[5]["eval_return"] == "" and extended[4:] != whole[4:]
+    for row in (extended[5], whole[5]):
+        row["eval_return"] = row["eval_std"] = ""
+    assert extended == whole
+    assert json.loads((tmp_path / "short" / "config.json").read_text())["total_steps"] == 2000
+
+
+def test_render_without_a_display_is_one_line(tmp_path):
+    trpo_ou.train(tiny_config(total_steps=400), str(tmp_path / "run"), quiet=True)
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    out = subprocess.run([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--eval",
+                          str(tmp_path / "run"), "--render"], capture_output=True, text=True,
+                         env=env, cwd=HERE, timeout=120, check=False)
+    assert out.returncode == 1 and out.stderr.count("\n") == 1 and "needs a display" in out.stderr
+
+
+def test_eval_of_a_folder_without_checkpoint_names_the_files_it_holds(tmp_path):
+    trpo_ou.train(tiny_config(total_steps=400), str(tmp_path / "run"), quiet=True)
+    os.makedirs(tmp_path / "cell")
+    os.replace(tmp_path / "run" / "checkpoint.pt", tmp_path / "cell" / "policy_seed0.pt")
+    out = run_cli("--eval", str(tmp_path / "cell"))
+    assert out.returncode != 0 and "it holds policy_seed0.pt: pass that file" in out.stderr
+    out = run_cli("--eval", str(tmp_path / "cell" / "policy_seed0.pt"), "--episodes", "1")
+    assert out.returncode == 0 and "Pendulum-v1: 1 episode, return" in out.stdout
 
 
 # ---------------------------------------------------------------- learning

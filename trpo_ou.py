@@ -13,18 +13,25 @@ samples are collected; every line that does so carries the tag ``[OU]``
    stores a_t, and TRPO's likelihood ratios pi_new(a_t|s) / pi_old(a_t|s) stay exact.
 
 The OU process itself (eq. 6-7, and the typo in eq. 4 and 7) lives in ``ou_noise.py``.
+Settings marked "ours" are not in the paper: they exist to test where the strategy helps.
 
 Run:
-    python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy
+    python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy (about 4 min)
     python trpo_ou.py --env Walker2d-v5               # plain TRPO
     python trpo_ou.py --resume runs/RUN_DIR           # continue a stopped run
     python trpo_ou.py --eval runs/RUN_DIR --video walker.gif
+
+Reading order: the first half is the algorithm (settings, networks, Gaussian math, the
+TRPO step, GAE, critic, rollout, training loop); the second half, after the line
+"PLUMBING", is run directories, checkpoints and resume, watching a policy, and the CLI.
 """
 
 import argparse
 import copy
 import csv
 import dataclasses
+import glob
+import importlib.metadata
 import itertools
 import json
 import math
@@ -33,7 +40,9 @@ import pickle
 import signal
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -41,12 +50,16 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from ou_noise import OUNoise
+from ou_noise import OUNoise, WhiteNoise
 
 
-# ----------------------------------------------------------------------------- config
-def arg(default, help):
-    return field(default=default, metadata={"help": help})
+# ============================================================================ settings
+class UserError(Exception):
+    """Bad input: main() prints it as one line and exits non-zero."""
+
+
+def arg(default, help, choices=None):
+    return field(default=default, metadata={"help": help, "choices": choices})
 
 
 @dataclass
@@ -71,12 +84,18 @@ class Config:
     norm_reward: bool = arg(True, "scale rewards by the running std of the discounted return")
     obs_clip: float = arg(10.0, "clip of normalised observations")
     reward_clip: float = arg(10.0, "clip of scaled rewards")
+    policy_noise_rho: float = arg(0.0, "[OU] ours: correlation in [0, 1) of the policy noise")
     ou_start: bool = arg(False, "[OU] part 1: OU warm-up start states (eq. 4)")
     ou_explore: bool = arg(False, "[OU] part 2: OU exploration noise on actions (eq. 5)")
     ou_theta: float = arg(0.15, "[OU] mean-reversion rate theta (> 0)")
     ou_sigma: float = arg(0.2, "[OU] sigma, in units of the action half-range (>= 0)")
     ou_dt: float = arg(1e-2, "[OU] time step dt (> 0)")
+    ou_x0: str = arg("zero", "[OU] both processes' state at an episode start (stationary: "
+                     "drawn from N(0, sigma^2 / 2 theta))", choices=("zero", "stationary"))
+    explore_noise: str = arg("ou", "[OU] part 2's noise (white: i.i.d., the OU's stationary "
+                             "std, a control)", choices=("ou", "white"))
     warmup_steps: int = arg(10, "[OU] warm-up length T, in steps per episode start (>= 0)")
+    warmup_prob: float = arg(1.0, "[OU] ours: share of training episodes with a warm-up")
     warmup_retries: int = arg(10, "[OU] re-resets after a fallen warm-up, then a plain reset")
     eval_every: int = arg(25_000, "evaluate every this many simulator steps (0: only at the end)")
     eval_episodes: int = arg(5, "deterministic evaluation episodes")
@@ -84,8 +103,10 @@ class Config:
     checkpoint_every: int = arg(10, "checkpoint every this many iterations (and at the end)")
 
     def validate(self):
+        """Raise UserError naming the first bad setting. Each check is true for good values,
+        so a NaN fails it."""
         hidden_ok = all(h.strip().isdigit() and int(h) > 0 for h in self.hidden.split(","))
-        checks = [  # written as "not (x > 0)" style so that NaN fails too
+        checks = [
             (self.total_steps > 0, "--total-steps must be positive"),
             (self.batch_steps > 0, "--batch-steps must be positive"),
             (hidden_ok, f"--hidden must be positive integers like 64,64, got {self.hidden!r}"),
@@ -97,10 +118,14 @@ class Config:
             (self.vf_lr > 0 and self.vf_epochs >= 0 and self.vf_minibatch > 0,
              "critic settings: --vf-lr and --vf-minibatch positive, --vf-epochs >= 0"),
             (self.obs_clip > 0 and self.reward_clip > 0, "clips must be positive"),
+            (0 <= self.policy_noise_rho < 1, "--policy-noise-rho must be in [0, 1)"),
             (self.ou_sigma >= 0, "--ou-sigma must be >= 0"),
             (self.ou_theta > 0, "--ou-theta must be > 0"),
             (self.ou_dt > 0, "--ou-dt must be > 0"),
+            (self.ou_x0 in ("zero", "stationary") and self.explore_noise in ("ou", "white"),
+             "--ou-x0 must be zero or stationary, --explore-noise ou or white"),
             (self.warmup_steps >= 0, "--warmup-steps must be >= 0"),
+            (0 <= self.warmup_prob <= 1, "--warmup-prob must be in [0, 1]"),
             (self.warmup_retries >= 0, "--warmup-retries must be >= 0"),
             (self.eval_every >= 0 and self.eval_episodes > 0, "evaluation settings invalid"),
             (self.checkpoint_every > 0, "--checkpoint-every must be positive"),
@@ -119,156 +144,7 @@ class Config:
                          (False, True): "_ou_explore"}.get((self.ou_start, self.ou_explore), "")
 
 
-class UserError(Exception):
-    """Bad input: main() prints it as one line and exits non-zero."""
-
-
-# ---------------------------------------------------------------------------- env
-class OUStartStates(gym.Wrapper):
-    """[OU] part 1: reset, then T steps of actions clip(a_0 + scale x_t), a_0 = 0 (eq. 4).
-
-    Sits under the TimeLimit, so the agent still gets its full episode. A warm-up that
-    ends the episode (the robot fell) resets again, at most ``retries`` times, then falls
-    back to a plain reset. ``steps_taken`` counts every warm-up simulator step. ``scale``
-    is the action half-range, so sigma is relative to it.
-    """
-
-    def __init__(self, env, steps, scale, retries=10, theta=0.15, sigma=0.2, dt=1e-2, rng=None):
-        super().__init__(env)
-        self.noise = OUNoise(env.action_space.shape, theta=theta, sigma=sigma, dt=dt, rng=rng)
-        self.steps, self.scale, self.retries = steps, scale, retries
-        self.low, self.high = env.action_space.low, env.action_space.high
-        self.a0 = np.clip(np.zeros(self.low.shape), self.low, self.high)
-        self.steps_taken, self.falls = 0, 0
-
-    def reset(self, *, seed=None, options=None):
-        for attempt in range(self.retries + 1):
-            obs, info = self.env.reset(seed=seed if attempt == 0 else None, options=options)
-            self.noise.reset()
-            for _ in range(self.steps):
-                action = np.clip(self.a0 + self.scale * self.noise.sample(), self.low, self.high)
-                obs, _, terminated, truncated, info = self.env.step(action)
-                self.steps_taken += 1
-                if terminated or truncated:
-                    self.falls += 1
-                    break
-            else:
-                return obs, info
-        return self.env.reset(options=options)
-
-    def state_dict(self):
-        return {"noise": self.noise.state_dict(), "counts": (self.steps_taken, self.falls)}
-
-    def load_state_dict(self, state):
-        self.noise.load_state_dict(state["noise"])
-        self.steps_taken, self.falls = state["counts"]
-
-
-def action_map(space):
-    """The affine map from the policy's box [-1, 1]^d to the env's action box, as
-    (mid, scale, bound): env_action = mid + scale * clip(u, -bound, bound).
-    Unbounded dimensions pass through (scale 1, bound inf)."""
-    finite = np.isfinite(space.low) & np.isfinite(space.high)
-    mid = np.where(finite, (space.high + space.low) / 2, 0.0)
-    scale = np.where(finite, (space.high - space.low) / 2, 1.0)
-    return mid, scale, np.where(finite, 1.0, np.inf)
-
-
-def make_env(env_id, start_states=None, render_mode=None):
-    """Build an env with Box spaces. ``start_states``, a dict of OUStartStates arguments,
-    gives the stack TimeLimit(OUStartStates(env)), so warm-up does not eat the episode."""
-    try:
-        spec = gym.spec(env_id)
-        env = gym.make(env_id, max_episode_steps=-1, disable_env_checker=True,
-                       render_mode=render_mode)
-    except gym.error.DependencyNotInstalled as e:  # its message says what to pip install
-        raise UserError(f"{env_id} needs a package that is missing: {str(e).strip().splitlines()[0]}")
-    except gym.error.Error as e:
-        raise UserError(str(e).strip().splitlines()[0])
-    obs_space, act_space = env.observation_space, env.action_space
-    if not (isinstance(obs_space, gym.spaces.Box) and isinstance(act_space, gym.spaces.Box)
-            and len(obs_space.shape) == 1 and len(act_space.shape) == 1):
-        raise UserError(f"{env_id} has {obs_space} observations and {act_space} actions; "
-                        "TRPO-OU needs flat Box spaces for both")
-    if start_states is not None:
-        env = OUStartStates(env, scale=action_map(act_space)[1], **start_states)  # [OU]
-    if spec.max_episode_steps is not None:
-        env = gym.wrappers.TimeLimit(env, spec.max_episode_steps)
-    return env
-
-
-def find_wrapper(env, kind):
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, kind):
-            return env
-        env = env.env
-    return None
-
-
-def get_env_state(env):
-    """What it takes to continue the current episode bit for bit after a restart: the env's
-    RNG, the simulator state and the wrappers' counters. For MuJoCo it is the whole MjData,
-    derived quantities included (Humanoid's reward reads body positions before stepping)."""
-    base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
-    warmup = find_wrapper(env, OUStartStates)
-    state = {"np_random": base.np_random.bit_generator.state,
-             "elapsed": limit._elapsed_steps if limit else None,
-             "warmup": warmup.state_dict() if warmup else None}
-    if hasattr(base, "model") and hasattr(base, "data"):
-        state["mujoco"] = copy.copy(base.data)
-    elif hasattr(base, "state"):  # classic control
-        state["state"] = copy.deepcopy(base.state)
-    return state
-
-
-def set_env_state(env, state):
-    base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
-    base.np_random.bit_generator.state = state["np_random"]
-    if limit:
-        limit._elapsed_steps = state["elapsed"]
-    if state["warmup"] is not None:
-        find_wrapper(env, OUStartStates).load_state_dict(state["warmup"])
-    if "mujoco" in state:
-        import mujoco
-        mujoco.mj_copyData(base.data, base.model, state["mujoco"])
-    elif "state" in state:
-        base.state = copy.deepcopy(state["state"])
-
-
-def clip(x, low, high):
-    """np.clip, but about 3x faster on the small arrays of a single env step."""
-    return np.minimum(np.maximum(x, low), high)
-
-
-class RunningNorm:
-    """Running mean and variance over batches (Chan et al.'s parallel update), float64.
-    ``norm(x)`` standardises and clips to +-limit. As observation normaliser, its statistics
-    are frozen while a batch is collected and updated after it, so the stored observations
-    are exactly what the policy saw."""
-
-    def __init__(self, shape=(), limit=np.inf, enabled=True):
-        self.limit, self.enabled = limit, enabled
-        self.load_state_dict({"mean": np.zeros(shape), "var": np.ones(shape), "count": 1e-4})
-
-    def update(self, x):  # x: (n, *shape)
-        batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
-        delta, total = batch_mean - self.mean, self.count + n
-        self.load_state_dict({"mean": self.mean + delta * n / total, "count": total,
-                              "var": (self.var * self.count + batch_var * n
-                                      + delta ** 2 * self.count * n / total) / total})
-
-    def __call__(self, x):
-        return clip((x - self.mean) / self.std, -self.limit, self.limit) if self.enabled else x
-
-    def state_dict(self):
-        return {"mean": self.mean, "var": self.var, "count": self.count}
-
-    def load_state_dict(self, state):
-        self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
-        self.std = np.sqrt(self.var + 1e-8)  # cached: __call__ runs once per env step
-
-
-# ----------------------------------------------------------------------- networks
+# ============================================================================ networks
 def mlp(sizes, out_gain):
     """Tanh MLP with orthogonal init (gain sqrt 2 inside, ``out_gain`` on the last layer)."""
     layers = []
@@ -287,19 +163,19 @@ class GaussianPolicy(nn.Module):
 
     def __init__(self, obs_dim, act_dim, hidden, log_std_init=0.0):
         super().__init__()
-        self.mean = mlp([obs_dim, *hidden, act_dim], out_gain=0.01)
+        self.mean = mlp([obs_dim, *hidden, act_dim], out_gain=0.01)  # near-zero first actions
         self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
 
     def forward(self, obs):  # (n, obs_dim) -> mean (n, act_dim), log_std (act_dim,)
         return self.mean(obs), self.log_std
 
     def numpy_mean(self):
-        """A float64 numpy copy of the mean net for acting one step at a time: about 5x
-        faster than a torch forward on a single observation."""
+        """A speed copy of the mean network's forward pass, in float64 numpy, for acting one
+        step at a time: about 5x faster than torch on a single observation."""
         layers = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy())
                   for m in self.mean if isinstance(m, nn.Linear)]
 
-        def mean(obs):
+        def mean(obs):  # (obs_dim,) or (n, obs_dim) -> (act_dim,) or (n, act_dim)
             h = obs
             for w, b in layers[:-1]:
                 h = np.tanh(h @ w + b)
@@ -310,7 +186,7 @@ class GaussianPolicy(nn.Module):
 LOG_2PI = math.log(2 * math.pi)
 
 
-def gaussian_log_prob(actions, mean, log_std):  # -> (n,)
+def gaussian_log_prob(actions, mean, log_std):  # (n, d), (n, d), (d,) -> (n,)
     z = (actions - mean) * torch.exp(-log_std)
     return (-0.5 * z ** 2 - log_std - 0.5 * LOG_2PI).sum(-1)
 
@@ -320,11 +196,11 @@ def gaussian_kl(mean0, log_std0, mean1, log_std1):  # KL(N0 || N1) per row, (n,)
     return (log_std1 - log_std0 + (var0 + (mean0 - mean1) ** 2) / (2 * var1) - 0.5).sum(-1)
 
 
-def gaussian_entropy(log_std):
+def gaussian_entropy(log_std):  # (d,) -> scalar, nats
     return (log_std + 0.5 * (1 + LOG_2PI)).sum(-1)
 
 
-# --------------------------------------------------------------- TRPO machinery
+# ======================================================================== the TRPO step
 def flat_grad(y, params, **kwargs):
     return torch.cat([g.reshape(-1) for g in torch.autograd.grad(y, params, **kwargs)])
 
@@ -332,10 +208,10 @@ def flat_grad(y, params, **kwargs):
 def conjugate_gradient(matvec, b, iters=10, residual_tol=1e-10):
     """Approximately solve A x = b for symmetric positive-definite A given only v -> A v."""
     x = torch.zeros_like(b)
-    r, p = b.clone(), b.clone()
+    r, p = b.clone(), b.clone()  # residual b - A x and search direction, at x = 0
     rr = r @ r
     for _ in range(iters):
-        if rr < residual_tol:  # solved (or b = 0)
+        if rr < residual_tol:  # solved (or b = 0, where the step below would divide 0 / 0)
             break
         Ap = matvec(p)
         alpha = rr / (p @ Ap)
@@ -386,7 +262,7 @@ def trpo_update(policy, obs, actions, advantages, cfg):
         old_mean, old_log_std = (t.clone() for t in policy(obs))
         old_logp = gaussian_log_prob(actions, old_mean, old_log_std)
 
-    def surrogate_and_kl():
+    def surrogate_and_kl():  # L = mean(pi / pi_old A) and mean KL(old || new)
         mean, log_std = policy(obs)
         ratio = torch.exp(gaussian_log_prob(actions, mean, log_std) - old_logp)
         return (ratio * advantages).mean(), gaussian_kl(old_mean, old_log_std, mean, log_std).mean()
@@ -398,6 +274,7 @@ def trpo_update(policy, obs, actions, advantages, cfg):
     curvature = step_dir @ fvp(step_dir)  # x^T F x
     if not (torch.isfinite(step_dir).all() and torch.isfinite(curvature)):  # NaN g ends here too
         return {"kl": 0.0, "backtracks": cfg.backtrack_iters, "nonfinite": 1}
+    # The largest step along x whose quadratic KL model 1/2 s^T F s equals max_kl.
     full_step = torch.sqrt(2 * cfg.max_kl / torch.clamp(curvature, min=1e-8)) * step_dir
 
     def surrogate_and_kl_at(flat):
@@ -405,135 +282,32 @@ def trpo_update(policy, obs, actions, advantages, cfg):
         with torch.no_grad():
             surr, kl = surrogate_and_kl()
         return surr.item(), kl.item()
-    flat, kl, backtracks, _ = line_search(surrogate_and_kl_at, parameters_to_vector(params).detach(),
-                                          full_step, cfg.max_kl, cfg.backtrack_coef,
-                                          cfg.backtrack_iters)
+    flat, kl, backtracks, _ = line_search(surrogate_and_kl_at,
+                                          parameters_to_vector(params).detach(), full_step,
+                                          cfg.max_kl, cfg.backtrack_coef, cfg.backtrack_iters)
     vector_to_parameters(flat, params)
     return {"kl": kl, "backtracks": backtracks, "nonfinite": 0}
 
 
-def compute_gae(rewards, values, next_values, terminated, chain_ends, gamma, lam):
+# ================================================================== advantages, critic
+def compute_gae(rewards, values, next_values, terminated, episode_ends, gamma, lam):
     """GAE(gamma, lambda) over a batch of consecutive steps, numpy arrays of shape (n,).
 
     next_values[t] = V(s_{t+1}), with s_{t+1} the true next state (the final observation
-    on truncation); it is ignored where terminated[t] (a death is worth 0). chain_ends[t]
+    on truncation); it is ignored where terminated[t] (a death is worth 0). episode_ends[t]
     marks the last step of an episode segment (terminated, truncated, or end of batch):
     advantages never flow across it. Returns (advantages, returns = advantages + values).
     """
     n = len(rewards)
-    assert all(a.shape == (n,) for a in (values, next_values, terminated, chain_ends))
+    assert all(a.shape == (n,) for a in (values, next_values, terminated, episode_ends))
     deltas = rewards + gamma * next_values * (1.0 - terminated) - values
     advantages, running = np.zeros(n), 0.0
     for t in reversed(range(n)):
-        running = deltas[t] + (0.0 if chain_ends[t] else gamma * lam * running)
+        running = deltas[t] + (0.0 if episode_ends[t] else gamma * lam * running)
         advantages[t] = running
     return advantages, advantages + values
 
 
-# ------------------------------------------------------------------------ rollout
-class Sampler:
-    """Owns the training env and the state that lives across batches: the current
-    observation, the episode in progress, the exploration noise and the RNG."""
-
-    def __init__(self, cfg, seed_seq):
-        env_seed, start_seed, explore_seed, rng_seed = seed_seq.spawn(4)
-        ou = {"theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt}
-        start_states = ({"steps": cfg.warmup_steps, "retries": cfg.warmup_retries,  # [OU] part 1
-                         "rng": np.random.default_rng(start_seed), **ou}
-                        if cfg.ou_start else None)
-        self.env = make_env(cfg.env, start_states)
-        self.warmup = find_wrapper(self.env, OUStartStates)  # [OU] None without part 1
-        self.mid, self.scale, self.bound = action_map(self.env.action_space)
-        self.explore = (OUNoise(self.env.action_space.shape, rng=np.random.default_rng(explore_seed),
-                                **ou) if cfg.ou_explore else None)  # [OU] part 2
-        self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
-        self.gamma = cfg.gamma
-        self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))
-        self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
-
-    @property
-    def warmup_steps_taken(self):
-        return self.warmup.steps_taken if self.warmup else 0  # [OU]
-
-    def collect(self, policy, obs_norm, n):
-        """n agent steps with the current policy. Returns a dict of numpy arrays (raw
-        observations, policy samples a_t, rewards, flags, discounted returns, and the
-        final observations to bootstrap from with their step indices), and the returns
-        and lengths of the episodes finished."""
-        mean_fn, std = policy.numpy_mean(), np.exp(policy.log_std.detach().double().numpy())
-        obs_dim, act_dim = self.obs.shape[0], std.shape[0]
-        obs_buf, act_buf = np.zeros((n, obs_dim)), np.zeros((n, act_dim))
-        rew_buf, disc_buf, term_buf, end_buf = np.zeros((4, n))
-        final_obs = {}  # step index -> observation that V must be evaluated on (bootstrap)
-        returns, lengths = [], []
-        eps = self.rng.standard_normal((n, act_dim))  # drawn at once: cheaper than per step
-        low, high = -self.bound, self.bound
-        for t in range(n):
-            action = mean_fn(obs_norm(self.obs)) + std * eps[t]  # a_t ~ pi(.|s_t)
-            out = action + self.explore.sample() if self.explore else action  # [OU] eq. 5
-            next_obs, reward, terminated, truncated, _ = self.env.step(
-                self.mid + self.scale * clip(out, low, high))
-            obs_buf[t], act_buf[t], rew_buf[t] = self.obs, action, reward
-            self.episode_return += reward
-            self.episode_length += 1
-            self.discounted_return = self.discounted_return * self.gamma + reward
-            disc_buf[t] = self.discounted_return
-            if terminated or truncated:
-                term_buf[t], end_buf[t] = float(terminated), 1.0
-                if not terminated:
-                    final_obs[t] = next_obs
-                returns.append(self.episode_return)
-                lengths.append(self.episode_length)
-                self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
-                next_obs, _ = self.env.reset()
-                if self.explore:
-                    self.explore.reset()  # [OU] fresh noise each episode
-            self.obs = next_obs
-        if not end_buf[n - 1]:
-            end_buf[n - 1] = 1.0
-            final_obs[n - 1] = self.obs  # bootstrap V(s_n) at the batch boundary
-        ends = sorted(final_obs)
-        batch = {"obs": obs_buf, "actions": act_buf, "rewards": rew_buf, "terminated": term_buf,
-                 "chain_ends": end_buf, "discounted_returns": disc_buf, "bootstrap_at": ends,
-                 "final_obs": np.array([final_obs[t] for t in ends]).reshape(len(ends), obs_dim)}
-        return batch, returns, lengths
-
-    def state_dict(self):
-        return {"env": get_env_state(self.env), "obs": self.obs, "rng": self.rng.bit_generator.state,
-                "episode": (self.episode_return, self.episode_length, self.discounted_return),
-                "explore": self.explore.state_dict() if self.explore else None}
-
-    def load_state_dict(self, state):
-        set_env_state(self.env, state["env"])
-        self.obs, self.rng.bit_generator.state = state["obs"], state["rng"]
-        self.episode_return, self.episode_length, self.discounted_return = state["episode"]
-        if self.explore:
-            self.explore.load_state_dict(state["explore"])
-
-
-# --------------------------------------------------------------------- evaluation
-def evaluate(env, policy, obs_norm, episodes, seed, frames=None, max_length=100_000):
-    """Deterministic returns and lengths of ``episodes`` episodes from env seeds seed, seed+1,
-    ...: mean action, plain reset, no OU (neither part). With ``frames`` (a list), the
-    rendered frames of the first episode are appended to it."""
-    mean_fn = policy.numpy_mean()
-    mid, scale, bound = action_map(env.action_space)
-    returns, lengths = [], []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        episode_return, length, done = 0.0, 0, False
-        while not done and length < max_length:
-            if frames is not None and i == 0:
-                frames.append(env.render())
-            u = mean_fn(obs_norm(obs))
-            obs, reward, terminated, truncated, _ = env.step(mid + scale * clip(u, -bound, bound))
-            episode_return, length, done = episode_return + reward, length + 1, terminated or truncated
-        returns.append(episode_return)
-        lengths.append(length)
-    return np.array(returns), np.array(lengths)
-
-
-# ---------------------------------------------------------------------- training
 def fit_value(value_net, optimizer, obs, returns, epochs, minibatch, rng):
     """Regress V(obs) (n, 1) on returns (n,) with Adam over shuffled minibatches."""
     n = obs.shape[0]
@@ -547,6 +321,236 @@ def fit_value(value_net, optimizer, obs, returns, epochs, minibatch, rng):
             optimizer.step()
 
 
+class RunningNorm:
+    """Running mean and variance over batches (Chan et al.'s parallel update), float64.
+    ``norm(x)`` standardises and clips to +-limit. As observation normaliser, its statistics
+    are frozen while a batch is collected and updated after it, so the stored observations
+    are exactly what the policy saw."""
+
+    def __init__(self, shape=(), limit=np.inf, enabled=True):
+        self.limit, self.enabled = limit, enabled
+        self.load_state_dict({"mean": np.zeros(shape), "var": np.ones(shape), "count": 1e-4})
+
+    def update(self, x):  # x: (n, *shape)
+        batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
+        delta, total = batch_mean - self.mean, self.count + n
+        self.load_state_dict({"mean": self.mean + delta * n / total, "count": total,
+                              "var": (self.var * self.count + batch_var * n
+                                      + delta ** 2 * self.count * n / total) / total})
+
+    def __call__(self, x):
+        return clip((x - self.mean) / self.std, -self.limit, self.limit) if self.enabled else x
+
+    def state_dict(self):
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, state):
+        self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
+        self.std = np.sqrt(self.var + 1e-8)  # cached: __call__ runs once per env step
+
+
+def clip(x, low, high):
+    """np.clip, but about 3x faster on the small arrays of a single env step."""
+    return np.minimum(np.maximum(x, low), high)
+
+
+# ============================================================ the env, [OU] start states
+class OUStartStates(gym.Wrapper):
+    """[OU] part 1: reset, then T steps of actions clip(a_0 + scale x_t), a_0 = 0 (eq. 4).
+
+    Sits under the TimeLimit, so the agent still gets its full episode. A warm-up that
+    ends the episode (the robot fell) resets again, at most ``retries`` times, then falls
+    back to a plain reset. ``prob`` < 1 (ours) gives only that share of episodes a warm-up.
+    ``steps_taken`` counts every warm-up simulator step. ``scale`` is the action half-range,
+    so sigma is relative to it; ``ou`` holds OUNoise's theta, sigma, dt, x0.
+    """
+
+    def __init__(self, env, steps, scale, retries=10, prob=1.0, rng=None, **ou):
+        super().__init__(env)
+        self.noise = OUNoise(env.action_space.shape, rng=rng, **ou)
+        self.steps, self.scale, self.retries, self.prob = steps, scale, retries, prob
+        self.low, self.high = env.action_space.low, env.action_space.high
+        self.a0 = np.clip(np.zeros(self.low.shape), self.low, self.high)
+        self.steps_taken, self.falls = 0, 0
+
+    def reset(self, *, seed=None, options=None):
+        if self.prob < 1 and self.noise.rng.random() >= self.prob:  # [OU] ours: no warm-up
+            return self.env.reset(seed=seed, options=options)
+        for attempt in range(self.retries + 1):
+            obs, info = self.env.reset(seed=seed if attempt == 0 else None, options=options)
+            self.noise.reset()
+            for _ in range(self.steps):
+                action = np.clip(self.a0 + self.scale * self.noise.sample(), self.low, self.high)
+                obs, _, terminated, truncated, info = self.env.step(action)
+                self.steps_taken += 1
+                if terminated or truncated:
+                    self.falls += 1
+                    break
+            else:
+                return obs, info
+        return self.env.reset(options=options)
+
+    def state_dict(self):
+        return {"noise": self.noise.state_dict(), "counts": (self.steps_taken, self.falls)}
+
+    def load_state_dict(self, state):
+        self.noise.load_state_dict(state["noise"])
+        self.steps_taken, self.falls = state["counts"]
+
+
+def action_map(space):
+    """The affine map from the policy's box [-1, 1]^d to the env's action box, as
+    (mid, scale, bound): env_action = mid + scale * clip(u, -bound, bound).
+    Unbounded dimensions pass through (scale 1, bound inf)."""
+    finite = np.isfinite(space.low) & np.isfinite(space.high)
+    mid = np.where(finite, (space.high + space.low) / 2, 0.0)
+    scale = np.where(finite, (space.high - space.low) / 2, 1.0)
+    return mid, scale, np.where(finite, 1.0, np.inf)
+
+
+def make_env(env_id, start_states=None, render_mode=None):
+    """Build an env with flat Box spaces. ``start_states``, a dict of OUStartStates arguments,
+    gives the stack TimeLimit(OUStartStates(env)), so warm-up does not eat the episode."""
+    try:
+        with warnings.catch_warnings():  # old versions warn, then fail: keep it to one line
+            warnings.simplefilter("ignore")
+            spec = gym.spec(env_id)
+            env = gym.make(env_id, max_episode_steps=-1, disable_env_checker=True,
+                           render_mode=render_mode)
+    except (gym.error.Error, ImportError, OSError, ValueError, TypeError, AttributeError) as e:
+        v5 = env_id.split("/")[-1].rsplit("-v", 1)[0] + "-v5"  # where an old version fails
+        hint = f"; use {v5}" if v5 in gym.registry and v5 != env_id else ""
+        first = (str(e).strip() or repr(e)).splitlines()[0].rstrip(".")
+        raise UserError(f"cannot make {env_id}: {first}{hint}") from None
+    obs_space, act_space = env.observation_space, env.action_space
+    if not (isinstance(obs_space, gym.spaces.Box) and isinstance(act_space, gym.spaces.Box)
+            and len(obs_space.shape) == 1 and len(act_space.shape) == 1):
+        raise UserError(f"{env_id} has {obs_space} observations and {act_space} actions; "
+                        "TRPO-OU needs flat Box spaces for both")
+    if start_states is not None:
+        env = OUStartStates(env, scale=action_map(act_space)[1], **start_states)  # [OU]
+    if spec.max_episode_steps is not None:
+        env = gym.wrappers.TimeLimit(env, spec.max_episode_steps)
+    return env
+
+
+# ============================================================================ rollout
+class Batch(NamedTuple):
+    """n consecutive agent steps, numpy float64, as collected (observations raw)."""
+    obs: np.ndarray  # (n, obs_dim) s_t, what the policy acted on (before normalisation)
+    actions: np.ndarray  # (n, act_dim) a_t ~ pi(.|s_t): before exploration noise and clipping
+    rewards: np.ndarray  # (n,) raw env rewards r_t
+    next_obs: np.ndarray  # (n, obs_dim) s_{t+1}, the true next state (before any reset)
+    terminated: np.ndarray  # (n,) 1 where s_{t+1} is terminal: a death, worth 0
+    episode_ends: np.ndarray  # (n,) 1 at a death, a time limit or the end of the batch
+    discounted_returns: np.ndarray  # (n,) running discounted return, for reward scaling
+
+
+class Sampler:
+    """Owns the training env and the state that lives across batches: the current
+    observation, the episode in progress, the exploration noise and the RNG."""
+
+    def __init__(self, cfg, seed_seq):
+        env_seed, start_seed, explore_seed, rng_seed = seed_seq.spawn(4)
+        ou = {"theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt,  # [OU]
+              "x0": "stationary" if cfg.ou_x0 == "stationary" else None}
+        start_states = ({"steps": cfg.warmup_steps, "retries": cfg.warmup_retries,  # [OU] part 1
+                         "prob": cfg.warmup_prob, "rng": np.random.default_rng(start_seed), **ou}
+                        if cfg.ou_start else None)
+        self.env = make_env(cfg.env, start_states)
+        self.warmup = find_wrapper(self.env, OUStartStates)  # [OU] None without part 1
+        self.mid, self.scale, self.bound = action_map(self.env.action_space)
+        shape, explore_rng = self.env.action_space.shape, np.random.default_rng(explore_seed)
+        if not cfg.ou_explore:
+            self.explore = None
+        elif cfg.explore_noise == "white":  # [OU] the control: no correlation, same size
+            self.explore = WhiteNoise(shape, cfg.ou_sigma / math.sqrt(2 * cfg.ou_theta),
+                                      explore_rng)
+        else:
+            self.explore = OUNoise(shape, rng=explore_rng, **ou)  # [OU] part 2
+        self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
+        self.gamma, self.rho = cfg.gamma, cfg.policy_noise_rho
+        self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))
+        self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
+        self.eps = None  # [OU] ours: the last policy noise draw, when rho > 0
+
+    @property
+    def warmup_steps_taken(self):
+        return self.warmup.steps_taken if self.warmup else 0  # [OU]
+
+    def collect(self, policy, obs_norm, n):
+        """n agent steps with the current policy: a Batch, and the returns and lengths of
+        the episodes finished in it."""
+        mean_fn, std = policy.numpy_mean(), np.exp(policy.log_std.detach().double().numpy())
+        obs_dim, act_dim = self.obs.shape[0], std.shape[0]
+        batch = Batch(np.zeros((n, obs_dim)), np.zeros((n, act_dim)), np.zeros(n),
+                      np.zeros((n, obs_dim)), np.zeros(n), np.zeros(n), np.zeros(n))
+        returns, lengths = [], []
+        eps = self.rng.standard_normal((n, act_dim))  # drawn at once: cheaper than per step
+        for t in range(n):
+            if self.rho:  # [OU] ours: eps_t = rho eps_{t-1} + sqrt(1 - rho^2) n_t, N(0, 1) each
+                if self.episode_length > 0:  # an episode starts from a fresh N(0, 1) draw
+                    eps[t] = self.rho * self.eps + math.sqrt(1 - self.rho ** 2) * eps[t]
+                self.eps = eps[t].copy()
+            action = mean_fn(obs_norm(self.obs)) + std * eps[t]  # a_t ~ pi(.|s_t)
+            env_action = action + self.explore.sample() if self.explore else action  # [OU] eq. 5
+            next_obs, reward, terminated, truncated, _ = self.env.step(
+                self.mid + self.scale * clip(env_action, -self.bound, self.bound))
+            batch.obs[t], batch.actions[t], batch.next_obs[t] = self.obs, action, next_obs
+            batch.rewards[t] = reward
+            self.episode_return += reward
+            self.episode_length += 1
+            self.discounted_return = self.discounted_return * self.gamma + reward
+            batch.discounted_returns[t] = self.discounted_return
+            if terminated or truncated:
+                batch.terminated[t], batch.episode_ends[t] = float(terminated), 1.0
+                returns.append(self.episode_return)
+                lengths.append(self.episode_length)
+                self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
+                next_obs, _ = self.env.reset()
+                if self.explore:
+                    self.explore.reset()  # [OU] fresh noise each episode
+            self.obs = next_obs
+        batch.episode_ends[n - 1] = 1.0  # the batch boundary: bootstrap V(s_n) there too
+        return batch, returns, lengths
+
+    def state_dict(self):  # get_env_state: in the plumbing half, below
+        return {"env": get_env_state(self.env), "obs": self.obs, "eps": self.eps,
+                "rng": self.rng.bit_generator.state,
+                "episode": (self.episode_return, self.episode_length, self.discounted_return),
+                "explore": self.explore.state_dict() if self.explore else None}
+
+    def load_state_dict(self, state):
+        set_env_state(self.env, state["env"])
+        self.obs, self.eps, self.rng.bit_generator.state = state["obs"], state["eps"], state["rng"]
+        self.episode_return, self.episode_length, self.discounted_return = state["episode"]
+        if self.explore:
+            self.explore.load_state_dict(state["explore"])
+
+
+def evaluate(env, policy, obs_norm, episodes, seed, on_step=None, max_length=100_000):
+    """Deterministic returns and lengths of ``episodes`` episodes from env seeds seed, seed+1,
+    ...: mean action, plain reset, no OU (neither part): the task's own start states.
+    ``on_step(episode, t)``, if given, runs before each step (to render a video)."""
+    mean_fn = policy.numpy_mean()
+    mid, scale, bound = action_map(env.action_space)
+    returns, lengths = [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        episode_return, length, done = 0.0, 0, False
+        while not done and length < max_length:
+            if on_step:
+                on_step(i, length)
+            u = mean_fn(obs_norm(obs))
+            obs, reward, terminated, truncated, _ = env.step(mid + scale * clip(u, -bound, bound))
+            episode_return, length = episode_return + reward, length + 1
+            done = terminated or truncated
+        returns.append(episode_return)
+        lengths.append(length)
+    return np.array(returns), np.array(lengths)
+
+
+# ======================================================================= training loop
 COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return", "train_length",
            "eval_return", "eval_std", "kl", "backtracks", "nonfinite", "value_loss", "entropy",
            "explained_variance", "fps", "time_s"]
@@ -579,33 +583,37 @@ class Trainer:
         return self.agent_steps + self.sampler.warmup_steps_taken
 
     def iterate(self):
-        cfg, t0 = self.cfg, time.perf_counter()
-        steps_before = self.env_steps
+        """One TRPO iteration; returns its row of progress.csv (a dict over COLUMNS)."""
+        cfg, t0, steps_before = self.cfg, time.perf_counter(), self.env_steps
         batch, ep_returns, ep_lengths = self.sampler.collect(self.policy, self.obs_norm,
                                                              cfg.batch_steps)
         self.agent_steps += cfg.batch_steps
         self.episodes += len(ep_returns)
         self.iteration += 1
 
-        # Normalise with the statistics the policy acted on, then update them.
-        obs = torch.as_tensor(self.obs_norm(batch["obs"]), dtype=torch.float32)
-        final_obs = torch.as_tensor(self.obs_norm(batch["final_obs"]), dtype=torch.float32)
+        # Normalise with the statistics the policy acted on; only then update them.
+        obs = torch.as_tensor(self.obs_norm(batch.obs), dtype=torch.float32)
+        next_obs = torch.as_tensor(self.obs_norm(batch.next_obs), dtype=torch.float32)
         if cfg.norm_obs:
-            self.obs_norm.update(batch["obs"])
-        rewards = batch["rewards"]
+            self.obs_norm.update(batch.obs)
+        rewards = batch.rewards
         if cfg.norm_reward:
-            self.return_norm.update(batch["discounted_returns"])
+            self.return_norm.update(batch.discounted_returns)
             rewards = np.clip(rewards / self.return_norm.std, -cfg.reward_clip, cfg.reward_clip)
-        with torch.no_grad():
+        with torch.no_grad():  # V(s_t) and V(s_{t+1}), shape (n,)
             values = self.value(obs).squeeze(-1).double().numpy()
-            next_values = np.append(values[1:], 0.0)
-            next_values[batch["bootstrap_at"]] = self.value(final_obs).squeeze(-1).double().numpy()
-        advantages, returns = compute_gae(rewards, values, next_values, batch["terminated"],
-                                          batch["chain_ends"], cfg.gamma, cfg.gae_lambda)
+            next_values = self.value(next_obs).squeeze(-1).double().numpy()
+            # Kept only so that results stay bit-identical to the committed runs: those
+            # bootstrapped the segment ends with a forward pass of their own, and float32
+            # results depend on the batch size (by about 1e-7).
+            boot = np.flatnonzero(batch.episode_ends * (1 - batch.terminated))
+            next_values[boot] = self.value(next_obs[boot]).squeeze(-1).double().numpy()
+        advantages, returns = compute_gae(rewards, values, next_values, batch.terminated,
+                                          batch.episode_ends, cfg.gamma, cfg.gae_lambda)
         explained_var = 1 - np.var(returns - values) / max(np.var(returns), 1e-12)
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
 
-        stats = trpo_update(self.policy, obs, torch.as_tensor(batch["actions"], dtype=torch.float32),
+        stats = trpo_update(self.policy, obs, torch.as_tensor(batch.actions, dtype=torch.float32),
                             torch.as_tensor(advantages, dtype=torch.float32), cfg)
         returns_t = torch.as_tensor(returns, dtype=torch.float32)
         if torch.isfinite(returns_t).all():
@@ -648,21 +656,80 @@ class Trainer:
             state["counters"]
 
 
-# ------------------------------------------------------------- files and resume
+# =====================================================================================
+# PLUMBING. Everything above is the algorithm; below are files, resume, watching, CLI.
+# =====================================================================================
+
+# --------------------------------------------------------- env state, for exact resume
+def find_wrapper(env, kind):
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, kind):
+            return env
+        env = env.env
+    return None
+
+
+def get_env_state(env):
+    """What it takes to continue the current episode bit for bit after a restart: the env's
+    RNG, the simulator state and the wrappers' counters. For MuJoCo it is the whole MjData,
+    derived quantities included (Humanoid's reward reads body positions before stepping)."""
+    base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
+    warmup = find_wrapper(env, OUStartStates)
+    state = {"np_random": base.np_random.bit_generator.state,
+             "elapsed": limit._elapsed_steps if limit else None,
+             "warmup": warmup.state_dict() if warmup else None}
+    if hasattr(base, "model") and hasattr(base, "data"):
+        state["mujoco"] = copy.copy(base.data)
+    elif hasattr(base, "state"):  # classic control
+        state["state"] = copy.deepcopy(base.state)
+    return state
+
+
+def set_env_state(env, state):
+    base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
+    base.np_random.bit_generator.state = state["np_random"]
+    if limit:
+        limit._elapsed_steps = state["elapsed"]
+    if state["warmup"] is not None:
+        find_wrapper(env, OUStartStates).load_state_dict(state["warmup"])
+    if "mujoco" in state:
+        import mujoco
+        mujoco.mj_copyData(base.data, base.model, state["mujoco"])
+    elif "state" in state:
+        base.state = copy.deepcopy(state["state"])
+
+
+# ----------------------------------------------------------- run directories, resume
 CHECKPOINT_ERRORS = (OSError, EOFError, RuntimeError, KeyError, TypeError, ValueError,
                      AttributeError, IndexError, pickle.UnpicklingError)
 
 
 def atomic_write(path, write):
-    """write(tmp_path), then rename over ``path``: a crash never leaves a half file."""
+    """write(tmp_path), then rename over ``path``: a crash never leaves a half file, and a
+    failed write (a full disk) removes its temporary file and leaves ``path`` as it was."""
     tmp = f"{path}.tmp"
-    write(tmp)
-    os.replace(tmp, path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_json(path, data):
+    def write(p):
+        with open(p, "w") as f:
+            json.dump(data, f, indent=2)
+    atomic_write(path, write)
 
 
 def load_checkpoint(path):
     """The checkpoint dict of a checkpoint file or run directory, and its Config."""
     if os.path.isdir(path):
+        held = sorted(os.path.basename(p) for p in glob.glob(os.path.join(path, "*.pt")))
+        if "checkpoint.pt" not in held and held:
+            raise UserError(f"no checkpoint.pt in {path}; it holds {', '.join(held)}: pass "
+                            + ("that file" if len(held) == 1 else "one of those files"))
         path = os.path.join(path, "checkpoint.pt")
     if not os.path.isfile(path):
         raise UserError(f"no checkpoint at {path}")
@@ -682,51 +749,75 @@ def read_progress(path, last_iteration):
     return [r for r in rows if r["iteration"].isdigit() and int(r["iteration"]) <= last_iteration]
 
 
-def write_json(path, data):
-    with open(path, "w") as f:
-        json.dump(data, f, indent=2)
-
-
 def versions():
+    installed = {d.metadata["Name"].lower(): d.version for d in importlib.metadata.distributions()}
+    return {"python": sys.version.split()[0], **{name: installed.get(name) for name in
+                                                  ("torch", "gymnasium", "mujoco", "numpy")}}
+
+
+def progress_line(row, cfg):
+    def fmt(v):
+        return f"{v:8.1f}" if v != "" else "       -"
+    left = (cfg.total_steps - row["env_steps"]) / max(row["fps"], 1e-9)
+    return (f"it {row['iteration']:4d}  steps {row['env_steps']:8d}  "
+            f"train {fmt(row['train_return'])}  eval {fmt(row['eval_return'])}  "
+            f"kl {row['kl']:.4f}  {row['fps']:6.0f} steps/s  left {max(left, 0) / 60:5.1f} min")
+
+
+def resume_trainer(run_dir, total_steps=None):
+    """The Trainer of the run in ``run_dir`` and its kept rows of progress.csv.
+    ``total_steps`` gives the run a new budget (to extend a finished run)."""
+    ckpt, cfg = load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
     try:
-        import mujoco
-        mujoco_version = mujoco.__version__
-    except ImportError:
-        mujoco_version = None
-    return {"python": sys.version.split()[0], "torch": torch.__version__,
-            "gymnasium": gym.__version__, "mujoco": mujoco_version, "numpy": np.__version__}
+        with open(os.path.join(run_dir, "config.json")) as f:
+            config = json.load(f)
+    except (OSError, ValueError) as e:
+        raise UserError(f"{run_dir} has no readable config.json ({e})")
+    if config.get("env") != cfg.env:
+        raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for "
+                        f"{config.get('env')}")
+    trainer = Trainer(cfg)
+    try:
+        trainer.load_state_dict(ckpt)
+    except CHECKPOINT_ERRORS as e:
+        raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
+    if total_steps is not None:
+        if total_steps <= trainer.env_steps:
+            raise UserError(f"{run_dir} already has {trainer.env_steps:,} steps: "
+                            "--total-steps must be more")
+        cfg.total_steps = config["total_steps"] = total_steps  # the checkpoint gets it too
+        write_json(os.path.join(run_dir, "config.json"), config)
+    progress = os.path.join(run_dir, "progress.csv")
+    rows = read_progress(progress, trainer.iteration) if os.path.exists(progress) else []
+    return trainer, rows
 
 
-def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
-    """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer."""
+def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
+    """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer.
+    ``resume`` continues the run there (to ``total_steps`` if given, else to its budget)."""
     paths = {name: os.path.join(run_dir, name)
              for name in ("config.json", "progress.csv", "checkpoint.pt")}
     if resume:
-        ckpt, cfg = load_checkpoint(paths["checkpoint.pt"])
-        try:
-            with open(paths["config.json"]) as f:
-                logged_env = json.load(f)["env"]
-        except (OSError, ValueError, KeyError) as e:
-            raise UserError(f"{run_dir} has no readable config.json ({e})")
-        if logged_env != cfg.env:
-            raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for {logged_env}")
-        trainer = Trainer(cfg)
-        try:
-            trainer.load_state_dict(ckpt)
-        except CHECKPOINT_ERRORS as e:
-            raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
-        rows = (read_progress(paths["progress.csv"], trainer.iteration)
-                if os.path.exists(paths["progress.csv"]) else [])
+        trainer, rows = resume_trainer(run_dir, total_steps)
+        cfg, steps = trainer.cfg, trainer.env_steps
+        if steps >= cfg.total_steps:
+            print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
+                  f"with --resume {run_dir} --total-steps N")
+            return trainer
+        print(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
+              f"{cfg.total_steps - steps:,} left")
     else:
-        if not overwrite and any(os.path.exists(paths[p]) for p in ("progress.csv", "checkpoint.pt")):
+        if not overwrite and any(os.path.exists(paths[p]) for p in ("progress.csv",
+                                                                     "checkpoint.pt")):
             raise UserError(f"{run_dir} already holds a run: --resume it, or pass --overwrite")
-        trainer = Trainer(cfg)
+        trainer, rows = Trainer(cfg), []
         os.makedirs(run_dir, exist_ok=True)
         if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
             os.remove(paths["checkpoint.pt"])
-        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions()}
-        atomic_write(paths["config.json"], lambda p: write_json(p, config))
-        rows = []
+        write_json(paths["config.json"],
+                   {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions()})
+        print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
+              f"steps into {run_dir}")
 
     def write_rows(p):
         with open(p, "w", newline="") as f:
@@ -762,19 +853,17 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False):
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+    print(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f} "
+          f"({plural(cfg.eval_episodes, 'episode')}), {trainer.time_s / 60:.1f} min of training;"
+          f" watch it: python trpo_ou.py --eval {run_dir}")
     return trainer
 
 
-def progress_line(row, cfg):
-    def fmt(v):
-        return f"{v:8.1f}" if v != "" else "       -"
-    left = (cfg.total_steps - row["env_steps"]) / max(row["fps"], 1e-9)
-    return (f"it {row['iteration']:4d}  steps {row['env_steps']:8d}  train {fmt(row['train_return'])}"
-            f"  eval {fmt(row['eval_return'])}  kl {row['kl']:.4f}  {row['fps']:6.0f} steps/s"
-            f"  left {max(left, 0) / 60:5.1f} min")
+def plural(n, word):
+    return f"{n} {word}{'' if n == 1 else 's'}"
 
 
-# --------------------------------------------------------------- watch a policy
+# ------------------------------------------------------------------- watch a policy
 def load_policy(path):
     """(config, policy, obs_norm) saved in a checkpoint file or run directory."""
     ckpt, cfg = load_checkpoint(path)
@@ -790,43 +879,45 @@ def load_policy(path):
 
 
 def write_video(frames, path, fps):
-    """GIF through Pillow (a matplotlib dependency), at 25 frames/s and half resolution to
-    stay small; MP4, at full rate and size, through matplotlib's ffmpeg writer."""
+    """GIF through Pillow (a matplotlib dependency); MP4 through matplotlib's ffmpeg writer."""
     if path.endswith(".gif"):
         from PIL import Image
-        step = max(1, round(fps / 25))  # GIF viewers slow down frames shorter than 20 ms
-        images = [Image.fromarray(f).reduce(2) for f in frames[::step]]
-        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 * step / fps,
+        images = [Image.fromarray(f).reduce(2) for f in frames]  # half size: a small file
+        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 / fps,
                        loop=0)
         return
     import matplotlib.pyplot as plt
     from matplotlib import animation
     fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
     image = fig.figimage(frames[0])
-    writer = animation.FFMpegWriter(fps=fps)
-    with writer.saving(fig, path, dpi=100):
+    with animation.FFMpegWriter(fps=fps).saving(fig, path, dpi=100) as writer:
         for frame in frames:
             image.set_data(frame)
             writer.grab_frame()
     plt.close(fig)
 
 
-def watch(path, episodes=10, video=None, render=False, seed=None):
-    """Score a saved policy (deterministic, plain resets; by default from the run's own
-    evaluation seeds); optionally record one episode to ``video`` or show it on screen."""
-    if video and render:
-        raise UserError("--video and --render do not go together")
+def watch(path, episodes=None, video=None, render=False):
+    """Score a saved policy (deterministic, plain resets, the run's own evaluation seeds);
+    optionally film its first episode to ``video`` or show it on screen. ``episodes``
+    defaults to 10, or to 1 with a video (only the first episode is filmed)."""
+    episodes = episodes or (1 if video else 10)
+    if episodes <= 0:
+        raise UserError("--episodes must be positive")
     if video and not video.endswith((".gif", ".mp4")):
         raise UserError(f"--video must end in .gif or .mp4, got {video}")
     if video and video.endswith(".mp4"):
         from matplotlib import animation
         if not animation.writers.is_available("ffmpeg"):
             raise UserError("writing .mp4 needs ffmpeg (apt-get install ffmpeg); or ask for a .gif")
+    if render and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                             or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError("--render needs a display and none is set (DISPLAY); "
+                        "film it instead with --video FILE.gif")
     cfg, policy, obs_norm = load_policy(path)
-    render_mode = "human" if render else "rgb_array" if video else None
-    if render_mode == "rgb_array" and not os.environ.get("DISPLAY"):
-        os.environ.setdefault("MUJOCO_GL", "egl")
-    env = make_env(cfg.env, render_mode=render_mode)
+    if video and not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering
+    env = make_env(cfg.env, render_mode="human" if render else "rgb_array" if video else None)
     if (env.observation_space.shape[0], env.action_space.shape[0]) != \
             (len(obs_norm.mean), len(policy.log_std)):
         raise UserError(f"checkpoint {path} does not fit the spaces of {cfg.env}")
@@ -835,70 +926,115 @@ def watch(path, episodes=10, video=None, render=False, seed=None):
         import mujoco
         track = mujoco.mj_name2id(env.unwrapped.model, mujoco.mjtObj.mjOBJ_CAMERA, "track")
         renderer.camera_id = track if track != -1 else renderer.camera_id
-    frames = [] if video else None
+    fps = env.metadata.get("render_fps", 30)
+    every = max(1, round(fps / 25)) if video and video.endswith(".gif") else 1  # GIF: 25/s
+    frames = []
+
+    def film(episode, t):  # render only the frames the file keeps (about 150 ms each)
+        if video and episode == 0 and t % every == 0:
+            frames.append(env.render())
+            print(f"\rrendering frame {len(frames)}", end="", flush=True)
     try:
-        returns, lengths = evaluate(env, policy, obs_norm, episodes,
-                                    cfg.eval_seed if seed is None else seed, frames)
+        returns, lengths = evaluate(env, policy, obs_norm, episodes, cfg.eval_seed, film)
     except (RuntimeError, OSError, ImportError, AttributeError, gym.error.Error) as e:
-        if render_mode is None:  # no display, no EGL/OSMesa, ...: only rendering may fail
+        if not (video or render):  # no display, no EGL/OSMesa, ...: only rendering may fail
             raise
         raise UserError(f"rendering failed ({type(e).__name__}: {e}); headless, try MUJOCO_GL=egl")
-    print(f"{cfg.env}: {episodes} episodes, return {returns.mean():.1f} +- {returns.std():.1f} "
-          f"(min {returns.min():.1f}, max {returns.max():.1f}), length {lengths.mean():.0f} "
-          f"(min {lengths.min()}, max {lengths.max()})")
+    if frames:
+        print()
+    print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
+          f"{returns.std():.1f} (min {returns.min():.1f}, max {returns.max():.1f}), length "
+          f"{lengths.mean():.0f} (min {lengths.min()}, max {lengths.max()})")
     if video:
-        write_video(frames, video, env.metadata.get("render_fps", 30))
-        print(f"wrote {video} ({len(frames)} frames)")
+        write_video(frames, video, fps / every)
+        print(f"wrote {video} ({len(frames)} frames of a {lengths[0]}-step episode)")
     env.close()
     return returns, lengths
 
 
-# ------------------------------------------------------------------------- CLI
+# ------------------------------------------------------------------------------- CLI
+def count(text):
+    """A whole-number flag value: 100000, 100_000 and 1e5 all mean 100,000."""
+    try:
+        return int(float(text)) if float(text).is_integer() else int(text)  # int: the error
+    except (ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+
+
+EVAL_FLAGS = {"eval", "episodes", "video", "render"}  # what --eval takes
+RESUME_FLAGS = {"resume", "total_steps", "quiet"}  # what --resume takes
+
+
 def build_parser():
+    # No argparse defaults (SUPPRESS): the namespace holds exactly the flags given, so that
+    # main() can refuse those that do not fit together; Config holds the defaults.
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                argument_default=argparse.SUPPRESS)
     p.add_argument("--ou", action="store_true",
                    help="[OU] the paper's strategy: both --ou-start and --ou-explore")
     for f in dataclasses.fields(Config):
-        flag = "--" + f.name.replace("_", "-")
+        flag, help = "--" + f.name.replace("_", "-"), f"{f.metadata['help']} (default: {f.default})"
         if f.type is bool:
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
-                           help=f.metadata["help"])
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, help=help)
         else:
-            p.add_argument(flag, type=f.type, default=f.default, help=f.metadata["help"])
-    p.add_argument("--logdir", default=None,
-                   help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
+            p.add_argument(flag, type=count if f.type is int else f.type, help=help,
+                           choices=f.metadata["choices"])
+    p.add_argument("--logdir", help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
     p.add_argument("--overwrite", action="store_true", help="reuse a run directory that holds a run")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR to its budget")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR to its "
+                   "budget, or with --total-steps to a new one")
     p.add_argument("--eval", metavar="PATH", help="score a run directory or checkpoint file")
-    p.add_argument("--episodes", type=int, default=10, help="episodes for --eval")
-    p.add_argument("--video", metavar="FILE", help="with --eval: record one episode (.gif, .mp4)")
+    p.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, or 1 "
+                   "with --video)")
+    p.add_argument("--video", metavar="FILE", help="with --eval: film the first episode "
+                   "(.gif, .mp4)")
     p.add_argument("--render", action="store_true", help="with --eval: show it in a window")
     p.add_argument("--quiet", action="store_true", help="no progress line per iteration")
     p.error = lambda message: sys.exit(f"trpo_ou.py: error: {message} (see --help)")  # one line
     return p
 
 
+def check_flags(given):
+    """Refuse, by name, every flag given that does nothing with the others given."""
+    def names(keys, verb):  # "--video only works", "--video, --render only work"
+        flags = ", ".join("--" + k.replace("_", "-") for k in sorted(keys))
+        return f"{flags} {verb[0] if len(keys) == 1 else verb[1]}"
+    if "eval" in given and "resume" in given:
+        raise UserError("--eval and --resume do not go together")
+    if "eval" not in given and given.keys() & EVAL_FLAGS:
+        raise UserError(f"{names(given.keys() & EVAL_FLAGS, ('works', 'work'))} only with --eval")
+    if "eval" in given and given.keys() - EVAL_FLAGS:
+        raise UserError(f"{names(given.keys() - EVAL_FLAGS, ('does', 'do'))} nothing with --eval")
+    if "resume" in given and given.keys() - RESUME_FLAGS:
+        raise UserError(f"{names(given.keys() - RESUME_FLAGS, ('is', 'are'))} not for --resume: "
+                        "a resumed run keeps its settings (only --total-steps extends it)")
+    if "video" in given and "render" in given:
+        raise UserError("--video and --render do not go together")
+
+
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    given = vars(build_parser().parse_args(argv))
     torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
     try:
-        if args.eval:
-            if args.episodes <= 0:
-                raise UserError("--episodes must be positive")
-            watch(args.eval, args.episodes, args.video, args.render)
-        elif args.resume:
-            train(None, args.resume, resume=True, quiet=args.quiet)
+        check_flags(given)
+        if "eval" in given:
+            watch(given["eval"], given.get("episodes"), given.get("video"), "render" in given)
+        elif "resume" in given:
+            train(None, given["resume"], resume=True, quiet="quiet" in given,
+                  total_steps=given.get("total_steps"))
         else:
-            cfg = Config(**{f.name: getattr(args, f.name) for f in dataclasses.fields(Config)})
-            if args.ou:
+            cfg = Config(**{f.name: given[f.name] for f in dataclasses.fields(Config)
+                            if f.name in given})
+            if "ou" in given:
                 cfg.ou_start = cfg.ou_explore = True  # [OU]
             cfg.validate()
-            run_dir = args.logdir or os.path.join(
+            run_dir = given.get("logdir") or os.path.join(
                 "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
-            train(cfg, run_dir, overwrite=args.overwrite, quiet=args.quiet)
+            train(cfg, run_dir, overwrite="overwrite" in given, quiet="quiet" in given)
     except UserError as e:
         sys.exit(f"trpo_ou.py: error: {e}")
+    except OSError as e:  # a full disk, a folder that cannot be written, ...
+        sys.exit(f"trpo_ou.py: error: {e.strerror or e}: {e.filename or ''}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,32 @@
+#!/bin/bash
+# Run experiments/reproduce.py's runs as a Slurm job array, one run per task and core.
+# UNTESTED here: the development machine has no Slurm. Submit from the repository root:
+#
+#   bash experiments/slurm_array.sh --groups screen      # writes the list, submits the array
+#   mkdir -p runs; sbatch --array=1-N experiments/slurm_array.sh FILE   # or your own N-line list
+#
+# Without SLURM_ARRAY_TASK_ID (a plain `bash` call), the arguments go to
+# `reproduce.py --print-commands`, the list is written once to runs/slurm_commands.txt
+# (git-ignored, on the shared filesystem) and an array of one task per line is submitted.
+# Inside a task, line $SLURM_ARRAY_TASK_ID of the list is run; every line is a
+# `reproduce.py --run ENV SETTING SEED` call, which resumes or skips a run as needed.
+#SBATCH --job-name=trpo-ou
+#SBATCH --array=1-1
+#SBATCH --cpus-per-task=1
+#SBATCH --mem=2G
+#SBATCH --time=02:00:00
+#SBATCH --output=runs/slurm-%A_%a.out
+set -euo pipefail
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1  # one core per run
+if [ -z "${SLURM_ARRAY_TASK_ID:-}" ]; then
+    mkdir -p runs
+    python experiments/reproduce.py --print-commands "$@" > runs/slurm_commands.txt
+    n=$(wc -l < runs/slurm_commands.txt)
+    [ "$n" -gt 0 ] || { echo "nothing to do"; exit 0; }
+    sbatch --array=1-"$n" "$0" runs/slurm_commands.txt
+    exit
+fi
+cd "${SLURM_SUBMIT_DIR:-.}"
+line=$(sed -n "${SLURM_ARRAY_TASK_ID}p" "${1:-runs/slurm_commands.txt}")
+echo "task $SLURM_ARRAY_TASK_ID: $line"
+eval "$line"
