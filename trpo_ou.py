@@ -522,7 +522,8 @@ class Sampler:
 
     def load_state_dict(self, state):
         set_env_state(self.env, state["env"])
-        self.obs, self.eps, self.rng.bit_generator.state = state["obs"], state["eps"], state["rng"]
+        self.obs, self.rng.bit_generator.state = state["obs"], state["rng"]
+        self.eps = state.get("eps")  # absent from checkpoints older than --policy-noise-rho
         self.episode_return, self.episode_length, self.discounted_return = state["episode"]
         if self.explore:
             self.explore.load_state_dict(state["explore"])
