@@ -1,19 +1,37 @@
-"""Do the final policies depend on where their episodes start?
+"""Do the final policies depend on where their episodes start? And what does the warm-up
+(part 1 of the strategy) do to the robot?
 
-Scores the final checkpoint of every finished run under results/ twice, with the same
-deterministic policy and the same env seeds: once from plain resets (how trpo_ou
-evaluates, and how the figures score every variant) and once from the OU warm-up start
-states of the strategy's part 1 (T steps of OU actions from a zero action). A policy
-trained only from warm-up states may never have seen a robot at rest.
+Scoring mode (the default): scores the final checkpoint of every finished run under
+results/ (or --results; the confirmation settings of experiments/confirmation.json
+included, once they have runs) twice, with the same deterministic policy and the same env
+seeds: once from plain resets (how trpo_ou evaluates, and how the figures score every
+variant) and once from the run's own OU warm-up start states (part 1 with the run's T,
+sigma, theta, dt, x0 and warm-up share, read from its checkpoint; a run trained without
+part 1 gets the default warm-up). A policy trained only from warm-up states may never have
+seen a robot at rest.
+
+Start-states mode (--start-states): no policy. For each env and each part-1 setting
+(``plain``: no warm-up, the reference; ``trpo_ou_start``: the default warm-up; and every
+``start_*`` setting of experiments/reproduce.py), builds the env as training does and
+resets it --starts times (the first reset seeded with --seed, the OU noise seeded with
+--seed too, the same for every setting). It records the speed of the start state (the L2
+norm of the velocity part of the observation), the torso height, the share of warm-ups
+that fell, the share of starts that got a warm-up and the share that ended in the plain
+reset fallback after all retries.
 
     python experiments/start_state_check.py                # writes results/start_state_check.md
     python experiments/start_state_check.py --episodes 5 --envs Walker2d-v5
+    python experiments/start_state_check.py --envs Walker2d-v5 --settings trpo_ou_start \\
+        --episodes 1 --out /tmp/check.md                   # one setting, quickly
+    python experiments/start_state_check.py --start-states # results/start_states.{csv,md}
 """
 
 import argparse
+import dataclasses
 import glob
 import json
 import os
+import shlex
 import sys
 
 import numpy as np
@@ -21,55 +39,256 @@ import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path[:0] = [ROOT, os.path.join(ROOT, "experiments")]
-from reproduce import last_env_steps  # the same reading of progress.csv
+from reproduce import SETTINGS, flags_of, last_env_steps, load_confirmation
 
 import trpo_ou
 
+ENVS = ["Walker2d-v5", "Humanoid-v5"]
+PLAIN = "plain"  # the reference of the start-states mode: a plain reset, no warm-up
+START_SETTINGS = [PLAIN, "trpo_ou_start", *(s for s in SETTINGS if s.startswith("start_"))]
+CSV_COLUMNS = ["env", "setting", "starts", "velocity_norm_median", "velocity_norm_q10",
+               "velocity_norm_q90", "height_median", "fall_fraction",  # plot.py reads these
+               "height_q10", "height_q90", "warmed_fraction", "fallback_fraction"]
 
+# Where the observation keeps the velocities, and which qpos entry is the torso height, from
+# Gymnasium's source (walker2d_v5.py, humanoid_v5.py: _get_obs, is_healthy). The observation
+# is qpos[excluded:] then qvel (then, for Humanoid, cinert, cvel, ...), so the velocities are
+# obs[nq - excluded : nq - excluded + nv]: Walker2d-v5 obs[8:17], Humanoid-v5 obs[22:45].
+# Walker2d-v5 clips qvel to +-10 in the observation; Humanoid-v5 does not. The height is the
+# root joint's z: Walker2d's slide joint "rootz" (qpos[1]), Humanoid's free joint "root"
+# (x, y, z, quaternion: qpos[2]). Every start checks all of this against env.unwrapped.data.
+LAYOUT = {  # env -> (positions left out of the observation, velocity clip, height joint, index)
+    "Walker2d-v5": (1, 10.0, "rootz", 0),
+    "Humanoid-v5": (2, np.inf, "root", 2),
+}
+
+
+def atomic_write(path, text):
+    """Write text to path through a temporary file and os.replace: never a half file."""
+    tmp = f"{path}.tmp"
+    try:
+        with open(tmp, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+# ------------------------------------------------------------------ settings to configs
+FIELDS = {f.name: f for f in dataclasses.fields(trpo_ou.Config)}
+
+
+def config_of(env_id, setting):
+    """The trpo_ou.Config a setting's trpo_ou.py flags make (``plain``: the defaults)."""
+    overrides, flags = {"env": env_id}, iter([] if setting == PLAIN else flags_of(setting))
+    for flag in flags:
+        name = flag.removeprefix("--").replace("-", "_")
+        if name == "ou":  # the paper's strategy: both parts
+            overrides.update(ou_start=True, ou_explore=True)
+        elif name in FIELDS and FIELDS[name].type is bool:
+            overrides[name] = True
+        elif name.removeprefix("no_") in FIELDS and FIELDS[name.removeprefix("no_")].type is bool:
+            overrides[name.removeprefix("no_")] = False
+        elif name in FIELDS:
+            value = next(flags, None)
+            if value is None:
+                raise ValueError(f"setting {setting}: {flag} needs a value")
+            overrides[name] = FIELDS[name].type(value)
+        else:
+            raise ValueError(f"setting {setting}: unknown trpo_ou.py flag {flag}")
+    cfg = trpo_ou.Config(**overrides)
+    cfg.validate()
+    return cfg
+
+
+def start_states_of(cfg, rng):
+    """OUStartStates' arguments for cfg, as trpo_ou.Sampler builds them."""
+    return {"steps": cfg.warmup_steps, "retries": cfg.warmup_retries, "prob": cfg.warmup_prob,
+            "theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt,
+            "x0": "stationary" if cfg.ou_x0 == "stationary" else None, "rng": rng}
+
+
+# ------------------------------------------------------------------ start-states mode
+def measure_starts(env_id, setting, starts, seed):
+    """One row of results/start_states.csv: what `starts` resets of the setting's env give."""
+    cfg = config_of(env_id, setting)
+    env = trpo_ou.make_env(env_id, start_states_of(cfg, seed) if setting != PLAIN else None)
+    warmup = trpo_ou.find_wrapper(env, trpo_ou.OUStartStates)
+    base = env.unwrapped
+    excluded, vclip, height_joint, height_at = LAYOUT[env_id]
+    nq, nv = base.model.nq, base.model.nv
+    vel = slice(nq - excluded, nq - excluded + nv)
+    height_index = base.model.joint(height_joint).qposadr[0] + height_at
+    speeds, heights = np.zeros(starts), np.zeros(starts)
+    warmed = fallbacks = falls = attempts = 0
+    for i in range(starts):
+        before = (warmup.falls, warmup.steps_taken) if warmup else (0, 0)
+        obs, _ = env.reset(seed=seed if i == 0 else None)
+        if not (np.array_equal(obs[:nq - excluded], base.data.qpos[excluded:])
+                and np.array_equal(obs[vel], np.clip(base.data.qvel, -vclip, vclip))
+                and base.data.qpos[height_index] == base.data.joint(height_joint).qpos[height_at]):
+            raise AssertionError(f"{env_id}: the observation is not qpos[{excluded}:], qvel")
+        speeds[i] = np.linalg.norm(obs[vel])
+        heights[i] = base.data.qpos[height_index]
+        if warmup:  # from the wrapper's counters: every fall re-resets, a warm-up takes steps
+            fell, stepped = warmup.falls - before[0], warmup.steps_taken - before[1]
+            fallback = fell > cfg.warmup_retries  # every try fell: a plain reset
+            warmed += stepped > 0 or (cfg.warmup_steps == 0 and cfg.warmup_prob == 1)
+            fallbacks += fallback
+            falls += fell
+            attempts += fell + (stepped > 0 and not fallback)
+    env.close()
+    q = {c: np.quantile(x, [0.1, 0.5, 0.9]) for c, x in (("v", speeds), ("h", heights))}
+    return {"env": env_id, "setting": setting, "starts": starts,
+            "velocity_norm_median": q["v"][1], "velocity_norm_q10": q["v"][0],
+            "velocity_norm_q90": q["v"][2], "height_median": q["h"][1],
+            "fall_fraction": falls / attempts if attempts else 0.0,
+            "height_q10": q["h"][0], "height_q90": q["h"][2],
+            "warmed_fraction": warmed / starts, "fallback_fraction": fallbacks / starts}
+
+
+def start_states(envs, settings, starts, seed, out_dir, command):
+    rows = []
+    for env_id in envs:
+        for setting in settings:
+            rows.append(measure_starts(env_id, setting, starts, seed))
+            print(", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                            for k, v in rows[-1].items()), flush=True)
+
+    def cell(v):
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+    lines = [",".join(CSV_COLUMNS)] + [",".join(cell(r[c]) for c in CSV_COLUMNS) for r in rows]
+    csv_path, md_path = (os.path.join(out_dir, f"start_states.{x}") for x in ("csv", "md"))
+    atomic_write(csv_path, "\n".join(lines) + "\n")
+    header = (
+        f"Start states of part 1 of the strategy, written by `{command}`. Each row builds the "
+        "env as training does (trpo_ou.make_env with the setting's OUStartStates arguments; "
+        f"`{PLAIN}`: no warm-up) and resets it {starts} times: the first reset with env seed "
+        f"{seed}, the OU noise seeded with {seed}, the same for every row. Velocity norm: the "
+        "L2 norm of the velocities in the observation (Walker2d-v5 obs[8:17], qvel clipped to "
+        "+-10; Humanoid-v5 obs[22:45]), quantiles 10/50/90 over the starts. Height: torso z "
+        "(Walker2d-v5 qpos[1], Humanoid-v5 qpos[2]). Fell: warm-ups that ended the episode, "
+        "of those started (each re-resets, at most warmup_retries = 10 times). Warmed: starts "
+        "that got a warm-up (warmup_prob). Fallback: starts left with a plain reset after "
+        "every try fell.")
+    md = [header, "", ("| env | setting | starts | velocity norm median (q10-q90) | height "
+                       "median (q10-q90) | fell | warmed | fallback |"),
+          "|---|---|---:|---:|---:|---:|---:|---:|"]
+    md += [f"| {r['env']} | {r['setting']} | {r['starts']} | {r['velocity_norm_median']:.3g} "
+           f"({r['velocity_norm_q10']:.3g}-{r['velocity_norm_q90']:.3g}) | "
+           f"{r['height_median']:.3f} ({r['height_q10']:.3f}-{r['height_q90']:.3f}) | "
+           f"{r['fall_fraction']:.1%} | {r['warmed_fraction']:.0%} | "
+           f"{r['fallback_fraction']:.1%} |" for r in rows]
+    atomic_write(md_path, "\n".join(md) + "\n")
+    print(f"wrote {csv_path} and {md_path}")
+
+
+# ------------------------------------------------------------------ scoring mode
 def finished(run_dir):
     with open(os.path.join(run_dir, "config.json")) as f:
         return last_env_steps(run_dir) >= json.load(f)["total_steps"]
 
 
-def score(run_dir, episodes, warmup):
-    """Mean deterministic return and length of the run's final policy from plain or warm-up
-    starts."""
+def score(run_dir, episodes):
+    """(mean return, mean length) of the run's final deterministic policy from plain resets
+    and from the run's own warm-up start states, on the same env seeds."""
     cfg, policy, obs_norm = trpo_ou.load_policy(run_dir)
-    start = ({"steps": cfg.warmup_steps, "retries": cfg.warmup_retries, "theta": cfg.ou_theta,
-              "sigma": cfg.ou_sigma, "dt": cfg.ou_dt, "rng": 0} if warmup else None)
-    returns, lengths = trpo_ou.evaluate(trpo_ou.make_env(cfg.env, start), policy, obs_norm,
-                                        episodes, cfg.eval_seed)
-    return returns.mean(), lengths.mean()
+    result = []
+    for start in (None, start_states_of(cfg, 0)):
+        returns, lengths = trpo_ou.evaluate(trpo_ou.make_env(cfg.env, start), policy, obs_norm,
+                                            episodes, cfg.eval_seed)
+        result += [returns.mean(), lengths.mean()]
+    return result  # plain return, plain length, warm-up return, warm-up length
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--envs", nargs="+", default=["Walker2d-v5", "Humanoid-v5"])
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--out", default=os.path.join(ROOT, "results", "start_state_check.md"))
-    args = p.parse_args()
-    torch.set_num_threads(1)
-    lines = [(f"Final policies, {args.episodes} deterministic episodes each, mean over seeds "
-              "(+- std across seeds). Written by experiments/start_state_check.py."), "",
-             ("| env | variant | seeds | return from plain resets | from OU warm-up starts "
-             "| length from plain resets | from OU warm-up starts |"),
+def score_runs(results, envs, settings, episodes, out):
+    conf = load_confirmation()
+    if conf is None:
+        print("note: experiments/confirmation.json is missing: no confirmation settings yet",
+              file=sys.stderr)
+    lines = [(f"Final policies, {episodes} deterministic episodes each, mean over seeds "
+              "(+- std across seeds); warm-up starts are each run's own (its T, sigma, x0, "
+              "warm-up share; the default warm-up for runs without part 1). Written by "
+              "experiments/start_state_check.py."), "",
+             ("| env | variant | seeds | return from plain resets | from its warm-up starts "
+              "| length from plain resets | from its warm-up starts |"),
              "|---|---|---:|---:|---:|---:|---:|"]
-    for env in args.envs:
-        for variant_dir in sorted(glob.glob(os.path.join(ROOT, "results", env, "*"))):
-            runs = [r for r in sorted(glob.glob(os.path.join(variant_dir, "seed*", "checkpoint.pt")))
+    scored = set()
+    for env in envs:
+        for variant_dir in sorted(glob.glob(os.path.join(results, env, "*"))):
+            setting = os.path.basename(variant_dir)
+            if settings is not None and setting not in settings:
+                continue
+            runs = [os.path.dirname(r) for r in
+                    sorted(glob.glob(os.path.join(variant_dir, "seed*", "checkpoint.pt")))
                     if finished(os.path.dirname(r))]
             if not runs:
                 continue
-            plain = np.array([score(os.path.dirname(r), args.episodes, False) for r in runs])
-            warm = np.array([score(os.path.dirname(r), args.episodes, True) for r in runs])
-            cells = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}"
-                     for i in (0, 1) for x in (plain, warm)]  # returns, then lengths
-            lines.append(f"| {env} | {os.path.basename(variant_dir)} | {len(runs)} | "
-                         + " | ".join(cells) + " |")
+            x = np.array([score(r, episodes) for r in runs])
+            cells = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}" for i in (0, 2, 1, 3)]
+            lines.append(f"| {env} | {setting} | {len(runs)} | " + " | ".join(cells) + " |")
+            scored.add(setting)
             print(lines[-1], flush=True)
-    with open(args.out, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print(f"wrote {args.out}")
+    missing = [s for s in (conf or {}).get("settings", {}) if s not in scored
+               and (settings is None or s in settings)]
+    if missing:
+        print(f"note: no finished runs yet of the confirmation settings {', '.join(missing)}",
+              file=sys.stderr)
+    if len(lines) == 4:
+        print("note: no finished runs to score, nothing written", file=sys.stderr)
+        return
+    atomic_write(out, "\n".join(lines) + "\n")
+    print(f"wrote {out}")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--start-states", action="store_true",
+                   help="measure the start states of part 1 instead of scoring policies")
+    p.add_argument("--envs", nargs="+", default=ENVS)
+    p.add_argument("--settings", "--variants", nargs="+", metavar="SETTING",
+                   help="only these settings (start-states default: plain, trpo_ou_start, "
+                        "start_*; scoring default: every setting with finished runs)")
+    p.add_argument("--episodes", type=int, default=10, help="scoring: episodes per run")
+    p.add_argument("--results", default=os.path.join(ROOT, "results"),
+                   help="scoring: folder of <env>/<setting>/seed<k>/ (default: results/)")
+    p.add_argument("--out", default=os.path.join(ROOT, "results", "start_state_check.md"),
+                   help="scoring: the table's file")
+    p.add_argument("--starts", type=int, default=200, help="start states: resets per row")
+    p.add_argument("--seed", type=int, default=0, help="start states: env and OU seed")
+    p.add_argument("--out-dir", default=os.path.join(ROOT, "results"),
+                   help="start states: folder of start_states.csv and start_states.md")
+    args = p.parse_args(argv)
+    p.error = lambda message: sys.exit(f"start_state_check.py: error: {message}")  # one line
+    torch.set_num_threads(1)
+    if args.start_states:
+        unknown = [e for e in args.envs if e not in LAYOUT]
+        if unknown:
+            p.error(f"--start-states knows the observation layout of {', '.join(LAYOUT)} "
+                    f"only, not {', '.join(unknown)}")
+        settings = args.settings or START_SETTINGS
+        try:
+            for s in settings:
+                config_of(args.envs[0], s)
+        except (KeyError, ValueError, trpo_ou.UserError) as e:
+            p.error(str(e).strip('"'))
+        if args.starts <= 0:
+            p.error("--starts must be positive")
+        if not os.path.isdir(args.out_dir):
+            p.error(f"--out-dir {args.out_dir} is not a folder")
+        command = "python experiments/start_state_check.py " + shlex.join(
+            sys.argv[1:] if argv is None else argv)
+        start_states(args.envs, settings, args.starts, args.seed, args.out_dir, command.strip())
+        return
+    if args.episodes <= 0:
+        p.error("--episodes must be positive")
+    if not os.path.isdir(args.results):
+        p.error(f"--results {args.results} is not a folder")
+    try:
+        score_runs(args.results, args.envs, args.settings, args.episodes, args.out)
+    except trpo_ou.UserError as e:
+        p.error(str(e))
 
 
 if __name__ == "__main__":
