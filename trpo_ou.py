@@ -103,36 +103,28 @@ class Config:
     checkpoint_every: int = arg(10, "checkpoint every this many iterations (and at the end)")
 
     def validate(self):
-        """Raise UserError naming the first bad setting. Each check is true for good values,
-        so a NaN fails it."""
-        hidden_ok = all(h.strip().isdigit() and int(h) > 0 for h in self.hidden.split(","))
-        checks = [
-            (self.total_steps > 0, "--total-steps must be positive"),
-            (self.batch_steps > 0, "--batch-steps must be positive"),
-            (hidden_ok, f"--hidden must be positive integers like 64,64, got {self.hidden!r}"),
-            (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "gamma, lambda must be in [0, 1]"),
-            (self.max_kl > 0, "--max-kl must be positive"),
-            (self.damping >= 0, "--damping must be >= 0"),
-            (self.cg_iters >= 1 and self.backtrack_iters >= 1, "CG and line search need >= 1 try"),
-            (0 < self.backtrack_coef < 1, "--backtrack-coef must be in (0, 1)"),
-            (self.vf_lr > 0 and self.vf_epochs >= 0 and self.vf_minibatch > 0,
-             "critic settings: --vf-lr and --vf-minibatch positive, --vf-epochs >= 0"),
-            (self.obs_clip > 0 and self.reward_clip > 0, "clips must be positive"),
-            (0 <= self.policy_noise_rho < 1, "--policy-noise-rho must be in [0, 1)"),
-            (self.ou_sigma >= 0, "--ou-sigma must be >= 0"),
-            (self.ou_theta > 0, "--ou-theta must be > 0"),
-            (self.ou_dt > 0, "--ou-dt must be > 0"),
-            (self.ou_x0 in ("zero", "stationary") and self.explore_noise in ("ou", "white"),
-             "--ou-x0 must be zero or stationary, --explore-noise ou or white"),
-            (self.warmup_steps >= 0, "--warmup-steps must be >= 0"),
-            (0 <= self.warmup_prob <= 1, "--warmup-prob must be in [0, 1]"),
-            (self.warmup_retries >= 0, "--warmup-retries must be >= 0"),
-            (self.eval_every >= 0 and self.eval_episodes > 0, "evaluation settings invalid"),
-            (self.checkpoint_every > 0, "--checkpoint-every must be positive"),
+        """Raise UserError naming the first bad setting. The tests are true for good values,
+        so that NaN fails them."""
+        rules = [  # (settings, test, what a good value is)
+            ("total_steps batch_steps max_kl cg_iters backtrack_iters vf_lr vf_minibatch",
+             lambda v: v > 0, "> 0"),
+            ("obs_clip reward_clip ou_theta ou_dt eval_episodes checkpoint_every",
+             lambda v: v > 0, "> 0"),
+            ("damping vf_epochs ou_sigma warmup_steps warmup_retries eval_every",
+             lambda v: v >= 0, ">= 0"),
+            ("gamma gae_lambda warmup_prob", lambda v: 0 <= v <= 1, "in [0, 1]"),
+            ("backtrack_coef", lambda v: 0 < v < 1, "in (0, 1)"),
+            ("policy_noise_rho", lambda v: 0 <= v < 1, "in [0, 1)"),
+            ("hidden", lambda v: all(h.strip().isdigit() and int(h) > 0 for h in v.split(",")),
+             "positive integers like 64,64"),
+            ("ou_x0", lambda v: v in ("zero", "stationary"), "zero or stationary"),
+            ("explore_noise", lambda v: v in ("ou", "white"), "ou or white"),
         ]
-        for ok, message in checks:
-            if not ok:
-                raise UserError(message)
+        for names, ok, good in rules:
+            for name in names.split():
+                if not ok(getattr(self, name)):
+                    raise UserError(f"--{name.replace('_', '-')} must be {good}, "
+                                    f"got {getattr(self, name)!r}")
 
     @property
     def hidden_sizes(self):
@@ -705,23 +697,17 @@ CHECKPOINT_ERRORS = (OSError, EOFError, RuntimeError, KeyError, TypeError, Value
                      AttributeError, IndexError, pickle.UnpicklingError)
 
 
-def atomic_write(path, write):
-    """write(tmp_path), then rename over ``path``: a crash never leaves a half file, and a
-    failed write (a full disk) removes its temporary file and leaves ``path`` as it was."""
+def atomic_write(path, write, mode="w"):
+    """write(f) into a temporary file, then rename it over ``path``: a crash never leaves a
+    half file, and a failed write (a full disk) leaves ``path`` as it was and no temporary."""
     tmp = f"{path}.tmp"
     try:
-        write(tmp)
+        with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
+            write(f)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
-
-
-def write_json(path, data):
-    def write(p):
-        with open(p, "w") as f:
-            json.dump(data, f, indent=2)
-    atomic_write(path, write)
 
 
 def load_checkpoint(path):
@@ -787,7 +773,7 @@ def resume_trainer(run_dir, total_steps=None):
             raise UserError(f"{run_dir} already has {trainer.env_steps:,} steps: "
                             "--total-steps must be more")
         cfg.total_steps = config["total_steps"] = total_steps  # the checkpoint gets it too
-        write_json(os.path.join(run_dir, "config.json"), config)
+        atomic_write(os.path.join(run_dir, "config.json"), lambda f: json.dump(config, f, indent=2))
     progress = os.path.join(run_dir, "progress.csv")
     rows = read_progress(progress, trainer.iteration) if os.path.exists(progress) else []
     return trainer, rows
@@ -815,16 +801,15 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         os.makedirs(run_dir, exist_ok=True)
         if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
             os.remove(paths["checkpoint.pt"])
-        write_json(paths["config.json"],
-                   {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions()})
+        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions()}
+        atomic_write(paths["config.json"], lambda f: json.dump(config, f, indent=2))
         print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
               f"steps into {run_dir}")
 
-    def write_rows(p):
-        with open(p, "w", newline="") as f:
-            w = csv.DictWriter(f, COLUMNS)
-            w.writeheader()
-            w.writerows(rows)
+    def write_rows(f):  # the kept rows only: those after the checkpoint are made again
+        writer = csv.DictWriter(f, COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
     atomic_write(paths["progress.csv"], write_rows)
 
     stop = []  # the first SIGINT/SIGTERM asks to stop after this iteration, a second at once
@@ -844,7 +829,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
                 done, stopping = trainer.env_steps >= cfg.total_steps, list(stop)  # read once
                 if done or stopping or trainer.iteration % cfg.checkpoint_every == 0:
                     atomic_write(paths["checkpoint.pt"],
-                                 lambda p: torch.save(trainer.state_dict(), p))
+                                 lambda f: torch.save(trainer.state_dict(), f), "wb")
                 if not quiet:
                     print(progress_line(row, cfg), flush=True)
                 if stopping and not done:
@@ -981,7 +966,8 @@ def build_parser():
             p.add_argument(flag, type=count if f.type is int else f.type, help=help,
                            choices=f.metadata["choices"])
     p.add_argument("--logdir", help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
-    p.add_argument("--overwrite", action="store_true", help="reuse a run directory that holds a run")
+    p.add_argument("--overwrite", action="store_true",
+                   help="reuse a run directory that holds a run")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR to its "
                    "budget, or with --total-steps to a new one")
     p.add_argument("--eval", metavar="PATH", help="score a run directory or checkpoint file")
