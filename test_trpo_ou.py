@@ -4,8 +4,10 @@ strategy's pieces, determinism, resume, bad input and the real command line.
 Run:  python -m pytest -q test_trpo_ou.py
 """
 
+import contextlib
 import csv
 import dataclasses
+import io
 import json
 import math
 import os
@@ -38,6 +40,22 @@ def tiny_config(**kw):
 def read_rows(path, drop=TIMING):
     with open(path, newline="") as f:
         return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def run_main(*args):
+    """trpo_ou.main(args) in this process, as a CompletedProcess: the same code path as the
+    command line without the seconds of a fresh interpreter. The message of sys.exit(msg),
+    which the interpreter would print, goes to stderr."""
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            trpo_ou.main([str(a) for a in args])
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else 1
+            if isinstance(e.code, str):
+                print(e.code, file=err)
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def run_cli(*args, timeout=120):
@@ -642,7 +660,7 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     trpo_ou.train(tiny_config(), str(tmp_path / "pendulum"), quiet=True)
     trpo_ou.train(tiny_config(env="Hopper-v5"), str(tmp_path / "hopper"), quiet=True)
     os.replace(tmp_path / "pendulum" / "checkpoint.pt", tmp_path / "hopper" / "checkpoint.pt")
-    out = run_cli("--resume", str(tmp_path / "hopper"))
+    out = run_main("--resume", str(tmp_path / "hopper"))
     assert out.returncode != 0 and "is for Pendulum-v1" in out.stderr and "Traceback" not in out.stderr
 
 
@@ -672,8 +690,19 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
 ])
 def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
     logdir = [] if {"--resume", "--eval"} & set(args) else ["--logdir", str(tmp_path / "run")]
-    out = run_cli(*args, *logdir)
+    out = run_main(*args, *logdir)
     assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--no-such-flag"], "unrecognized"),  # argparse's own error
+    (["--env", "Walker2d-v3"], "use Walker2d-v5"),  # an error from inside Gymnasium
+    (["--video", "x.gif"], "--video works only with --eval"),  # before anything runs
+])
+def test_bad_input_through_the_real_command_line(args, message):
+    out = run_cli(*args)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr
 
 
@@ -691,7 +720,7 @@ def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
     finally:
         trpo_ou.Trainer.iterate = original
     assert not os.path.exists(os.path.join(run, "checkpoint.pt"))  # no stale run to resume
-    out = run_cli("--resume", run)
+    out = run_main("--resume", run)
     assert out.returncode != 0 and "no checkpoint" in out.stderr
     # A run killed mid-row: the torn last line is dropped and recomputed.
     whole = str(tmp_path / "whole")
@@ -750,11 +779,11 @@ def test_damaged_checkpoint_and_existing_run_are_refused_without_damage(tmp_path
     assert run_cli("--env", "Pendulum-v1", "--total-steps", "400", "--batch-steps", "200",
                    "--logdir", str(run)).returncode == 0
     before = {p: (run / p).read_bytes() for p in ("progress.csv", "config.json")}
-    again = run_cli("--env", "Pendulum-v1", "--logdir", str(run))
+    again = run_main("--env", "Pendulum-v1", "--logdir", str(run))
     assert again.returncode != 0 and "--overwrite" in again.stderr
     (run / "checkpoint.pt").write_bytes(b"not a checkpoint")
     for args in (["--resume", str(run)], ["--eval", str(run)]):
-        out = run_cli(*args)
+        out = run_main(*args)
         assert out.returncode != 0 and "damaged" in out.stderr and "Traceback" not in out.stderr
     assert before == {p: (run / p).read_bytes() for p in before}
 
@@ -817,7 +846,7 @@ def test_step_counts_accept_scientific_and_underscored_forms():
 
 
 def test_help_shows_each_default_once():
-    out = run_cli("--help")
+    out = run_main("--help")
     assert out.returncode == 0 and "(default: None)" not in out.stdout
     text = " ".join(out.stdout.split())  # argparse wraps help lines
     # One per setting, plus --logdir and --episodes.
@@ -829,16 +858,16 @@ def test_resume_says_what_it_does_and_extends_the_budget(tmp_path):
     args = ["--env", "Pendulum-v1", "--batch-steps", "200", "--eval-every", "500",
             "--eval-episodes", "1", "--hidden", "16,16", "--quiet"]
     short, long = str(tmp_path / "short"), str(tmp_path / "long")
-    out = run_cli(*args, "--total-steps", "1200", "--logdir", short)
+    out = run_main(*args, "--total-steps", "1200", "--logdir", short)
     assert out.returncode == 0 and f"training trpo on Pendulum-v1, seed 0, for 1,200 steps " \
         f"into {short}" in out.stdout and f"--eval {short}" in out.stdout
-    out = run_cli("--resume", short)
+    out = run_main("--resume", short)
     assert out.returncode == 0 and "is finished (1,200 of 1,200 steps)" in out.stdout
-    out = run_cli("--resume", short, "--total-steps", "1e3")
+    out = run_main("--resume", short, "--total-steps", "1e3")
     assert out.returncode != 0 and "already has 1,200 steps" in out.stderr
-    out = run_cli("--resume", short, "--total-steps", "2_000", "--quiet")
+    out = run_main("--resume", short, "--total-steps", "2_000", "--quiet")
     assert out.returncode == 0 and "1,200 of 2,000 steps done, 800 left" in out.stdout
-    assert run_cli(*args, "--total-steps", "2000", "--logdir", long).returncode == 0
+    assert run_main(*args, "--total-steps", "2000", "--logdir", long).returncode == 0
     extended, whole = read_rows(tmp_path / "short" / "progress.csv"), read_rows(
         tmp_path / "long" / "progress.csv")
     # Identical, but for the evaluation that the short budget's end added at 1,200 steps.
@@ -863,9 +892,9 @@ def test_eval_of_a_folder_without_checkpoint_names_the_files_it_holds(tmp_path):
     trpo_ou.train(tiny_config(total_steps=400), str(tmp_path / "run"), quiet=True)
     os.makedirs(tmp_path / "cell")
     os.replace(tmp_path / "run" / "checkpoint.pt", tmp_path / "cell" / "policy_seed0.pt")
-    out = run_cli("--eval", str(tmp_path / "cell"))
+    out = run_main("--eval", str(tmp_path / "cell"))
     assert out.returncode != 0 and "it holds policy_seed0.pt: pass that file" in out.stderr
-    out = run_cli("--eval", str(tmp_path / "cell" / "policy_seed0.pt"), "--episodes", "1")
+    out = run_main("--eval", str(tmp_path / "cell" / "policy_seed0.pt"), "--episodes", "1")
     assert out.returncode == 0 and "Pendulum-v1: 1 episode, return" in out.stdout
 
 
