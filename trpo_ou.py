@@ -409,7 +409,8 @@ def make_env(env_id, start_states=None, render_mode=None):
             spec = gym.spec(env_id)
             env = gym.make(env_id, max_episode_steps=-1, disable_env_checker=True,
                            render_mode=render_mode)
-    except (gym.error.Error, ImportError, OSError, ValueError, TypeError, AttributeError) as e:
+    except (gym.error.Error, ImportError, OSError, ValueError, TypeError, AttributeError,
+            RuntimeError) as e:
         v5 = env_id.split("/")[-1].rsplit("-v", 1)[0] + "-v5"  # where an old version fails
         hint = f"; use {v5}" if v5 in gym.registry and v5 != env_id else ""
         first = (str(e).strip() or repr(e)).splitlines()[0].rstrip(".")
@@ -925,7 +926,9 @@ def watch(path, episodes=None, video=None, render=False):
     except (RuntimeError, OSError, ImportError, AttributeError, gym.error.Error) as e:
         if not (video or render):  # no display, no EGL/OSMesa, ...: only rendering may fail
             raise
-        raise UserError(f"rendering failed ({type(e).__name__}: {e}); headless, try MUJOCO_GL=egl")
+        missing = isinstance(e, gym.error.DependencyNotInstalled)  # its message says what to do
+        hint = "" if missing else "; headless, try MUJOCO_GL=egl"
+        raise UserError(f"rendering failed ({type(e).__name__}: {e}){hint}")
     if frames:
         print()
     print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
