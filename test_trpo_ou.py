@@ -7,6 +7,7 @@ Run:  python -m pytest -q test_trpo_ou.py
 import contextlib
 import csv
 import dataclasses
+import errno
 import io
 import json
 import math
@@ -838,6 +839,24 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     # InvertedPendulum renders at 25 frames/s: every step is a GIF frame.
     assert frames == lengths[0] and f"({frames} frames of a {lengths[0]}-step" in \
         capsys.readouterr().out
+
+
+def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)
+    before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json")}
+
+    def full_disk(obj, f):
+        f.write(b"half a checkpoint")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(f.name))
+    monkeypatch.setattr(torch, "save", full_disk)
+    out = run_main("--resume", run, "--total-steps", 800)
+    assert out.returncode == 1 and "No space left on device" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+    assert (run / "checkpoint.pt").read_bytes() == before["checkpoint.pt"]  # the last good one
+    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]  # no .tmp
+    # Rows 3-4 were written before the checkpoint at row 4 failed; a resume redoes them.
+    assert len(read_rows(run / "progress.csv")) == 4
 
 
 def test_step_counts_accept_scientific_and_underscored_forms():
