@@ -738,9 +738,13 @@ def read_progress(path, last_iteration):
 
 
 def versions():
-    installed = {d.metadata["Name"].lower(): d.version for d in importlib.metadata.distributions()}
-    return {"python": sys.version.split()[0], **{name: installed.get(name) for name in
-                                                  ("torch", "gymnasium", "mujoco", "numpy")}}
+    def version(name):
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+    names = ("torch", "gymnasium", "mujoco", "numpy")
+    return {"python": sys.version.split()[0], **{name: version(name) for name in names}}
 
 
 def progress_line(row, cfg):
@@ -918,11 +922,12 @@ def watch(path, episodes=None, video=None, render=False):
     frames = []
 
     def film(episode, t):  # render only the frames the file keeps (about 150 ms each)
-        if video and episode == 0 and t % every == 0:
+        if episode == 0 and t % every == 0:
             frames.append(env.render())
             print(f"\rrendering frame {len(frames)}", end="", flush=True)
     try:
-        returns, lengths = evaluate(env, policy, obs_norm, episodes, cfg.eval_seed, film)
+        returns, lengths = evaluate(env, policy, obs_norm, episodes, cfg.eval_seed,
+                                    film if video else None)
     except (RuntimeError, OSError, ImportError, AttributeError, gym.error.Error) as e:
         if not (video or render):  # no display, no EGL/OSMesa, ...: only rendering may fail
             raise
@@ -945,7 +950,8 @@ def watch(path, episodes=None, video=None, render=False):
 def count(text):
     """A whole-number flag value: 100000, 100_000 and 1e5 all mean 100,000."""
     try:
-        return int(float(text)) if float(text).is_integer() else int(text)  # int: the error
+        value = float(text)  # float() reads 100_000 and 1e5 too
+        return int(value) if value.is_integer() else int(text)  # int(text): the error
     except (ValueError, OverflowError):
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
 
