@@ -417,6 +417,18 @@ def test_white_noise_control_replaces_the_ou_with_its_stationary_std():
     assert math.isclose(sampler.explore.std, OUNoise(1, theta=0.5, sigma=0.3).stationary_std)
 
 
+def test_part_1_can_have_its_own_ou_settings():
+    def noises(**kw):  # (warm-up noise, exploration noise) of a Sampler with both parts
+        cfg = tiny_config(ou_start=True, ou_explore=True, ou_sigma=0.3, ou_dt=0.05, **kw)
+        sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
+        return [(n.sigma, n.dt, n.stationary) for n in (sampler.warmup.noise, sampler.explore)]
+    assert noises() == [(0.3, 0.05, False)] * 2  # unset: one set of settings for both
+    assert noises(warmup_sigma=0.0, warmup_dt=0.5, warmup_x0="stationary") == [
+        (0.0, 0.5, True), (0.3, 0.05, False)]
+    assert noises(ou_x0="stationary", warmup_x0="zero") == [(0.3, 0.05, False),
+                                                            (0.3, 0.05, True)]
+
+
 def test_correlated_policy_noise_is_a_unit_ar1_within_episodes():
     rho = 0.9
     sampler = trpo_ou.Sampler(tiny_config(policy_noise_rho=rho, norm_obs=False),
@@ -687,6 +699,9 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--policy-noise-rho", "1"], "--policy-noise-rho"),
     (["--warmup-prob", "1.5"], "--warmup-prob"),
     (["--ou-x0", "one"], "invalid choice"),
+    (["--warmup-sigma", "-0.1"], "--warmup-sigma"),
+    (["--warmup-dt", "0"], "--warmup-dt"),
+    (["--warmup-sigma", "nan"], "--warmup-sigma"),
     (["--no-such-flag"], "unrecognized"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):

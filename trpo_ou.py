@@ -94,6 +94,10 @@ class Config:
                      "drawn from N(0, sigma^2 / 2 theta))", choices=("zero", "stationary"))
     explore_noise: str = arg("ou", "[OU] part 2's noise (white: i.i.d., the OU's stationary "
                              "std, a control)", choices=("ou", "white"))
+    warmup_sigma: float = arg(None, "[OU] part 1's own sigma, when not --ou-sigma's")
+    warmup_dt: float = arg(None, "[OU] part 1's own dt, when not --ou-dt's")
+    warmup_x0: str = arg(None, "[OU] part 1's own x0, when not --ou-x0's",
+                         choices=("zero", "stationary"))
     warmup_steps: int = arg(10, "[OU] warm-up length T, in steps per episode start (>= 0)")
     warmup_prob: float = arg(1.0, "[OU] ours: share of training episodes with a warm-up")
     warmup_retries: int = arg(10, "[OU] re-resets after a fallen warm-up, then a plain reset")
@@ -119,6 +123,9 @@ class Config:
              "positive integers like 64,64"),
             ("ou_x0", lambda v: v in ("zero", "stationary"), "zero or stationary"),
             ("explore_noise", lambda v: v in ("ou", "white"), "ou or white"),
+            ("warmup_sigma", lambda v: v is None or v >= 0, ">= 0"),  # None: as part 2's
+            ("warmup_dt", lambda v: v is None or v > 0, "> 0"),
+            ("warmup_x0", lambda v: v in (None, "zero", "stationary"), "zero or stationary"),
         ]
         for names, ok, good in rules:
             for name in names.split():
@@ -445,11 +452,15 @@ class Sampler:
 
     def __init__(self, cfg, seed_seq):
         env_seed, start_seed, explore_seed, rng_seed = seed_seq.spawn(4)
-        ou = {"theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt,  # [OU]
-              "x0": "stationary" if cfg.ou_x0 == "stationary" else None}
+        x0 = {"zero": None, "stationary": "stationary"}  # [OU] --ou-x0 -> OUNoise's x0
+        ou = {"theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt,  # [OU] part 2's
+              "x0": x0[cfg.ou_x0]}
+        warm = {**ou, "x0": x0[cfg.warmup_x0 or cfg.ou_x0]}  # [OU] part 1's: its own if set
+        warm.update({k: v for k, v in (("sigma", cfg.warmup_sigma), ("dt", cfg.warmup_dt))
+                     if v is not None})
         start_states = ({"steps": cfg.warmup_steps, "retries": cfg.warmup_retries,  # [OU] part 1
-                         "prob": cfg.warmup_prob, "rng": np.random.default_rng(start_seed), **ou}
-                        if cfg.ou_start else None)
+                         "prob": cfg.warmup_prob, "rng": np.random.default_rng(start_seed),
+                         **warm} if cfg.ou_start else None)
         self.env = make_env(cfg.env, start_states)
         self.warmup = find_wrapper(self.env, OUStartStates)  # [OU] None without part 1
         self.mid, self.scale, self.bound = action_map(self.env.action_space)
@@ -968,7 +979,8 @@ def build_parser():
     p.add_argument("--ou", action="store_true",
                    help="[OU] the paper's strategy: both --ou-start and --ou-explore")
     for f in dataclasses.fields(Config):
-        flag, help = "--" + f.name.replace("_", "-"), f"{f.metadata['help']} (default: {f.default})"
+        shown = "unset" if f.default is None else f.default
+        flag, help = "--" + f.name.replace("_", "-"), f"{f.metadata['help']} (default: {shown})"
         if f.type is bool:
             p.add_argument(flag, action=argparse.BooleanOptionalAction, help=help)
         else:
