@@ -446,21 +446,29 @@ class Batch(NamedTuple):
     discounted_returns: np.ndarray  # (n,) running discounted return, for reward scaling
 
 
+def ou_settings(cfg, part):
+    """[OU] OUNoise's settings for part 1 (the warm-up) or part 2 (exploration): --ou-sigma,
+    --ou-dt, --ou-x0, except where part 1 has its own (--warmup-sigma, -dt, -x0)."""
+    own = {"sigma": cfg.warmup_sigma, "dt": cfg.warmup_dt, "x0": cfg.warmup_x0}
+    ou = {"theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt, "x0": cfg.ou_x0}
+    ou.update({k: v for k, v in own.items() if part == 1 and v is not None})
+    return {**ou, "x0": "stationary" if ou["x0"] == "stationary" else None}  # None: zeros
+
+
+def warmup_settings(cfg, rng):
+    """[OU] OUStartStates' arguments (but the env and the action scale) for part 1."""
+    return {"steps": cfg.warmup_steps, "retries": cfg.warmup_retries, "prob": cfg.warmup_prob,
+            "rng": rng, **ou_settings(cfg, 1)}
+
+
 class Sampler:
     """Owns the training env and the state that lives across batches: the current
     observation, the episode in progress, the exploration noise and the RNG."""
 
     def __init__(self, cfg, seed_seq):
         env_seed, start_seed, explore_seed, rng_seed = seed_seq.spawn(4)
-        x0 = {"zero": None, "stationary": "stationary"}  # [OU] --ou-x0 -> OUNoise's x0
-        ou = {"theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt,  # [OU] part 2's
-              "x0": x0[cfg.ou_x0]}
-        warm = {**ou, "x0": x0[cfg.warmup_x0 or cfg.ou_x0]}  # [OU] part 1's: its own if set
-        warm.update({k: v for k, v in (("sigma", cfg.warmup_sigma), ("dt", cfg.warmup_dt))
-                     if v is not None})
-        start_states = ({"steps": cfg.warmup_steps, "retries": cfg.warmup_retries,  # [OU] part 1
-                         "prob": cfg.warmup_prob, "rng": np.random.default_rng(start_seed),
-                         **warm} if cfg.ou_start else None)
+        start_states = (warmup_settings(cfg, np.random.default_rng(start_seed))  # [OU] part 1
+                        if cfg.ou_start else None)
         self.env = make_env(cfg.env, start_states)
         self.warmup = find_wrapper(self.env, OUStartStates)  # [OU] None without part 1
         self.mid, self.scale, self.bound = action_map(self.env.action_space)
@@ -471,7 +479,7 @@ class Sampler:
             self.explore = WhiteNoise(shape, cfg.ou_sigma / math.sqrt(2 * cfg.ou_theta),
                                       explore_rng)
         else:
-            self.explore = OUNoise(shape, rng=explore_rng, **ou)  # [OU] part 2
+            self.explore = OUNoise(shape, rng=explore_rng, **ou_settings(cfg, 2))  # [OU] part 2
         self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
         self.gamma, self.rho = cfg.gamma, cfg.policy_noise_rho
         self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))

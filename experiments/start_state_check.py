@@ -102,18 +102,11 @@ def config_of(env_id, setting):
     return cfg
 
 
-def start_states_of(cfg, rng):
-    """OUStartStates' arguments for cfg, as trpo_ou.Sampler builds them."""
-    return {"steps": cfg.warmup_steps, "retries": cfg.warmup_retries, "prob": cfg.warmup_prob,
-            "theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt,
-            "x0": "stationary" if cfg.ou_x0 == "stationary" else None, "rng": rng}
-
-
 # ------------------------------------------------------------------ start-states mode
 def measure_starts(env_id, setting, starts, seed):
     """One row of results/start_states.csv: what `starts` resets of the setting's env give."""
     cfg = config_of(env_id, setting)
-    env = trpo_ou.make_env(env_id, start_states_of(cfg, seed) if setting != PLAIN else None)
+    env = trpo_ou.make_env(env_id, trpo_ou.warmup_settings(cfg, seed) if setting != PLAIN else None)
     warmup = trpo_ou.find_wrapper(env, trpo_ou.OUStartStates)
     base = env.unwrapped
     excluded, vclip, height_joint, height_at = LAYOUT[env_id]
@@ -195,7 +188,7 @@ def score(run_dir, episodes):
     and from the run's own warm-up start states, on the same env seeds."""
     cfg, policy, obs_norm = trpo_ou.load_policy(run_dir)
     result = []
-    for start in (None, start_states_of(cfg, 0)):
+    for start in (None, trpo_ou.warmup_settings(cfg, 0)):
         returns, lengths = trpo_ou.evaluate(trpo_ou.make_env(cfg.env, start), policy, obs_norm,
                                             episodes, cfg.eval_seed)
         result += [returns.mean(), lengths.mean()]
