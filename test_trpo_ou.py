@@ -24,8 +24,12 @@ import pytest
 import torch
 from torch.distributions import Normal, kl_divergence
 
+import plot  # the study's statistics
 import trpo_ou
 from ou_noise import OUNoise, WhiteNoise
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "experiments"))
+import choose_confirmation  # the study's choice of confirmation runs
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TIMING = {"fps", "time_s"}  # wall-clock columns, the only ones allowed to differ between runs
@@ -941,3 +945,53 @@ def test_learns_inverted_pendulum():
     while trainer.env_steps < cfg.total_steps:
         row = trainer.iterate()
     assert first < 50 and row["eval_return"] >= 500
+
+
+# --------------------------------------------------------------- the study's statistics, choice
+def test_student_t_quantiles_against_scipy():
+    # scipy.stats.t.ppf(0.975, df), computed once (scipy is not a dependency)
+    for df, q in [(1, 12.706204736174694), (2, 4.302652729749462), (4, 2.7764451051977934),
+                  (9, 2.262157162798205), (30, 2.0422724563012378)]:
+        assert math.isclose(plot.t_quantile(0.975, df), q, rel_tol=1e-9)
+
+
+def test_welch_test_against_scipy():
+    a, b = [4100, 4500, 3900, 4700, 4300], [60, 1300, 40, 90, 3800, 120]
+    diff, low, high, p = plot.welch(a, b)
+    # scipy.stats.ttest_ind(b, a, equal_var=False): p and confidence_interval()
+    assert math.isclose(diff, np.mean(b) - np.mean(a))
+    assert math.isclose(p, 0.0021576277174248544, rel_tol=1e-6)
+    assert math.isclose(low, -4970.667888748443, rel_tol=1e-6)
+    assert math.isclose(high, -1825.9987779182243, rel_tol=1e-6)
+    mean, low, high = plot.t_interval(a)
+    assert math.isclose(high - mean, 2.7764451051977934 * np.std(a, ddof=1) / math.sqrt(5))
+
+
+def test_holm_step_down():
+    # sorted 0.01, 0.03, 0.04 -> 3 x 0.01, 2 x 0.03, max(1 x 0.04, 0.06); NaN stays out
+    adjusted = plot.holm([0.04, 0.01, math.nan, 0.03])
+    assert np.allclose(adjusted[[0, 1, 3]], [0.06, 0.03, 0.06]) and math.isnan(adjusted[2])
+    assert np.allclose(plot.holm([0.01, 0.5]), [0.02, 0.5]) and plot.holm([0.6, 0.7]).max() == 1
+
+
+def test_confirmation_choice_follows_the_rule():
+    score = {s: (1000.0, 1000.0, 3) for part in choose_confirmation.PARTS.values() for s in part}
+    score.update({"start_T1": (4400.0, 3000.0, 3), "start_p0.5": (4400.0, 3500.0, 3),  # a tie
+                  "start_p0.25": (4300.0, 9000.0, 3), "explore_white": (4500.0, 0.0, 3),
+                  "trpo_ou_explore": (4200.0, 5000.0, 3), "rho0.99": (900.0, 0.0, 3),
+                  "rho0.9": (2000.0, 0.0, 3)})
+    conf = choose_confirmation.choose(score)
+    both = "both_start_p0.5_explore_white"
+    assert list(conf["settings"]) == ["start_p0.5", "start_T1", "explore_white", "rho0.9", both]
+    assert conf["settings"][both] == ["--ou", "--warmup-prob", "0.5", "--explore-noise", "white"]
+    assert conf["comparisons"] == [[s, "trpo"] for s in conf["settings"]]
+    assert conf["seeds"] == {"Walker2d-v5": [10, 11, 12, 13, 14], "Humanoid-v5": [0, 1, 2, 3, 4]}
+
+
+def test_combined_setting_gives_each_part_its_own_ou_settings():
+    assert choose_confirmation.combined("trpo_ou_start", "trpo_ou_explore") == ("trpo_ou", ["--ou"])
+    name, flags = choose_confirmation.combined("start_sigma0.05", "explore_sigma0.5")
+    assert name == "both_start_sigma0.05_explore_sigma0.5"
+    given = vars(trpo_ou.build_parser().parse_args(["--env", "Pendulum-v1", *flags]))
+    sampler = trpo_ou.Sampler(trpo_ou.config_of(given), np.random.SeedSequence(0))
+    assert (sampler.warmup.noise.sigma, sampler.explore.sigma) == (0.05, 0.5)

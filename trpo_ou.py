@@ -1028,6 +1028,15 @@ def check_flags(given):
         raise UserError("--video and --render do not go together")
 
 
+def config_of(given):
+    """The validated Config of the training flags in ``given`` (build_parser's namespace)."""
+    cfg = Config(**{f.name: given[f.name] for f in dataclasses.fields(Config) if f.name in given})
+    if "ou" in given:
+        cfg.ou_start = cfg.ou_explore = True  # [OU]
+    cfg.validate()
+    return cfg
+
+
 def main(argv=None):
     given = vars(build_parser().parse_args(argv))
     torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
@@ -1039,11 +1048,7 @@ def main(argv=None):
             train(None, given["resume"], resume=True, quiet="quiet" in given,
                   total_steps=given.get("total_steps"))
         else:
-            cfg = Config(**{f.name: given[f.name] for f in dataclasses.fields(Config)
-                            if f.name in given})
-            if "ou" in given:
-                cfg.ou_start = cfg.ou_explore = True  # [OU]
-            cfg.validate()
+            cfg = config_of(given)
             run_dir = given.get("logdir") or os.path.join(
                 "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
             train(cfg, run_dir, overwrite="overwrite" in given, quiet="quiet" in given)

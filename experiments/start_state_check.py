@@ -27,7 +27,6 @@ reset fallback after all retries.
 """
 
 import argparse
-import dataclasses
 import glob
 import json
 import os
@@ -76,30 +75,10 @@ def atomic_write(path, text):
 
 
 # ------------------------------------------------------------------ settings to configs
-FIELDS = {f.name: f for f in dataclasses.fields(trpo_ou.Config)}
-
-
 def config_of(env_id, setting):
     """The trpo_ou.Config a setting's trpo_ou.py flags make (``plain``: the defaults)."""
-    overrides, flags = {"env": env_id}, iter([] if setting == PLAIN else flags_of(setting))
-    for flag in flags:
-        name = flag.removeprefix("--").replace("-", "_")
-        if name == "ou":  # the paper's strategy: both parts
-            overrides.update(ou_start=True, ou_explore=True)
-        elif name in FIELDS and FIELDS[name].type is bool:
-            overrides[name] = True
-        elif name.removeprefix("no_") in FIELDS and FIELDS[name.removeprefix("no_")].type is bool:
-            overrides[name.removeprefix("no_")] = False
-        elif name in FIELDS:
-            value = next(flags, None)
-            if value is None:
-                raise ValueError(f"setting {setting}: {flag} needs a value")
-            overrides[name] = FIELDS[name].type(value)
-        else:
-            raise ValueError(f"setting {setting}: unknown trpo_ou.py flag {flag}")
-    cfg = trpo_ou.Config(**overrides)
-    cfg.validate()
-    return cfg
+    flags = [] if setting == PLAIN else flags_of(setting)
+    return trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(["--env", env_id, *flags])))
 
 
 # ------------------------------------------------------------------ start-states mode
