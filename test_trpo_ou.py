@@ -989,9 +989,20 @@ def test_confirmation_choice_follows_the_rule():
 
 
 def test_combined_setting_gives_each_part_its_own_ou_settings():
-    assert choose_confirmation.combined("trpo_ou_start", "trpo_ou_explore") == ("trpo_ou", ["--ou"])
-    name, flags = choose_confirmation.combined("start_sigma0.05", "explore_sigma0.5")
+    cc = choose_confirmation
+    assert cc.combined("trpo_ou_start", "trpo_ou_explore") == ("trpo_ou", ["--ou"])
+    def part(cfg, k):  # what the part k of the strategy runs with
+        return ({**trpo_ou.warmup_settings(cfg, None), "on": cfg.ou_start} if k == 1 else
+                {**trpo_ou.ou_settings(cfg, 2), "on": cfg.ou_explore, "noise": cfg.explore_noise})
+    for part1 in cc.PARTS["part 1"]:
+        for part2 in cc.PARTS["part 2"]:
+            name, flags = cc.combined(part1, part2)
+            given = vars(trpo_ou.build_parser().parse_args(["--env", "Walker2d-v5", *flags]))
+            both = trpo_ou.config_of(given)
+            assert part(both, 1) == part(cc.config(part1), 1), (part1, part2)
+            assert part(both, 2) == part(cc.config(part2), 2), (part1, part2)
+    name, flags = cc.combined("start_sigma0.05", "explore_sigma0.5")
     assert name == "both_start_sigma0.05_explore_sigma0.5"
-    given = vars(trpo_ou.build_parser().parse_args(["--env", "Pendulum-v1", *flags]))
-    sampler = trpo_ou.Sampler(trpo_ou.config_of(given), np.random.SeedSequence(0))
+    cfg = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(["--env", "Pendulum-v1", *flags])))
+    sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
     assert (sampler.warmup.noise.sigma, sampler.explore.sigma) == (0.05, 0.5)

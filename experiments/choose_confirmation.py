@@ -25,6 +25,7 @@ an existing confirmation.json: once committed, the choice stands.
 
 import argparse
 import json
+import math
 import os
 import sys
 
@@ -41,31 +42,59 @@ PARTS = {  # part -> candidates, the committed setting first
     "part 2": ["trpo_ou_explore"] + [s for s in reproduce.SCREEN if s.startswith("explore_")],
     "rho": [s for s in reproduce.SCREEN if s.startswith("rho")],
 }
-OWN = {"--ou-sigma": "--warmup-sigma", "--ou-dt": "--warmup-dt", "--ou-x0": "--warmup-x0"}
+SHARED = ("sigma", "dt", "x0")  # --ou-X: both parts' OU settings; --warmup-X: part 1's own
 
 
-def scores(runs):
+def finished(run, results):
+    """At the budget, not extended past it, and ending with an evaluation that is a number."""
+    path = os.path.join(results, run.env, run.setting, f"seed{run.seed}", "config.json")
+    try:
+        with open(path) as f:
+            total = json.load(f)["total_steps"]
+    except (OSError, ValueError, KeyError):
+        return False
+    return total == BUDGET and run.last_step >= BUDGET and run.eval_steps[-1] == run.last_step
+
+
+def scores(runs, results):
     """setting -> (mean final eval, mean final training return, runs finished at BUDGET)."""
     out = {}
     for setting in (s for candidates in PARTS.values() for s in candidates):
         rs = [r for r in runs if r.env == ENV and r.setting == setting and r.seed in SEEDS]
-        done = [r for r in rs if r.last_step >= BUDGET]
         evals = [plot.final_eval(r, LAST) for r in rs]
         trains = [plot.final_train(r) for r in rs]
-        out[setting] = (sum(evals) / len(rs) if rs else float("nan"),
-                        sum(trains) / len(rs) if rs else float("nan"), len(done))
+        out[setting] = (sum(evals) / len(rs) if rs else math.nan,
+                        sum(trains) / len(rs) if rs else math.nan,
+                        sum(finished(r, results) for r in rs))
     return out
 
 
 def ranked(candidates, score):
     """Best first: final evaluation return, then training return."""
-    return sorted(candidates, key=lambda s: (score[s][0], score[s][1]), reverse=True)
+    def key(s):  # NaN (no runs yet) last
+        return tuple(-math.inf if math.isnan(v) else v for v in score[s][:2])
+    return sorted(candidates, key=key, reverse=True)
+
+
+def config(setting, env=ENV):
+    """The trpo_ou.Config that a setting's flags make."""
+    return trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(
+        ["--env", env, *reproduce.SETTINGS[setting]])))
 
 
 def combined(part1, part2):
-    """(name, flags) of both parts together, each at its own setting."""
-    flags = [OWN.get(f, f) for f in reproduce.SETTINGS[part1]]  # part 1's OU settings: its own
-    flags += reproduce.SETTINGS[part2]
+    """(name, flags) of both parts together: part 2's flags, part 1's other than its OU
+    settings, then --warmup-X for each OU setting where part 1's differs from part 2's."""
+    flags1 = list(reproduce.SETTINGS[part1])
+    for name in SHARED:  # drop part 1's --ou-X and its value
+        if f"--ou-{name}" in flags1:
+            i = flags1.index(f"--ou-{name}")
+            del flags1[i:i + 2]
+    flags = flags1 + reproduce.SETTINGS[part2]
+    warm, explore = trpo_ou.ou_settings(config(part1), 1), trpo_ou.ou_settings(config(part2), 2)
+    for name, value in ((n, getattr(config(part1), f"ou_{n}")) for n in SHARED):
+        if warm[name] != explore[name]:
+            flags += [f"--warmup-{name}", str(value)]
     if "--ou-start" in flags and "--ou-explore" in flags:
         flags = ["--ou"] + [f for f in flags if f not in ("--ou-start", "--ou-explore")]
     for name, known in reproduce.SETTINGS.items():  # the paper's --ou: keep its name
@@ -101,14 +130,15 @@ def main(argv=None):
     p.add_argument("--results", default=os.path.join(reproduce.ROOT, "results"))
     p.add_argument("--write", action="store_true", help=f"write {reproduce.CONFIRMATION}")
     args = p.parse_args(argv)
-    score = scores(plot.load_runs(args.results))
+    score = scores(plot.load_runs(args.results), args.results)
     for part, candidates in PARTS.items():
         print(f"{part}:")
         for s in ranked(candidates, score):
             final, train, done = score[s]
             print(f"  {s:18s} final eval {final:7.0f}  final train {train:7.0f}  "
                   f"({done} of {len(SEEDS)} seeds finished)")
-    missing = [s for s, (_, _, done) in score.items() if done < len(SEEDS)]
+    missing = [s for s, (final, train, done) in score.items()
+               if done < len(SEEDS) or not math.isfinite(final + train)]
     if missing:
         print(f"not chosen yet: {len(missing)} settings lack finished seeds "
               f"{list(SEEDS)}: {', '.join(missing)}")
@@ -117,14 +147,18 @@ def main(argv=None):
     print("chosen:", ", ".join(f"{s} ({' '.join(f)})" for s, f in conf["settings"].items()))
     if not args.write:
         return
-    where = reproduce.shown(reproduce.CONFIRMATION)
-    if os.path.exists(reproduce.CONFIRMATION):  # never over a committed choice
-        sys.exit(f"error: {where} exists: the choice is made (delete it to choose anew)")
+    where, tmp = reproduce.shown(reproduce.CONFIRMATION), reproduce.CONFIRMATION + ".tmp"
     try:
-        trpo_ou.atomic_write(reproduce.CONFIRMATION,
-                             lambda f: f.write(json.dumps(conf, indent=1) + "\n"), "w")
+        with open(tmp, "w") as f:
+            f.write(json.dumps(conf, indent=1) + "\n")
+        os.link(tmp, reproduce.CONFIRMATION)  # whole, and never over a committed choice
+    except FileExistsError:
+        sys.exit(f"error: {where} exists: the choice is made (delete it to choose anew)")
     except OSError as e:
-        sys.exit(f"error: cannot write {where}: {e}")
+        sys.exit(f"error: cannot write {where}: {e.strerror or e}")
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
     print(f"wrote {where}")
 
 

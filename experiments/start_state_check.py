@@ -167,7 +167,8 @@ def score(run_dir, episodes):
     and from the run's own warm-up start states, on the same env seeds."""
     cfg, policy, obs_norm = trpo_ou.load_policy(run_dir)
     result = []
-    for start in (None, trpo_ou.warmup_settings(cfg, 0)):
+    warm = cfg if cfg.ou_start else trpo_ou.Config(env=cfg.env)  # without part 1: the default
+    for start in (None, trpo_ou.warmup_settings(warm, 0)):
         returns, lengths = trpo_ou.evaluate(trpo_ou.make_env(cfg.env, start), policy, obs_norm,
                                             episodes, cfg.eval_seed)
         result += [returns.mean(), lengths.mean()]
