@@ -532,8 +532,9 @@ def plot_sensitivity(env, runs, path, last):
     metrics = [(f"final evaluation return\n(last {last} evals, plain resets)",
                 lambda r: final_eval(r, last)),
                ("final training return\n(last 10 iterations)", final_train)]
+    cut = False
     for ax, (ylabel, metric) in zip(axes, metrics):
-        x = 0
+        x, shown, reach = 0, [], []
         for part, names in parts:
             for s in names:
                 v = np.array([metric(r) for r in by_setting[s]])
@@ -546,6 +547,8 @@ def plot_sensitivity(env, runs, path, last):
                     err = None if math.isnan(low) else [[mean - low], [high - mean]]
                     ax.errorbar(x + 0.22, mean, yerr=err, fmt="D", ms=5, capsize=3,
                                 color=part_color[part], zorder=4)
+                    shown += list(v)
+                    reach += [low, high]
                 x += 1
             if x < len(settings):
                 ax.axvline(x - 0.5, color="gray", linewidth=0.5)
@@ -553,6 +556,10 @@ def plot_sensitivity(env, runs, path, last):
         if trpo and not np.isnan(trpo).all():
             ax.axhline(np.nanmean(trpo), color="tab:blue", linestyle="--", linewidth=1,
                        label="TRPO mean")
+        if shown:  # the axes fit the seeds: an interval of 2 or 3 seeds may run past them
+            pad = 0.08 * (max(shown) - min(shown)) or 1.0
+            ax.set_ylim(min(shown) - pad, max(shown) + pad)
+            cut |= any(v < min(shown) - pad or v > max(shown) + pad for v in reach)
         ax.set_ylabel(ylabel)
         ax.grid(axis="y", alpha=0.3)
     axes[0].axhline(WALKS, color="gray", linestyle=":", linewidth=1, label=f"{WALKS:.0f}")
@@ -562,10 +569,14 @@ def plot_sensitivity(env, runs, path, last):
         axes[0].text(x - 0.4, 1.02, part, transform=axes[0].get_xaxis_transform(),
                      fontsize="small", color=part_color[part])
         x += len(names)
-    labels = [f"{label(s)} (n={len(by_setting[s])})" for s in settings]
+    def n_of(s):
+        running = sum(r.in_progress for r in by_setting[s])
+        return f"n={len(by_setting[s])}" + (f", {running} running" if running else "")
+    labels = [f"{label(s)} ({n_of(s)})" for s in settings]
     axes[1].set_xticks(range(len(settings)), labels, rotation=40, ha="right", fontsize="small")
     fig.suptitle(f"{env}: sensitivity of each part of the OU strategy\n"
-                 "dots: seeds; diamonds: mean with 95% Student-t interval")
+                 "dots: seeds; diamonds: mean with 95% Student-t interval"
+                 + (" (cut at the axes)" if cut else ""))
     fig.tight_layout()
     save(fig, path)
 
