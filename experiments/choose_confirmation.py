@@ -91,10 +91,10 @@ def combined(part1, part2):
             i = flags1.index(f"--ou-{name}")
             del flags1[i:i + 2]
     flags = flags1 + reproduce.SETTINGS[part2]
-    warm, explore = trpo_ou.ou_settings(config(part1), 1), trpo_ou.ou_settings(config(part2), 2)
-    for name, value in ((n, getattr(config(part1), f"ou_{n}")) for n in SHARED):
-        if warm[name] != explore[name]:
-            flags += [f"--warmup-{name}", str(value)]
+    cfg1 = config(part1)
+    warm, explore = trpo_ou.ou_settings(cfg1, 1), trpo_ou.ou_settings(config(part2), 2)
+    flags += [x for n in SHARED if warm[n] != explore[n] for x in (f"--warmup-{n}",
+                                                                   str(getattr(cfg1, f"ou_{n}")))]
     if "--ou-start" in flags and "--ou-explore" in flags:
         flags = ["--ou"] + [f for f in flags if f not in ("--ou-start", "--ou-explore")]
     for name, known in reproduce.SETTINGS.items():  # the paper's --ou: keep its name
