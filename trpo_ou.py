@@ -126,6 +126,8 @@ class Config:
             ("warmup_sigma", lambda v: v is None or v >= 0, ">= 0"),  # None: as part 2's
             ("warmup_dt", lambda v: v is None or v > 0, "> 0"),
             ("warmup_x0", lambda v: v in (None, "zero", "stationary"), "zero or stationary"),
+            ("max_kl damping vf_lr ou_theta ou_sigma ou_dt warmup_sigma warmup_dt",
+             lambda v: v is None or math.isfinite(v), "finite"),
         ]
         for names, ok, good in rules:
             for name in names.split():
@@ -977,6 +979,9 @@ def count(text):
 
 EVAL_FLAGS = {"eval", "episodes", "video", "render"}  # what --eval takes
 RESUME_FLAGS = {"resume", "total_steps", "quiet"}  # what --resume takes
+START_FLAGS = {"warmup_steps", "warmup_prob", "warmup_retries", "warmup_sigma", "warmup_dt",
+               "warmup_x0"}  # [OU] what only part 1 reads
+OU_FLAGS = {"ou_theta", "ou_sigma", "ou_dt", "ou_x0"}  # [OU] read by part 1, part 2 or both
 
 
 def build_parser():
@@ -1026,6 +1031,16 @@ def check_flags(given):
                         "a resumed run keeps its settings (only --total-steps extends it)")
     if "video" in given and "render" in given:
         raise UserError("--video and --render do not go together")
+    start = "ou" in given or given.get("ou_start")  # [OU] flags of a part that is off
+    explore = "ou" in given or given.get("ou_explore")
+    if not start and given.keys() & START_FLAGS:
+        raise UserError(f"{names(given.keys() & START_FLAGS, ('does', 'do'))} nothing "
+                        "without --ou-start (or --ou)")
+    if not explore and "explore_noise" in given:
+        raise UserError("--explore-noise does nothing without --ou-explore (or --ou)")
+    if not (start or explore) and given.keys() & OU_FLAGS:
+        raise UserError(f"{names(given.keys() & OU_FLAGS, ('does', 'do'))} nothing without "
+                        "--ou-start, --ou-explore or --ou")
 
 
 def config_of(given):
