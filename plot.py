@@ -12,7 +12,8 @@ Reads the runs that ``experiments/reproduce.py`` writes into
 * ``sensitivity_<env>.png``: the screened settings, a dot per seed and the mean with its
   95% t-interval, final evaluation return and final training return;
 * ``confirmation_<env>.png``: learning curves of the confirmation settings and TRPO, on the
-  confirmation seeds (experiments/confirmation.json);
+  confirmation seeds (experiments/confirmation.json); ``confirmation_final_<env>.png``: their
+  final returns, a dot per seed, as in the sensitivity figure;
 * ``start_states.png``: speed and falls of the start states, from results/start_states.csv;
 * ``fig2_gaussian_noise.png``, ``fig3_ou_noise.png``: Figures 2 and 3, a body pushed by white
   Gaussian noise barely moves, one pushed by OU noise of the same std travels far;
@@ -393,6 +394,19 @@ def pick(runs, cells):
 
 
 # --------------------------------------------------------------------------- tables
+def seeds_text(seeds):
+    """[0, 1, 2, 5] -> '0-2, 5'."""
+    spans, out = [], []
+    for k in sorted(seeds):
+        if spans and k == spans[-1][1] + 1:
+            spans[-1][1] = k
+        else:
+            spans.append([k, k])
+    for a, b in spans:
+        out.append(str(a) if a == b else f"{a}-{b}")
+    return ", ".join(out)
+
+
 def fmt_ci(values):
     mean, low, high = t_interval(values)
     return f"{mean:.0f}" if math.isnan(low) else f"{mean:.0f} [{low:.0f}, {high:.0f}]"
@@ -514,20 +528,23 @@ def results_tables(runs, last):
 
 
 # --------------------------------------------------------------------------- strip plots
-def plot_sensitivity(env, runs, path, last):
-    """A dot per seed and the mean with its t-interval, per setting, grouped by part."""
-    parts = [("references", ["trpo", "trpo_ou_start", "trpo_ou_explore"]),
-             ("start states (part 1)", [s for s in reproduce.SCREEN if s.startswith("start_")]),
-             ("exploration (part 2)", [s for s in reproduce.SCREEN if s.startswith("explore_")]),
-             ("policy noise rho", [s for s in reproduce.SCREEN if s.startswith("rho")])]
+SCREEN_PARTS = [("references", ["trpo", "trpo_ou_start", "trpo_ou_explore"]),
+                ("start states (part 1)", [s for s in reproduce.SCREEN if s.startswith("start_")]),
+                ("exploration (part 2)", [s for s in reproduce.SCREEN if s.startswith("explore_")]),
+                ("policy noise rho", [s for s in reproduce.SCREEN if s.startswith("rho")])]
+
+
+def plot_strips(runs, path, last, parts, title):
+    """A dot per seed and the mean with its t-interval, per setting, grouped in parts
+    [(part name, [setting, ...]), ...]; settings without runs are left out."""
     by_setting = {}
     for r in runs:
         by_setting.setdefault(r.setting, []).append(r)
+    part_color = dict(zip([p for p, _ in parts], ["black", "tab:orange", "tab:green",
+                                                   "tab:purple"]))  # the same with runs missing
     parts = [(part, [s for s in names if s in by_setting]) for part, names in parts]
     parts = [(part, names) for part, names in parts if names]
     settings = [s for _, names in parts for s in names]
-    part_color = dict(zip([p for p, _ in parts], ["black", "tab:orange", "tab:green",
-                                                   "tab:purple"]))
     fig, axes = plt.subplots(2, 1, figsize=(max(7.0, 0.7 * len(settings) + 2), 8.5), sharex=True)
     metrics = [(f"final evaluation return\n(last {last} evals, plain resets)",
                 lambda r: final_eval(r, last)),
@@ -574,8 +591,7 @@ def plot_sensitivity(env, runs, path, last):
         return f"n={len(by_setting[s])}" + (f", {running} running" if running else "")
     labels = [f"{label(s)} ({n_of(s)})" for s in settings]
     axes[1].set_xticks(range(len(settings)), labels, rotation=40, ha="right", fontsize="small")
-    fig.suptitle(f"{env}: sensitivity of each part of the OU strategy\n"
-                 "dots: seeds; diamonds: mean with 95% Student-t interval"
+    fig.suptitle(f"{title}\ndots: seeds; diamonds: mean with 95% Student-t interval"
                  + (" (cut at the axes)" if cut else ""))
     fig.tight_layout()
     save(fig, path)
@@ -641,15 +657,20 @@ def main(argv=None):
                         figures / f"ablation_{env}.png", f"{env}: each part of the OU strategy "
                         "alone, against TRPO and the whole strategy")
         if pick(env_runs, cells["screen"]):
-            plot_sensitivity(env, pick(env_runs, {**{c: k for c, k in cells["paper"].items()
-                                                     if c[1] == "trpo"},
-                                                  **cells["ablation"], **cells["screen"]}),
-                             figures / f"sensitivity_{env}.png", args.last)
+            plot_strips(pick(env_runs, {**{c: k for c, k in cells["paper"].items()
+                                           if c[1] == "trpo"},
+                                        **cells["ablation"], **cells["screen"]}),
+                        figures / f"sensitivity_{env}.png", args.last, SCREEN_PARTS,
+                        f"{env}: sensitivity of each part of the OU strategy")
         conf_runs = pick(env_runs, cells["confirm"])
-        chosen = (reproduce.load_confirmation() or {}).get("settings", {})
+        chosen = list((reproduce.load_confirmation() or {}).get("settings", {}))
         if any(r.setting in chosen for r in conf_runs):  # not TRPO alone
             plot_curves(env, conf_runs, figures / f"confirmation_{env}.png",
                         f"{env}: confirmation settings against TRPO, fresh seeds")
+            seeds = {k for (e, _), ks in cells["confirm"].items() if e == env for k in ks}
+            plot_strips(conf_runs, figures / f"confirmation_final_{env}.png", args.last,
+                        [("reference", ["trpo"]), ("chosen by the screening", chosen)],
+                        f"{env}: confirmation, final returns (seeds {seeds_text(seeds)})")
         other = [r for r in env_runs if (r.env, r.setting, r.seed) not in claimed]
         if other and env not in PAPER_FIGURES:
             plot_curves(env, other, figures / f"curves_{env}.png", env)

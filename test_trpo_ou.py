@@ -973,6 +973,11 @@ def test_welch_test_against_scipy():
     assert math.isclose(high - mean, 2.7764451051977934 * np.std(a, ddof=1) / math.sqrt(5))
 
 
+def test_seeds_text_joins_runs_of_seeds():
+    assert plot.seeds_text([12, 10, 11, 14]) == "10-12, 14"
+    assert plot.seeds_text([3]) == "3" and plot.seeds_text([]) == ""
+
+
 def test_holm_step_down():
     # sorted 0.01, 0.03, 0.04 -> 3 x 0.01, 2 x 0.03, max(1 x 0.04, 0.06); NaN stays out
     adjusted = plot.holm([0.04, 0.01, math.nan, 0.03])
