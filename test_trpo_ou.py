@@ -978,6 +978,32 @@ def test_seeds_text_joins_runs_of_seeds():
     assert plot.seeds_text([3]) == "3" and plot.seeds_text([]) == ""
 
 
+def fake_run(results, env, setting, seed, final, total=1_000_000):
+    """A run of 10 rows whose last three evaluations are `final`."""
+    run = results / env / setting / f"seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"env": env, "total_steps": total}))
+    lines = ["env_steps,train_return,eval_return"]
+    lines += [f"{(i + 1) * total // 10},{final / 2},{final if i >= 7 else 0}" for i in range(10)]
+    (run / "progress.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
+    results, figures = tmp_path / "results", tmp_path / "figures"
+    for k in range(10, 15):  # the confirmation seeds of Walker2d-v5
+        fake_run(results, "Walker2d-v5", "trpo", k, 4000 + 100 * (k - 10))
+        fake_run(results, "Walker2d-v5", "start_p0.25", k, 4700 + 100 * (k - 10))
+    fake_run(results, "Walker2d-v5", "rho0.5", 10, 900, total=2_000_000)  # still running
+    plot.main(["--results", str(results), "--figures", str(figures)])
+    table = (figures / "results_table.md").read_text()
+    confirm = table.split("## Confirmation")[1].split("## ")[0]
+    # means 4,200 and 4,900, the same spread: the difference is exactly +700
+    assert "| Walker2d-v5 | start_p0.25 - TRPO | 5 vs 5 | +700 [" in confirm
+    assert "| Walker2d-v5 | rho0.5 |" in confirm and "| 900 | 900 | 0/1 |" in confirm
+    for name in ("confirmation_Walker2d-v5.png", "confirmation_final_Walker2d-v5.png"):
+        assert (figures / name).stat().st_size > 10_000
+
+
 def test_holm_step_down():
     # sorted 0.01, 0.03, 0.04 -> 3 x 0.01, 2 x 0.03, max(1 x 0.04, 0.06); NaN stays out
     adjusted = plot.holm([0.04, 0.01, math.nan, 0.03])
