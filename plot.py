@@ -394,19 +394,6 @@ def pick(runs, cells):
 
 
 # --------------------------------------------------------------------------- tables
-def seeds_text(seeds):
-    """[0, 1, 2, 5] -> '0-2, 5'."""
-    spans, out = [], []
-    for k in sorted(seeds):
-        if spans and k == spans[-1][1] + 1:
-            spans[-1][1] = k
-        else:
-            spans.append([k, k])
-    for a, b in spans:
-        out.append(str(a) if a == b else f"{a}-{b}")
-    return ", ".join(out)
-
-
 def fmt_ci(values):
     mean, low, high = t_interval(values)
     return f"{mean:.0f}" if math.isnan(low) else f"{mean:.0f} [{low:.0f}, {high:.0f}]"
@@ -667,10 +654,11 @@ def main(argv=None):
         if any(r.setting in chosen for r in conf_runs):  # not TRPO alone
             plot_curves(env, conf_runs, figures / f"confirmation_{env}.png",
                         f"{env}: confirmation settings against TRPO, fresh seeds")
-            seeds = {k for (e, _), ks in cells["confirm"].items() if e == env for k in ks}
+            seeds = reproduce.seeds_text(
+                {k for (e, _), ks in cells["confirm"].items() if e == env for k in ks})
             plot_strips(conf_runs, figures / f"confirmation_final_{env}.png", args.last,
                         [("reference", ["trpo"]), ("chosen by the screening", chosen)],
-                        f"{env}: confirmation, final returns (seeds {seeds_text(seeds)})")
+                        f"{env}: confirmation, final returns (seeds {seeds})")
         other = [r for r in env_runs if (r.env, r.setting, r.seed) not in claimed]
         if other and env not in PAPER_FIGURES:
             plot_curves(env, other, figures / f"curves_{env}.png", env)

@@ -708,10 +708,10 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--ou", "--warmup-sigma", "nan"], "--warmup-sigma must be"),
     (["--ou", "--ou-dt", "inf", "--total-steps", "1"], "--ou-dt must be finite"),
     (["--ou-start", "--warmup-dt", "inf", "--total-steps", "1"], "--warmup-dt must be finite"),
-    (["--warmup-prob", "0.5", "--total-steps", "1"], "--warmup-prob does nothing without --ou-start"),
-    (["--ou-explore", "--warmup-steps", "3", "--total-steps", "1"], "--warmup-steps does nothing without --ou-start"),
-    (["--ou-start", "--explore-noise", "white", "--total-steps", "1"], "--explore-noise does nothing without"),
-    (["--ou-sigma", "0.5", "--ou-x0", "stationary", "--total-steps", "1"], "--ou-sigma, --ou-x0 do nothing without"),
+    (["--warmup-prob", "0.5", "--total-steps", "1"], "--warmup-prob does nothing without"),
+    (["--ou-explore", "--warmup-steps", "3", "--total-steps", "1"], "--warmup-steps does nothing"),
+    (["--ou-start", "--explore-noise", "white", "--total-steps", "1"], "--explore-noise does"),
+    (["--ou-sigma", "0.5", "--ou-x0", "stationary", "--total-steps", "1"], "--ou-x0 do nothing"),
     (["--no-such-flag"], "unrecognized"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
@@ -974,8 +974,8 @@ def test_welch_test_against_scipy():
 
 
 def test_seeds_text_joins_runs_of_seeds():
-    assert plot.seeds_text([12, 10, 11, 14]) == "10-12, 14"
-    assert plot.seeds_text([3]) == "3" and plot.seeds_text([]) == ""
+    assert plot.reproduce.seeds_text([12, 10, 11, 14]) == "10-12, 14"
+    assert plot.reproduce.seeds_text([3]) == "3" and plot.reproduce.seeds_text([]) == ""
 
 
 def fake_run(results, env, setting, seed, final, total=1_000_000):
@@ -1002,6 +1002,32 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
     assert "| Walker2d-v5 | rho0.5 |" in confirm and "| 900 | 900 | 0/1 |" in confirm
     for name in ("confirmation_Walker2d-v5.png", "confirmation_final_Walker2d-v5.png"):
         assert (figures / name).stat().st_size > 10_000
+
+
+def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
+    import start_state_check as check  # experiments/, on the path through plot
+    results = tmp_path / "results" / "Pendulum-v1"
+    for setting, seed, kw in [("trpo", 0, {}), ("trpo", 1, {}), ("trpo_ou_start", 0,
+                                                                {"ou_start": True})]:
+        trpo_ou.train(tiny_config(seed=seed, **kw), str(results / setting / f"seed{seed}"),
+                      quiet=True)
+    unfinished = results / "trpo" / "seed2"  # a checkpoint short of its budget: left out
+    trpo_ou.train(tiny_config(seed=2), str(unfinished), quiet=True)
+    config = json.loads((unfinished / "config.json").read_text())
+    (unfinished / "config.json").write_text(json.dumps({**config, "total_steps": 10**6}))
+    monkeypatch.setattr(check, "confirm", lambda: [("Pendulum-v1", "trpo", 1)])
+    out = tmp_path / "check.md"
+    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
+    with open(tmp_path / "check.csv", newline="") as f:
+        rows = {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
+    assert set(rows) == {("trpo", "0", "other"), ("trpo", "1", "confirmation"),
+                         ("trpo_ou_start", "0", "other")}
+    table = out.read_text()
+    assert "| Pendulum-v1 | trpo | confirmation | 1 |" in table
+    assert "| Pendulum-v1 | trpo | other | 0 |" in table
+    start = rows[("trpo_ou_start", "0", "other")]  # its own warm-up moves its starts
+    assert start["plain_return"] != start["warmup_return"]
+    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_holm_step_down():

@@ -8,7 +8,9 @@ seeds: once from plain resets (how trpo_ou evaluates, and how the figures score 
 variant) and once from the run's own OU warm-up start states (part 1 with the run's T,
 sigma, theta, dt, x0 and warm-up share, read from its checkpoint; a run trained without
 part 1 gets the default warm-up). A policy trained only from warm-up states may never have
-seen a robot at rest.
+seen a robot at rest. The table (results/start_state_check.md) has a row per env, setting
+and group (the confirmation's runs, experiments/confirmation.json, or the others), and
+results/start_state_check.csv a row per run.
 
 Start-states mode (--start-states): no policy. For each env and each part-1 setting
 (``plain``: no warm-up, the reference; ``trpo_ou_start``: the default warm-up; and every
@@ -19,7 +21,7 @@ norm of the velocity part of the observation), the torso height, the share of wa
 that fell, the share of starts that got a warm-up and the share that ended in the plain
 reset fallback after all retries.
 
-    python experiments/start_state_check.py                # writes results/start_state_check.md
+    python experiments/start_state_check.py                # results/start_state_check.{md,csv}
     python experiments/start_state_check.py --episodes 5 --envs Walker2d-v5
     python experiments/start_state_check.py --envs Walker2d-v5 --settings trpo_ou_start \\
         --episodes 1 --out /tmp/check.md                   # one setting, quickly
@@ -38,7 +40,14 @@ import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path[:0] = [ROOT, os.path.join(ROOT, "experiments")]
-from reproduce import SETTINGS, flags_of, last_env_steps, load_confirmation
+from reproduce import (
+    SETTINGS,
+    confirm,
+    flags_of,
+    last_env_steps,
+    load_confirmation,
+    seeds_text,
+)
 
 import trpo_ou
 
@@ -175,44 +184,67 @@ def score(run_dir, episodes):
     return result  # plain return, plain length, warm-up return, warm-up length
 
 
+SCORE_COLUMNS = ["env", "setting", "seed", "group", "plain_return", "plain_length",
+                 "warmup_return", "warmup_length"]
+
+
 def score_runs(results, envs, settings, episodes, out):
+    """Score every finished run with a checkpoint; a table row per (env, setting, group),
+    the group being the confirmation's runs (experiments/confirmation.json) or the others,
+    and a CSV row per run beside the table (out with .csv for .md)."""
     conf = load_confirmation()
     if conf is None:
         print("note: experiments/confirmation.json is missing: no confirmation settings yet",
               file=sys.stderr)
+    confirmation = set(confirm())
     lines = [(f"Final policies, {episodes} deterministic episodes each, mean over seeds "
               "(+- std across seeds); warm-up starts are each run's own (its T, sigma, x0, "
-              "warm-up share; the default warm-up for runs without part 1). Written by "
-              "experiments/start_state_check.py."), "",
-             ("| env | variant | seeds | return from plain resets | from its warm-up starts "
-              "| length from plain resets | from its warm-up starts |"),
-             "|---|---|---:|---:|---:|---:|---:|"]
+              "warm-up share; the default warm-up for runs without part 1). Runs of the "
+              "confirmation (experiments/confirmation.json) are kept apart from the others. "
+              "Written by experiments/start_state_check.py; per run: "
+              f"{os.path.basename(os.path.splitext(out)[0])}.csv."), "",
+             ("| env | setting | runs | seeds | return from plain resets | from its warm-up "
+              "starts | length from plain resets | from its warm-up starts |"),
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    header = len(lines)
+    csv_rows = [",".join(SCORE_COLUMNS)]
     scored = set()
     for env in envs:
-        for variant_dir in sorted(glob.glob(os.path.join(results, env, "*"))):
-            setting = os.path.basename(variant_dir)
+        for setting_dir in sorted(glob.glob(os.path.join(results, env, "*"))):
+            setting = os.path.basename(setting_dir)
             if settings is not None and setting not in settings:
                 continue
-            runs = [os.path.dirname(r) for r in
-                    sorted(glob.glob(os.path.join(variant_dir, "seed*", "checkpoint.pt")))
-                    if finished(os.path.dirname(r))]
-            if not runs:
-                continue
-            x = np.array([score(r, episodes) for r in runs])
-            cells = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}" for i in (0, 2, 1, 3)]
-            lines.append(f"| {env} | {setting} | {len(runs)} | " + " | ".join(cells) + " |")
-            scored.add(setting)
-            print(lines[-1], flush=True)
+            groups = {"confirmation": [], "other": []}
+            for path in sorted(glob.glob(os.path.join(setting_dir, "seed*", "checkpoint.pt"))):
+                run_dir = os.path.dirname(path)
+                seed = int(os.path.basename(run_dir)[len("seed"):])
+                if finished(run_dir):
+                    group = "confirmation" if (env, setting, seed) in confirmation else "other"
+                    groups[group].append((seed, run_dir))
+            for group, runs in groups.items():
+                if not runs:
+                    continue
+                x = np.array([score(r, episodes) for _, r in runs])
+                for (seed, _), row in zip(runs, x):
+                    csv_rows.append(",".join([env, setting, str(seed), group,
+                                              *(f"{v:.6g}" for v in row)]))
+                cells = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}" for i in (0, 2, 1, 3)]
+                seeds = seeds_text(k for k, _ in runs)
+                lines.append(f"| {env} | {setting} | {group} | {seeds} | " + " | ".join(cells)
+                             + " |")
+                scored.add(setting)
+                print(lines[-1], flush=True)
     missing = [s for s in (conf or {}).get("settings", {}) if s not in scored
                and (settings is None or s in settings)]
     if missing:
         print(f"note: no finished runs yet of the confirmation settings {', '.join(missing)}",
               file=sys.stderr)
-    if len(lines) == 4:
+    if len(lines) == header:
         print("note: no finished runs to score, nothing written", file=sys.stderr)
         return
+    atomic_write(os.path.splitext(out)[0] + ".csv", "\n".join(csv_rows) + "\n")
     atomic_write(out, "\n".join(lines) + "\n")
-    print(f"wrote {out}")
+    print(f"wrote {out} and its .csv")
 
 
 def main(argv=None):
@@ -256,6 +288,8 @@ def main(argv=None):
         return
     if args.episodes <= 0:
         p.error("--episodes must be positive")
+    if args.out.endswith(".csv"):
+        p.error("--out is the table (.md); its per-run .csv is written beside it")
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
     try:
