@@ -229,11 +229,14 @@ def welch(a, b):
     return diff, diff - half, diff + half, 2.0 * t_sf(abs(diff) / se, df)
 
 
-def holm(p_values):
-    """Holm's step-down adjustment of a family of p-values (NaN ones are left out of it)."""
+def holm(p_values, family=None):
+    """Holm's step-down adjustment of a family of p-values. NaN ones (tests not run) get no
+    adjusted value; ``family``, the size of the family planned (default: the tests run),
+    counts them as if their p were 1, which keeps the adjustment valid while some are
+    missing."""
     p = np.asarray(p_values, dtype=float)
     adjusted, tested = np.full(len(p), math.nan), np.flatnonzero(~np.isnan(p))
-    m, running = len(tested), 0.0
+    m, running = max(len(tested), family or 0), 0.0
     for rank, i in enumerate(tested[np.argsort(p[tested], kind="stable")]):
         running = max(running, min(1.0, (m - rank) * p[i]))  # monotone in the sorted order
         adjusted[i] = running
@@ -456,25 +459,29 @@ HEADER = [("| env | setting | flags | seeds | final eval return: mean [95% t-CI]
 def confirmation_tests(runs, conf, last):
     """Each comparison of the confirmation file on each env: Welch, then Holm over them all."""
     cells = cells_of(reproduce.confirm())
+    finished = [r for r in runs if not r.in_progress]  # a test is on finished runs only
+    planned = [(env, a, b) for env in conf["envs"] for a, b in conf.get("comparisons", [])]
     tests = []
-    for env in conf["envs"]:
-        for a, b in conf.get("comparisons", []):
-            xa = [final_eval(r, last) for r in pick(runs, {(env, a): cells[(env, a)]})]
-            xb = [final_eval(r, last) for r in pick(runs, {(env, b): cells[(env, b)]})]
-            if xa and xb:
-                tests.append((env, a, b, len(xa), len(xb), *welch(xb, xa)))
+    for env, a, b in planned:
+        xa = [final_eval(r, last) for r in pick(finished, {(env, a): cells[(env, a)]})]
+        xb = [final_eval(r, last) for r in pick(finished, {(env, b): cells[(env, b)]})]
+        if xa and xb:
+            tests.append((env, a, b, len(xa), len(xb), *welch(xb, xa)))
     if not tests:
-        return ["No confirmation comparison has runs yet."]
-    adjusted = holm([t[-1] for t in tests])
-    lines = [("| env | comparison | seeds | final eval difference [Welch 95% CI] | p (Welch) "
-              "| p (Holm) |"), "|---|---|---|---|---|---|"]
+        return [f"No confirmation comparison has finished runs yet (of {len(planned)})."]
+    adjusted = holm([t[-1] for t in tests], family=len(planned))
+    size = len(cells[planned[0][:2]])
+    lines = [(f"| env | comparison | finished seeds (of {size}) | final eval difference "
+              "[Welch 95% CI] | p (Welch) | p (Holm) |"), "|---|---|---|---|---|---|"]
     for (env, a, b, na, nb, diff, low, high, p), p_holm in zip(tests, adjusted):
         interval = "" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"
         lines.append(f"| {env} | {label(a)} - {label(b)} | {na} vs {nb} | {diff:+.0f}{interval} "
                      f"| {fmt_p(p)} | {fmt_p(p_holm)} |")
-    family = int((~np.isnan(adjusted)).sum())
-    lines += ["", (f"Holm's step-down correction over these {family} tests (every comparison "
-                   "of experiments/confirmation.json on every env).")]
+    run = int((~np.isnan([t[-1] for t in tests])).sum())
+    lines += ["", (f"Holm's step-down correction over the {len(planned)} pre-declared "
+                   "comparisons of experiments/confirmation.json (every comparison on every "
+                   f"env); {run} can be tested so far, and the others count as p = 1 until "
+                   "they can.")]
     return lines
 
 

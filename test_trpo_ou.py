@@ -979,12 +979,12 @@ def test_seeds_text_joins_runs_of_seeds():
 
 
 def fake_run(results, env, setting, seed, final, total=1_000_000):
-    """A run of 10 rows whose last three evaluations are `final`."""
+    """A run of 10 rows to 1M steps whose last three evaluations are `final`."""
     run = results / env / setting / f"seed{seed}"
     run.mkdir(parents=True)
     (run / "config.json").write_text(json.dumps({"env": env, "total_steps": total}))
     lines = ["env_steps,train_return,eval_return"]
-    lines += [f"{(i + 1) * total // 10},{final / 2},{final if i >= 7 else 0}" for i in range(10)]
+    lines += [f"{(i + 1) * 100_000},{final / 2},{final if i >= 7 else 0}" for i in range(10)]
     (run / "progress.csv").write_text("\n".join(lines) + "\n")
 
 
@@ -999,6 +999,8 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
     confirm = table.split("## Confirmation")[1].split("## ")[0]
     # means 4,200 and 4,900, the same spread: the difference is exactly +700
     assert "| Walker2d-v5 | start_p0.25 - TRPO | 5 vs 5 | +700 [" in confirm
+    assert "rho0.5 - TRPO" not in confirm  # its run is not finished: no test yet
+    assert "over the 10 pre-declared comparisons" in confirm and "1 can be tested" in confirm
     assert "| Walker2d-v5 | rho0.5 |" in confirm and "| 900 | 900 | 0/1 |" in confirm
     for name in ("confirmation_Walker2d-v5.png", "confirmation_final_Walker2d-v5.png"):
         assert (figures / name).stat().st_size > 10_000
@@ -1035,6 +1037,8 @@ def test_holm_step_down():
     adjusted = plot.holm([0.04, 0.01, math.nan, 0.03])
     assert np.allclose(adjusted[[0, 1, 3]], [0.06, 0.03, 0.06]) and math.isnan(adjusted[2])
     assert np.allclose(plot.holm([0.01, 0.5]), [0.02, 0.5]) and plot.holm([0.6, 0.7]).max() == 1
+    # a planned family of 4 with 2 tests run: the missing ones count as p = 1
+    assert np.allclose(plot.holm([0.02, math.nan, 0.01], family=4)[[0, 2]], [0.06, 0.04])
 
 
 def test_confirmation_choice_follows_the_rule():
