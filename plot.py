@@ -429,7 +429,7 @@ def table_rows(runs, cells, refs, last):
         env_cells = {**{c: k for c, k in refs.items() if c[0] == env},
                      **{c: k for c, k in cells.items() if c[0] == env}}
         group = {c: pick(runs, {c: k}) for c, k in env_cells.items()}
-        base = [final_eval(r, last) for r in group.get((env, "trpo"), [])]
+        base = [final_eval(r, last) for r in group.get((env, "trpo"), []) if not r.in_progress]
         for (_, setting), seeds in env_cells.items():
             rs = group[(env, setting)]
             if not rs:
@@ -441,7 +441,8 @@ def table_rows(runs, cells, refs, last):
             running = sum(r.in_progress for r in rs)
             n = f"{len(rs)}" + (f" of {len(seeds)}" if len(rs) < len(seeds) else "")
             n += f" ({running} in progress)" if running else ""
-            diff, p = fmt_diff(base, final) if base and setting != "trpo" else ("", "")
+            done = [v for v, r in zip(final, rs) if not r.in_progress]  # tests: finished runs
+            diff, p = fmt_diff(base, done) if base and done and setting != "trpo" else ("", "")
             ref = " *" if (env, setting) in refs and (env, setting) not in cells else ""
             lines.append(
                 f"| {env} | {label(setting)}{ref} | {flags_text(setting)} | {n} | "
@@ -470,18 +471,24 @@ def confirmation_tests(runs, conf, last):
     if not tests:
         return [f"No confirmation comparison has finished runs yet (of {len(planned)})."]
     adjusted = holm([t[-1] for t in tests], family=len(planned))
-    size = len(cells[planned[0][:2]])
-    lines = [(f"| env | comparison | finished seeds (of {size}) | final eval difference "
-              "[Welch 95% CI] | p (Welch) | p (Holm) |"), "|---|---|---|---|---|---|"]
+    lines = [("| env | comparison | finished seeds | final eval difference [Welch 95% CI] "
+              "| p (Welch) | p (Holm) |"), "|---|---|---|---|---|---|"]
+    complete = True
     for (env, a, b, na, nb, diff, low, high, p), p_holm in zip(tests, adjusted):
+        size_a, size_b = len(cells[(env, a)]), len(cells[(env, b)])
+        complete &= na == size_a and nb == size_b
         interval = "" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"
-        lines.append(f"| {env} | {label(a)} - {label(b)} | {na} vs {nb} | {diff:+.0f}{interval} "
-                     f"| {fmt_p(p)} | {fmt_p(p_holm)} |")
+        lines.append(f"| {env} | {label(a)} - {label(b)} | {na} of {size_a} vs {nb} of {size_b} "
+                     f"| {diff:+.0f}{interval} | {fmt_p(p)} | {fmt_p(p_holm)} |")
     run = int((~np.isnan([t[-1] for t in tests])).sum())
+    complete &= run == len(planned)
     lines += ["", (f"Holm's step-down correction over the {len(planned)} pre-declared "
                    "comparisons of experiments/confirmation.json (every comparison on every "
                    f"env); {run} can be tested so far, and the others count as p = 1 until "
                    "they can.")]
+    if not complete:
+        lines.append("**Interim**: not every confirmation run has finished; these p-values "
+                     "are not the confirmation's answer.")
     return lines
 
 
@@ -517,7 +524,7 @@ def results_tables(runs, last):
             "AUC: the area under the evaluation curve over its span. Final training return: "
             "mean of the last 10 iterations' training return, with the setting's own start "
             "states and noise. Difference and p: Welch's t-test against TRPO's row of the "
-            "same env, unadjusted except where marked Holm.")
+            "same env, on finished runs only, unadjusted except where marked Holm.")
     return "\n".join(["# Results", "", note, *out])
 
 

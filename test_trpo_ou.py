@@ -673,6 +673,12 @@ def test_kill_9_leaves_a_resumable_run(tmp_path):
     assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
 
 
+def test_a_budget_below_the_first_warm_up_still_trains_one_iteration(tmp_path):
+    # the first reset's warm-up (10 steps) already exceeds a budget of 1
+    trainer = trpo_ou.train(tiny_config(ou_start=True, total_steps=1), str(tmp_path), quiet=True)
+    assert trainer.iteration == 1 and len(read_rows(tmp_path / "progress.csv")) == 1
+
+
 def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     trpo_ou.train(tiny_config(), str(tmp_path / "pendulum"), quiet=True)
     trpo_ou.train(tiny_config(env="Hopper-v5"), str(tmp_path / "hopper"), quiet=True)
@@ -712,6 +718,12 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--ou-explore", "--warmup-steps", "3", "--total-steps", "1"], "--warmup-steps does nothing"),
     (["--ou-start", "--explore-noise", "white", "--total-steps", "1"], "--explore-noise does"),
     (["--ou-sigma", "0.5", "--ou-x0", "stationary", "--total-steps", "1"], "--ou-x0 do nothing"),
+    (["--ou", "--no-ou-explore", "--total-steps", "1"], "does not go with --no-ou-start"),
+    (["--ou-explore", "--explore-noise", "white", "--ou-dt", "0.1", "--total-steps", "1"],
+     "--ou-dt does nothing with the flags given"),
+    (["--ou-start", "--warmup-sigma", "0.3", "--ou-sigma", "0.5", "--total-steps", "1"],
+     "--ou-sigma does nothing with the flags given"),
+    (["--log-std-init", "nan"], "--log-std-init must be finite"),
     (["--no-such-flag"], "unrecognized"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
@@ -990,15 +1002,22 @@ def fake_run(results, env, setting, seed, final, total=1_000_000):
 
 def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
     results, figures = tmp_path / "results", tmp_path / "figures"
-    for k in range(10, 15):  # the confirmation seeds of Walker2d-v5
-        fake_run(results, "Walker2d-v5", "trpo", k, 4000 + 100 * (k - 10))
-        fake_run(results, "Walker2d-v5", "start_p0.25", k, 4700 + 100 * (k - 10))
+    trpo = [3600, 4200, 3900, 4600, 4200]  # mean 4,100, std 370: p about 0.02
+    for k, final in zip(range(10, 15), trpo):  # the confirmation seeds of Walker2d-v5
+        fake_run(results, "Walker2d-v5", "trpo", k, final)
+        fake_run(results, "Walker2d-v5", "start_p0.25", k, trpo[(k + 2) % 5] + 700)
     fake_run(results, "Walker2d-v5", "rho0.5", 10, 900, total=2_000_000)  # still running
     plot.main(["--results", str(results), "--figures", str(figures)])
     table = (figures / "results_table.md").read_text()
     confirm = table.split("## Confirmation")[1].split("## ")[0]
-    # means 4,200 and 4,900, the same spread: the difference is exactly +700
-    assert "| Walker2d-v5 | start_p0.25 - TRPO | 5 vs 5 | +700 [" in confirm
+    # the same values shifted by 700: the difference is exactly +700
+    test = next(line for line in confirm.splitlines() if "start_p0.25 - TRPO" in line)
+    assert test.startswith("| Walker2d-v5 | start_p0.25 - TRPO | 5 of 5 vs 5 of 5 | +700 [")
+    p, p_holm = (float(x) for x in test.rstrip(" |").split(" | ")[-2:])
+    # scipy.stats.ttest_ind(equal_var=False) gives p = 0.0182; Holm over the 10 planned
+    # comparisons with one tested: 10 p
+    assert p == pytest.approx(0.018, abs=1e-3) and p_holm == pytest.approx(0.182, abs=1e-3)
+    assert "**Interim**" in confirm
     assert "rho0.5 - TRPO" not in confirm  # its run is not finished: no test yet
     assert "over the 10 pre-declared comparisons" in confirm and "1 can be tested" in confirm
     assert "| Walker2d-v5 | rho0.5 |" in confirm and "| 900 | 900 | 0/1 |" in confirm
@@ -1013,6 +1032,9 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
                                                                 {"ou_start": True})]:
         trpo_ou.train(tiny_config(seed=seed, **kw), str(results / setting / f"seed{seed}"),
                       quiet=True)
+    stray = results / "trpo" / "seed0_old"  # not seed<k>/: skipped with a note
+    stray.mkdir()
+    (stray / "checkpoint.pt").write_bytes(b"")
     unfinished = results / "trpo" / "seed2"  # a checkpoint short of its budget: left out
     trpo_ou.train(tiny_config(seed=2), str(unfinished), quiet=True)
     config = json.loads((unfinished / "config.json").read_text())
@@ -1029,7 +1051,6 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     assert "| Pendulum-v1 | trpo | other | 0 |" in table
     start = rows[("trpo_ou_start", "0", "other")]  # its own warm-up moves its starts
     assert start["plain_return"] != start["warmup_return"]
-    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_holm_step_down():

@@ -126,7 +126,7 @@ class Config:
             ("warmup_sigma", lambda v: v is None or v >= 0, ">= 0"),  # None: as part 2's
             ("warmup_dt", lambda v: v is None or v > 0, "> 0"),
             ("warmup_x0", lambda v: v in (None, "zero", "stationary"), "zero or stationary"),
-            ("max_kl damping vf_lr ou_theta ou_sigma ou_dt warmup_sigma warmup_dt",
+            ("max_kl damping vf_lr log_std_init ou_theta ou_sigma ou_dt warmup_sigma warmup_dt",
              lambda v: v is None or math.isfinite(v), "finite"),
         ]
         for names, ok, good in rules:
@@ -848,7 +848,8 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
     try:
         with open(paths["progress.csv"], "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
-            while trainer.env_steps < cfg.total_steps:
+            # at least one iteration: a first warm-up (part 1) can exceed a tiny budget
+            while trainer.env_steps < cfg.total_steps or trainer.iteration == 0:
                 row = trainer.iterate()
                 writer.writerow(row)
                 f.flush()
@@ -1031,7 +1032,10 @@ def check_flags(given):
                         "a resumed run keeps its settings (only --total-steps extends it)")
     if "video" in given and "render" in given:
         raise UserError("--video and --render do not go together")
-    start = "ou" in given or given.get("ou_start")  # [OU] flags of a part that is off
+    if "ou" in given and False in (given.get("ou_start"), given.get("ou_explore")):  # [OU]
+        raise UserError("--ou turns both parts on: it does not go with --no-ou-start or "
+                        "--no-ou-explore")
+    start = "ou" in given or given.get("ou_start")  # [OU] flags that no part reads
     explore = "ou" in given or given.get("ou_explore")
     if not start and given.keys() & START_FLAGS:
         raise UserError(f"{names(given.keys() & START_FLAGS, ('does', 'do'))} nothing "
@@ -1041,6 +1045,16 @@ def check_flags(given):
     if not (start or explore) and given.keys() & OU_FLAGS:
         raise UserError(f"{names(given.keys() & OU_FLAGS, ('does', 'do'))} nothing without "
                         "--ou-start, --ou-explore or --ou")
+    read = {"ou_theta"}  # part 1 reads --warmup-X where given, white noise no dt or x0
+    if start:
+        read |= {f"ou_{k}" for k in ("sigma", "dt", "x0") if f"warmup_{k}" not in given}
+    if explore:
+        read |= {"ou_sigma"} | ({"ou_dt", "ou_x0"} if given.get("explore_noise") != "white"
+                                else set())
+    if given.keys() & OU_FLAGS - read:
+        raise UserError(f"{names(given.keys() & OU_FLAGS - read, ('does', 'do'))} nothing with "
+                        "the flags given: part 1 reads --warmup-sigma, -dt, -x0 instead where "
+                        "given, and white exploration noise only --ou-sigma and --ou-theta")
 
 
 def config_of(given):

@@ -217,7 +217,11 @@ def score_runs(results, envs, settings, episodes, out):
             groups = {"confirmation": [], "other": []}
             for path in sorted(glob.glob(os.path.join(setting_dir, "seed*", "checkpoint.pt"))):
                 run_dir = os.path.dirname(path)
-                seed = int(os.path.basename(run_dir)[len("seed"):])
+                name = os.path.basename(run_dir)[len("seed"):]
+                if not name.isdigit():  # seed0_old/, say: not a run of the layout
+                    print(f"note: {run_dir} is not seed<k>/: skipped", file=sys.stderr)
+                    continue
+                seed = int(name)
                 if finished(run_dir):
                     group = "confirmation" if (env, setting, seed) in confirmation else "other"
                     groups[group].append((seed, run_dir))
@@ -232,12 +236,13 @@ def score_runs(results, envs, settings, episodes, out):
                 seeds = seeds_text(k for k, _ in runs)
                 lines.append(f"| {env} | {setting} | {group} | {seeds} | " + " | ".join(cells)
                              + " |")
-                scored.add(setting)
+                if group == "confirmation":
+                    scored.add((env, setting))
                 print(lines[-1], flush=True)
-    missing = [s for s in (conf or {}).get("settings", {}) if s not in scored
-               and (settings is None or s in settings)]
+    missing = [f"{e} {s}" for e, s in dict.fromkeys((e, s) for e, s, _ in confirm())
+               if e in envs and (e, s) not in scored and (settings is None or s in settings)]
     if missing:
-        print(f"note: no finished runs yet of the confirmation settings {', '.join(missing)}",
+        print(f"note: no finished confirmation runs yet of {', '.join(missing)}",
               file=sys.stderr)
     if len(lines) == header:
         print("note: no finished runs to score, nothing written", file=sys.stderr)
@@ -288,8 +293,10 @@ def main(argv=None):
         return
     if args.episodes <= 0:
         p.error("--episodes must be positive")
-    if args.out.endswith(".csv"):
+    if os.path.splitext(args.out)[1].lower() == ".csv":
         p.error("--out is the table (.md); its per-run .csv is written beside it")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
+        p.error(f"--out {args.out}: its folder does not exist")
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
     try:
