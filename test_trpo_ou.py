@@ -1051,6 +1051,8 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     assert "| Pendulum-v1 | trpo | other | 0 |" in table
     start = rows[("trpo_ou_start", "0", "other")]  # its own warm-up moves its starts
     assert start["plain_return"] != start["warmup_return"]
+    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out), True)
+    assert "| other |" not in out.read_text() and "| confirmation |" in out.read_text()
 
 
 def test_holm_step_down():

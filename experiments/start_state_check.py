@@ -25,6 +25,8 @@ reset fallback after all retries.
     python experiments/start_state_check.py --episodes 5 --envs Walker2d-v5
     python experiments/start_state_check.py --envs Walker2d-v5 --settings trpo_ou_start \\
         --episodes 1 --out /tmp/check.md                   # one setting, quickly
+    python experiments/start_state_check.py --only-confirmation \\
+        --out results/start_state_check_confirmation.md     # the confirmation's runs alone
     python experiments/start_state_check.py --start-states # results/start_states.{csv,md}
 """
 
@@ -188,7 +190,7 @@ SCORE_COLUMNS = ["env", "setting", "seed", "group", "plain_return", "plain_lengt
                  "warmup_return", "warmup_length"]
 
 
-def score_runs(results, envs, settings, episodes, out):
+def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     """Score every finished run with a checkpoint; a table row per (env, setting, group),
     the group being the confirmation's runs (experiments/confirmation.json) or the others,
     and a CSV row per run beside the table (out with .csv for .md)."""
@@ -224,7 +226,8 @@ def score_runs(results, envs, settings, episodes, out):
                 seed = int(name)
                 if finished(run_dir):
                     group = "confirmation" if (env, setting, seed) in confirmation else "other"
-                    groups[group].append((seed, run_dir))
+                    if group == "confirmation" or not only_confirmation:
+                        groups[group].append((seed, run_dir))
             for group, runs in groups.items():
                 if not runs:
                     continue
@@ -265,6 +268,8 @@ def main(argv=None):
                    help="scoring: folder of <env>/<setting>/seed<k>/ (default: results/)")
     p.add_argument("--out", default=os.path.join(ROOT, "results", "start_state_check.md"),
                    help="scoring: the table's file")
+    p.add_argument("--only-confirmation", action="store_true",
+                   help="scoring: only the runs of experiments/confirmation.json")
     p.add_argument("--starts", type=int, default=200, help="start states: resets per row")
     p.add_argument("--seed", type=int, default=0, help="start states: env and OU seed")
     p.add_argument("--out-dir", default=os.path.join(ROOT, "results"),
@@ -300,7 +305,8 @@ def main(argv=None):
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
     try:
-        score_runs(args.results, args.envs, args.settings, args.episodes, args.out)
+        score_runs(args.results, args.envs, args.settings, args.episodes, args.out,
+                   args.only_confirmation)
     except trpo_ou.UserError as e:
         p.error(str(e))
 
