@@ -487,8 +487,8 @@ def confirmation_tests(runs, conf, last):
                    f"env); {run} can be tested so far, and the others count as p = 1 until "
                    "they can.")]
     if not complete:
-        lines += ["", "**Interim**: not every confirmation run has finished; these p-values "
-                     "are not the confirmation's answer."]
+        lines += ["", ("**Interim**: not every confirmation run has finished; these p-values "
+                       "are not the confirmation's answer.")]
     return lines
 
 
