@@ -198,13 +198,15 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     if conf is None:
         print("note: experiments/confirmation.json is missing: no confirmation settings yet",
               file=sys.stderr)
-    confirmation = set(confirm())
+    planned = confirm()
+    confirmation = set(planned)
+    csv_path = os.path.splitext(out)[0] + ".csv"
     lines = [(f"Final policies, {episodes} deterministic episodes each, mean over seeds "
               "(+- std across seeds); warm-up starts are each run's own (its T, sigma, x0, "
               "warm-up share; the default warm-up for runs without part 1). Runs of the "
               "confirmation (experiments/confirmation.json) are kept apart from the others. "
               "Written by experiments/start_state_check.py; per run: "
-              f"{os.path.basename(os.path.splitext(out)[0])}.csv."), "",
+              f"{os.path.basename(csv_path)}."), "",
              ("| env | setting | runs | seeds | return from plain resets | from its warm-up "
               "starts | length from plain resets | from its warm-up starts |"),
              "|---|---|---|---:|---:|---:|---:|---:|"]
@@ -242,7 +244,7 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                 if group == "confirmation":
                     scored.add((env, setting))
                 print(lines[-1], flush=True)
-    missing = [f"{e} {s}" for e, s in dict.fromkeys((e, s) for e, s, _ in confirm())
+    missing = [f"{e} {s}" for e, s in dict.fromkeys((e, s) for e, s, _ in planned)
                if e in envs and (e, s) not in scored and (settings is None or s in settings)]
     if missing:
         print(f"note: no finished confirmation runs yet of {', '.join(missing)}",
@@ -250,7 +252,7 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     if len(lines) == header:
         print("note: no finished runs to score, nothing written", file=sys.stderr)
         return
-    atomic_write(os.path.splitext(out)[0] + ".csv", "\n".join(csv_rows) + "\n")
+    atomic_write(csv_path, "\n".join(csv_rows) + "\n")
     atomic_write(out, "\n".join(lines) + "\n")
     print(f"wrote {out} and its .csv")
 
