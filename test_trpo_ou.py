@@ -1053,6 +1053,14 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     assert start["plain_return"] != start["warmup_return"]
     check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out), True)
     assert "| other |" not in out.read_text() and "| confirmation |" in out.read_text()
+    # a fresh clone: no checkpoint.pt; seed 0 is scored from the policy_seed0.pt git keeps
+    os.replace(results / "trpo" / "seed0" / "checkpoint.pt", results / "trpo" / "policy_seed0.pt")
+    os.remove(results / "trpo" / "seed1" / "checkpoint.pt")
+    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
+    with open(tmp_path / "check.csv", newline="") as f:
+        again = {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
+    assert set(again) == {("trpo", "0", "other"), ("trpo_ou_start", "0", "other")}
+    assert again[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
 
 
 def test_holm_step_down():

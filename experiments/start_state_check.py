@@ -3,8 +3,9 @@
 
 Scoring mode (the default): scores the final checkpoint of every finished run under
 results/ (or --results; the confirmation settings of experiments/confirmation.json
-included, once they have runs) twice, with the same deterministic policy and the same env
-seeds: once from plain resets (how trpo_ou evaluates, and how the figures score every
+included, once they have runs; checkpoints are not in git, so a fresh clone scores seed 0
+of each cell alone, from its policy_seed0.pt) twice, with the same deterministic policy
+and the same env seeds: once from plain resets (how trpo_ou evaluates, and how the figures score every
 variant) and once from the run's own OU warm-up start states (part 1 with the run's T,
 sigma, theta, dt, x0 and warm-up share, read from its checkpoint; a run trained without
 part 1 gets the default warm-up). A policy trained only from warm-up states may never have
@@ -173,10 +174,11 @@ def finished(run_dir):
         return last_env_steps(run_dir) >= json.load(f)["total_steps"]
 
 
-def score(run_dir, episodes):
-    """(mean return, mean length) of the run's final deterministic policy from plain resets
-    and from the run's own warm-up start states, on the same env seeds."""
-    cfg, policy, obs_norm = trpo_ou.load_policy(run_dir)
+def score(path, episodes):
+    """(mean return, mean length) of a run's final deterministic policy (its checkpoint
+    file) from plain resets and from the run's own warm-up start states, on the same env
+    seeds."""
+    cfg, policy, obs_norm = trpo_ou.load_policy(path)
     result = []
     warm = cfg if cfg.ou_start else trpo_ou.Config(env=cfg.env)  # without part 1: the default
     for start in (None, trpo_ou.warmup_settings(warm, 0)):
@@ -191,7 +193,8 @@ SCORE_COLUMNS = ["env", "setting", "seed", "group", "plain_return", "plain_lengt
 
 
 def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
-    """Score every finished run with a checkpoint; a table row per (env, setting, group),
+    """Score every finished run with a checkpoint (for seed 0, the cell's policy_seed0.pt,
+    which git keeps, where checkpoint.pt is gone); a table row per (env, setting, group),
     the group being the confirmation's runs (experiments/confirmation.json) or the others,
     and a CSV row per run beside the table (out with .csv for .md)."""
     conf = load_confirmation()
@@ -219,9 +222,14 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
             if settings is not None and setting not in settings:
                 continue
             groups = {"confirmation": [], "other": []}
-            for path in sorted(glob.glob(os.path.join(setting_dir, "seed*", "checkpoint.pt"))):
-                run_dir = os.path.dirname(path)
+            for run_dir in sorted(glob.glob(os.path.join(setting_dir, "seed*", ""))):
+                run_dir = os.path.dirname(run_dir)
                 name = os.path.basename(run_dir)[len("seed"):]
+                path = os.path.join(run_dir, "checkpoint.pt")
+                if name == "0" and not os.path.exists(path):  # git keeps seed 0's policy
+                    path = os.path.join(setting_dir, "policy_seed0.pt")
+                if not os.path.exists(path):
+                    continue
                 if not name.isdigit():  # seed0_old/, say: not a run of the layout
                     print(f"note: {run_dir} is not seed<k>/: skipped", file=sys.stderr)
                     continue
@@ -229,11 +237,11 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                 if finished(run_dir):
                     group = "confirmation" if (env, setting, seed) in confirmation else "other"
                     if group == "confirmation" or not only_confirmation:
-                        groups[group].append((seed, run_dir))
+                        groups[group].append((seed, path))
             for group, runs in groups.items():
                 if not runs:
                     continue
-                x = np.array([score(r, episodes) for _, r in runs])
+                x = np.array([score(path, episodes) for _, path in runs])
                 for (seed, _), row in zip(runs, x):
                     csv_rows.append(",".join([env, setting, str(seed), group,
                                               *(f"{v:.6g}" for v in row)]))
