@@ -5,8 +5,8 @@ Scoring mode (the default): scores the final checkpoint of every finished run un
 results/ (or --results; the confirmation settings of experiments/confirmation.json
 included, once they have runs; checkpoints are not in git, so a fresh clone scores seed 0
 of each cell alone, from its policy_seed0.pt) twice, with the same deterministic policy
-and the same env seeds: once from plain resets (how trpo_ou evaluates, and how the figures score every
-variant) and once from the run's own OU warm-up start states (part 1 with the run's T,
+and the same env seeds: once from plain resets (how trpo_ou evaluates, and how the figures
+score every variant) and once from the run's own OU warm-up start states (part 1 with the run's T,
 sigma, theta, dt, x0 and warm-up share, read from its checkpoint; a run trained without
 part 1 gets the default warm-up). A policy trained only from warm-up states may never have
 seen a robot at rest. The table (results/start_state_check.md) has a row per env, setting
@@ -222,13 +222,12 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
             if settings is not None and setting not in settings:
                 continue
             groups = {"confirmation": [], "other": []}
-            for run_dir in sorted(glob.glob(os.path.join(setting_dir, "seed*", ""))):
-                run_dir = os.path.dirname(run_dir)
+            for run_dir in sorted(glob.glob(os.path.join(setting_dir, "seed*"))):
                 name = os.path.basename(run_dir)[len("seed"):]
-                path = os.path.join(run_dir, "checkpoint.pt")
-                if name == "0" and not os.path.exists(path):  # git keeps seed 0's policy
-                    path = os.path.join(setting_dir, "policy_seed0.pt")
-                if not os.path.exists(path):
+                ckpt = os.path.join(run_dir, "checkpoint.pt")
+                if name == "0" and not os.path.exists(ckpt):  # git keeps seed 0's policy
+                    ckpt = os.path.join(setting_dir, "policy_seed0.pt")
+                if not os.path.exists(ckpt):
                     continue
                 if not name.isdigit():  # seed0_old/, say: not a run of the layout
                     print(f"note: {run_dir} is not seed<k>/: skipped", file=sys.stderr)
@@ -237,11 +236,11 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                 if finished(run_dir):
                     group = "confirmation" if (env, setting, seed) in confirmation else "other"
                     if group == "confirmation" or not only_confirmation:
-                        groups[group].append((seed, path))
+                        groups[group].append((seed, ckpt))
             for group, runs in groups.items():
                 if not runs:
                     continue
-                x = np.array([score(path, episodes) for _, path in runs])
+                x = np.array([score(ckpt, episodes) for _, ckpt in runs])
                 for (seed, _), row in zip(runs, x):
                     csv_rows.append(",".join([env, setting, str(seed), group,
                                               *(f"{v:.6g}" for v in row)]))
