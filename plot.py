@@ -482,10 +482,11 @@ def confirmation_tests(runs, conf, last):
                      f"| {diff:+.0f}{interval} | {fmt_p(p)} | {fmt_p(p_holm)} |")
     run = int((~np.isnan([t[-1] for t in tests])).sum())
     complete &= run == len(planned)
+    tested = ("all are tested" if run == len(planned) else f"{run} can be tested so far, "
+              "and the others count as p = 1 until they can")
     lines += ["", (f"Holm's step-down correction over the {len(planned)} pre-declared "
                    "comparisons of experiments/confirmation.json (every comparison on every "
-                   f"env); {run} can be tested so far, and the others count as p = 1 until "
-                   "they can.")]
+                   f"env); {tested}.")]
     if not complete:
         lines += ["", ("**Interim**: not every confirmation run has finished; these p-values "
                        "are not the confirmation's answer.")]
