@@ -481,8 +481,9 @@ def confirmation_tests(runs, conf, last):
         lines.append(f"| {env} | {label(a)} - {label(b)} | {na} of {size_a} vs {nb} of {size_b} "
                      f"| {diff:+.0f}{interval} | {fmt_p(p)} | {fmt_p(p_holm)} |")
     run = int((~np.isnan([t[-1] for t in tests])).sum())
-    complete &= run == len(planned)
-    tested = ("all are tested" if run == len(planned) else f"{run} can be tested so far, "
+    all_tested = run == len(planned)
+    complete &= all_tested
+    tested = ("all are tested" if all_tested else f"{run} can be tested so far, "
               "and the others count as p = 1 until they can")
     lines += ["", (f"Holm's step-down correction over the {len(planned)} pre-declared "
                    "comparisons of experiments/confirmation.json (every comparison on every "

@@ -1024,9 +1024,9 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
     for name in ("confirmation_Walker2d-v5.png", "confirmation_final_Walker2d-v5.png"):
         assert (figures / name).stat().st_size > 10_000
     # a family whose every comparison has finished runs: no interim mark, no "so far"
-    runs = [r for r in plot.load_runs(results) if not r.in_progress]
-    done = plot.confirmation_tests(runs, {"envs": ["Walker2d-v5"],
-                                          "comparisons": [["start_p0.25", "trpo"]]}, 3)
+    # (confirmation_tests keeps the finished runs itself)
+    family = {"envs": ["Walker2d-v5"], "comparisons": [["start_p0.25", "trpo"]]}
+    done = plot.confirmation_tests(plot.load_runs(results), family, 3)
     assert "over the 1 pre-declared comparisons" in done[-1] and "all are tested" in done[-1]
     assert not any("Interim" in line for line in done)
 

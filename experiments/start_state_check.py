@@ -6,9 +6,9 @@ results/ (or --results; the confirmation settings of experiments/confirmation.js
 included, once they have runs; checkpoints are not in git, so a fresh clone scores seed 0
 of each cell alone, from its policy_seed0.pt) twice, with the same deterministic policy
 and the same env seeds: once from plain resets (how trpo_ou evaluates, and how the figures
-score every variant) and once from the run's own OU warm-up start states (part 1 with the run's T,
-sigma, theta, dt, x0 and warm-up share, read from its checkpoint; a run trained without
-part 1 gets the default warm-up). A policy trained only from warm-up states may never have
+score every variant) and once from the run's own OU warm-up start states (part 1 with the
+run's T, sigma, theta, dt, x0 and warm-up share, read from its checkpoint; a run trained
+without part 1 gets the default warm-up). A policy trained only from warm-up states may never have
 seen a robot at rest. The table (results/start_state_check.md) has a row per env, setting
 and group (the confirmation's runs, experiments/confirmation.json, or the others), and
 results/start_state_check.csv a row per run.
