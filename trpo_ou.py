@@ -62,8 +62,15 @@ def arg(default, help, choices=None):
     return field(default=default, metadata={"help": help, "choices": choices})
 
 
+# Named sets of defaults. Config's field defaults are the newest set; an older set lists
+# the values in which it differs, so that its runs keep reproducing (--defaults v1).
+DEFAULTS = {"v1": {}}  # v1: the study's settings (the paper comparison, ablation, screening)
+
+
 @dataclass
 class Config:
+    defaults: str = arg("v1", "named set of defaults that unset settings take",
+                        choices=tuple(DEFAULTS))
     env: str = arg("Walker2d-v5", "Gymnasium env id (Box observation and action spaces)")
     seed: int = arg(0, "seed of networks, sampling, OU noise and env resets")
     total_steps: int = arg(1_000_000, "training budget in simulator steps (agent + warm-up)")
@@ -121,6 +128,7 @@ class Config:
             ("policy_noise_rho", lambda v: 0 <= v < 1, "in [0, 1)"),
             ("hidden", lambda v: all(h.strip().isdigit() and int(h) > 0 for h in v.split(",")),
              "positive integers like 64,64"),
+            ("defaults", lambda v: v in DEFAULTS, " or ".join(DEFAULTS)),
             ("ou_x0", lambda v: v in ("zero", "stationary"), "zero or stationary"),
             ("explore_noise", lambda v: v in ("ou", "white"), "ou or white"),
             ("warmup_sigma", lambda v: v is None or v >= 0, ">= 0"),  # None: as part 2's
@@ -744,7 +752,7 @@ def load_checkpoint(path):
         raise UserError(f"no checkpoint at {path}")
     try:
         ckpt = torch.load(path, weights_only=False)  # our own file: it holds numpy RNG states
-        cfg = Config(**ckpt["config"])
+        cfg = Config(**{"defaults": "v1", **ckpt["config"]})  # older files: all v1
         ckpt["policy"], ckpt["obs_norm"], ckpt["counters"]  # present?
     except CHECKPOINT_ERRORS as e:
         raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: {e}")
@@ -1059,7 +1067,9 @@ def check_flags(given):
 
 def config_of(given):
     """The validated Config of the training flags in ``given`` (build_parser's namespace)."""
-    cfg = Config(**{f.name: given[f.name] for f in dataclasses.fields(Config) if f.name in given})
+    base = DEFAULTS.get(given.get("defaults", Config.defaults), {})  # validate() names a bad one
+    cfg = Config(**{**base, **{f.name: given[f.name] for f in dataclasses.fields(Config)
+                               if f.name in given}})
     if "ou" in given:
         cfg.ou_start = cfg.ou_explore = True  # [OU]
     cfg.validate()

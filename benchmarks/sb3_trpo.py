@@ -71,6 +71,22 @@ NORMALIZE = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "clip_rewa
 TRPO_KWARGS = {"n_steps": 1024, "batch_size": 128, "gamma": 0.99, "gae_lambda": 0.95,
                "sub_sampling_factor": 1, "cg_max_steps": 25, "cg_damping": 0.1,
                "n_critic_updates": 20, "learning_rate": 1e-3}
+# The zoo's per-env changes to that block (its v4 entries; the v5 envs take them by name).
+# Envs without an entry of their own (InvertedPendulum, InvertedDoublePendulum, Reacher)
+# take the block as it is. A gamma also goes to VecNormalize, as the zoo passes it on.
+ZOO_ENTRIES = {"Ant": {}, "Hopper": {}, "Walker2d": {}, "Humanoid": {},
+               "HalfCheetah": {"target_kl": 0.04}, "Swimmer": {"gamma": 0.9999}}
+
+
+def zoo_settings(env_id):
+    """(TRPO kwargs, VecNormalize kwargs, source line) of the zoo's settings for env_id."""
+    name = env_id.split("/")[-1].rsplit("-v", 1)[0]
+    extra = ZOO_ENTRIES.get(name, {})
+    source = ("rl-baselines3-zoo hyperparams/trpo.yml: " + (
+        f"{name}-v4 (&mujoco-defaults{''.join(f', {k} {v}' for k, v in extra.items())})"
+        if name in ZOO_ENTRIES else f"&mujoco-defaults (the zoo has no {name} entry)"))
+    normalize = {**NORMALIZE, **({"gamma": extra["gamma"]} if "gamma" in extra else {})}
+    return {**TRPO_KWARGS, **extra}, normalize, source
 
 
 class UserError(Exception):
@@ -228,9 +244,10 @@ def train(args):
     start_time = time.perf_counter()
     # make_vec_env puts a Monitor under each env, so episode returns are raw rewards.
     venv = make_vec_env(spec.id, n_envs=N_ENVS, seed=args.seed, vec_env_cls=DummyVecEnv)
-    vec_normalize = VecNormalize(venv, **NORMALIZE)
+    trpo_kwargs, normalize, source = zoo_settings(spec.id)
+    vec_normalize = VecNormalize(venv, **normalize)
     model = TRPO("MlpPolicy", vec_normalize, seed=args.seed, device="cpu", verbose=0,
-                 **TRPO_KWARGS)
+                 **trpo_kwargs)
     # A logger with no outputs: sb3's default one makes an empty /tmp/SB3-<date> folder per
     # run. Its name_to_value still holds what each update records (read by ProgressLogger).
     model.set_logger(Logger(folder=None, output_formats=[]))
@@ -238,17 +255,17 @@ def train(args):
     config = {"variant": VARIANT, "env": spec.id, "seed": args.seed,
               "total_steps": args.total_steps, "eval_every": args.eval_every,
               "eval_episodes": args.eval_episodes, "eval_seed": args.eval_seed,
-              "n_envs": N_ENVS, "vec_env": "DummyVecEnv", "normalize": NORMALIZE,
+              "n_envs": N_ENVS, "vec_env": "DummyVecEnv", "normalize": normalize,
               "policy": "MlpPolicy",
               "net_arch": {k: list(v) for k, v in model.policy.net_arch.items()},
               "activation_fn": model.policy.activation_fn.__name__,
-              **TRPO_KWARGS, "samples_per_update": N_ENVS * TRPO_KWARGS["n_steps"],
+              **trpo_kwargs, "samples_per_update": N_ENVS * trpo_kwargs["n_steps"],
               "target_kl": model.target_kl,
               "line_search_shrinking_factor": model.line_search_shrinking_factor,
               "line_search_max_iter": model.line_search_max_iter,
               "normalize_advantage": model.normalize_advantage,
               "torch_threads": torch.get_num_threads(),
-              "source": "rl-baselines3-zoo hyperparams/trpo.yml (&mujoco-defaults)",
+              "source": source,
               "versions": versions()}
     os.makedirs(args.logdir, exist_ok=True)
     write_json_atomic(os.path.join(args.logdir, "config.json"), config)

@@ -9,7 +9,12 @@ A run is one (env, setting, seed); it trains into results/<env>/<setting>/seed<k
 * ``screen``: the sensitivity screen (start_*, explore_*, rho*), Walker2d-v5, seeds 0-2;
 * ``confirm``: the settings chosen after screening, on fresh seeds, from
   experiments/confirmation.json (skipped with a note while that file is missing);
-* ``peer``: sb3-contrib TRPO, both envs, seeds 0-2.
+* ``peer``: sb3-contrib TRPO, both envs, seeds 0-2;
+* ``suite-v1``: TRPO at the v1 defaults on the other 7 MuJoCo tasks (``SUITE``), seeds 0-2;
+* ``suite-peer``: sb3-contrib TRPO (rl-zoo settings) on those 7 tasks, seeds 0-2;
+* ``replication``: the pre-declared 30-seed replication, experiments/replication.json.
+
+Every trpo_ou.py run of these groups passes ``--defaults v1``: the study's defaults, pinned.
 
 Resumable: a finished run is skipped, a stopped trpo_ou.py run with a checkpoint is
 continued with --resume, anything else starts afresh (--overwrite). Local runs go side by
@@ -37,7 +42,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIRMATION = os.path.join(ROOT, "experiments", "confirmation.json")
+REPLICATION = os.path.join(ROOT, "experiments", "replication.json")
 ENVS = ("Walker2d-v5", "Humanoid-v5")
+SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
+         "InvertedDoublePendulum-v5", "Reacher-v5")  # the 9 tasks TRPO benchmarks report
 PEER = "sb3_trpo"  # not trpo_ou.py: benchmarks/sb3_trpo.py, sb3-contrib's TRPO
 
 # Setting name -> the trpo_ou.py flags that make it (the defaults are documented there).
@@ -135,8 +143,26 @@ def peer():
     return [(env, PEER, k) for env in ENVS for k in range(3)]
 
 
+def suite_v1():
+    return [(env, "trpo", k) for env in SUITE[2:] for k in range(3)]
+
+
+def suite_peer():
+    return [(env, PEER, k) for env in SUITE[2:] for k in range(3)]
+
+
+def replication():
+    with open(REPLICATION) as f:
+        decl = json.load(f)
+    for name, flags in decl["flags"].items():  # the declaration and SETTINGS must agree
+        assert SETTINGS[name] == flags, f"{REPLICATION}: {name} has flags {flags}"
+    return [(decl["env"], s, k) for s in (decl["baseline"], decl["setting"])
+            for k in decl["seeds"]]
+
+
 GROUPS = {"paper": paper, "ablation": ablation, "screen": screen, "confirm": confirm,
-          "peer": peer}
+          "peer": peer, "suite-v1": suite_v1, "suite-peer": suite_peer,
+          "replication": replication}
 
 
 # --------------------------------------------------------------------------- one run
@@ -177,7 +203,8 @@ def command_of(env, setting, seed, total_steps, run_dir):
     if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
         return [*script, "--resume", run_dir, "--quiet"]
     return [*script, "--env", env, "--seed", str(seed), "--total-steps", str(total_steps),
-            "--logdir", run_dir, "--overwrite", "--quiet", *flags_of(setting)]
+            "--logdir", run_dir, "--overwrite", "--quiet", "--defaults", "v1",
+            *flags_of(setting)]
 
 
 def run(env, setting, seed, total_steps, results):

@@ -1,0 +1,73 @@
+"""Power of the pre-declared replication (experiments/replication.json), from committed runs.
+
+The replication compares two settings on Walker2d-v5 with a two-sided Welch test on the
+final eval return. Its power is computed before its runs, from the seed-to-seed std of the
+runs already committed for the same two settings (pooled over them), by the noncentral t
+distribution with the Welch-Satterthwaite degrees of freedom of equal groups (2n - 2):
+
+    python experiments/power.py            # prints the power section of the declaration
+    python experiments/power.py --write    # writes it into experiments/replication.json
+"""
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+from scipy import optimize, stats
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+import plot
+
+DECLARATION = os.path.join(ROOT, "experiments", "replication.json")
+
+
+def power(diff, sd, n, alpha=0.05):
+    """Power of a two-sided two-sample t-test, n per side, true difference diff, common sd."""
+    df, nc = 2 * n - 2, diff / (sd * np.sqrt(2 / n))
+    crit = stats.t.ppf(1 - alpha / 2, df)
+    return stats.nct.sf(crit, df, nc) + stats.nct.cdf(-crit, df, nc)
+
+
+def detectable(sd, n, alpha=0.05, target=0.8):
+    """The smallest difference with power ``target``."""
+    return optimize.brentq(lambda d: power(d, sd, n, alpha) - target, 1e-9 * sd, 3 * sd)
+
+
+def section(decl, results):
+    runs = [r for r in plot.load_runs(results) if r.env == decl["env"] and not r.in_progress
+            and r.seed not in decl["seeds"]]  # never the replication's own seeds
+    groups = {s: np.array([plot.final_eval(r, decl["last_evals"]) for r in runs
+                           if r.setting == s]) for s in (decl["baseline"], decl["setting"])}
+    dof = sum(len(v) - 1 for v in groups.values())
+    sd = float(np.sqrt(sum(((v - v.mean()) ** 2).sum() for v in groups.values()) / dof))
+    base = float(groups[decl["baseline"]].mean())
+    n, alpha = len(decl["seeds"]), decl["alpha"]
+    return {"sd_source": {s: {"runs": len(v), "std": round(float(v.std(ddof=1)), 1)}
+                          for s, v in groups.items()},
+            "pooled_sd": round(sd, 1), "baseline_mean": round(base, 1),
+            "n_per_side": n, "alpha": alpha,
+            "detectable_at_power_0.8": round(detectable(sd, n, alpha), 1),
+            "power_at_15_percent": round(float(power(0.15 * base, sd, n, alpha)), 3),
+            "power_at_10_percent": round(float(power(0.10 * base, sd, n, alpha)), 3)}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--results", default=os.path.join(ROOT, "results"))
+    p.add_argument("--write", action="store_true", help="store it in the declaration")
+    args = p.parse_args(argv)
+    with open(DECLARATION) as f:
+        decl = json.load(f)
+    decl["power"] = section(decl, args.results)
+    print(json.dumps(decl["power"], indent=1))
+    if args.write:
+        with open(DECLARATION, "w") as f:
+            json.dump(decl, f, indent=1)
+            f.write("\n")
+
+
+if __name__ == "__main__":
+    main()
