@@ -12,7 +12,9 @@ A run is one (env, setting, seed); it trains into results/<env>/<setting>/seed<k
 * ``peer``: sb3-contrib TRPO, both envs, seeds 0-2;
 * ``suite-v1``: TRPO at the v1 defaults on the other 7 MuJoCo tasks (``SUITE``), seeds 0-2;
 * ``suite-peer``: sb3-contrib TRPO (rl-zoo settings) on those 7 tasks, seeds 0-2;
-* ``replication``: the pre-declared 30-seed replication, experiments/replication.json.
+* ``replication``: the pre-declared 30-seed replication, experiments/replication.json;
+* ``defaults``: the screening of candidate defaults, experiments/defaults.json (its rule
+  chooses the v2 defaults).
 
 Every trpo_ou.py run of these groups passes ``--defaults v1``: the study's defaults, pinned.
 
@@ -43,6 +45,7 @@ from concurrent.futures import ThreadPoolExecutor
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIRMATION = os.path.join(ROOT, "experiments", "confirmation.json")
 REPLICATION = os.path.join(ROOT, "experiments", "replication.json")
+DEFAULTS = os.path.join(ROOT, "experiments", "defaults.json")
 ENVS = ("Walker2d-v5", "Humanoid-v5")
 SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
          "InvertedDoublePendulum-v5", "Reacher-v5")  # the 9 tasks TRPO benchmarks report
@@ -79,6 +82,12 @@ SETTINGS = {
 SCREEN = [s for s in SETTINGS if s.startswith(("start_", "explore_", "rho"))]
 
 
+def load_candidates():
+    """The candidate defaults of experiments/defaults.json: setting name -> flags."""
+    with open(DEFAULTS) as f:
+        return json.load(f)["candidates"]
+
+
 def load_confirmation(path=None):
     """experiments/confirmation.json (or path) as a dict, or None while it does not exist."""
     path = path or CONFIRMATION
@@ -99,7 +108,10 @@ def flags_of(setting):
     conf = load_confirmation()
     if conf and setting in conf["settings"]:
         return conf["settings"][setting]
-    raise KeyError(f"unknown setting {setting!r}: not in SETTINGS nor in {CONFIRMATION}")
+    if setting in load_candidates():
+        return load_candidates()[setting]
+    raise KeyError(f"unknown setting {setting!r}: not in SETTINGS, {CONFIRMATION} nor "
+                   f"{DEFAULTS}")
 
 
 # --------------------------------------------------------------------------- groups
@@ -160,9 +172,16 @@ def replication():
             for k in decl["seeds"]]
 
 
+def defaults():
+    with open(DEFAULTS) as f:
+        decl = json.load(f)
+    return [(env, s, k) for env in decl["envs"] for s in decl["candidates"]
+            for k in decl["seeds"]]
+
+
 GROUPS = {"paper": paper, "ablation": ablation, "screen": screen, "confirm": confirm,
           "peer": peer, "suite-v1": suite_v1, "suite-peer": suite_peer,
-          "replication": replication}
+          "replication": replication, "defaults": defaults}
 
 
 # --------------------------------------------------------------------------- one run
