@@ -59,8 +59,10 @@ class OUNoise:
             grows toward its stationary std (at theta 0.15, sigma 0.2, dt 0.01 its std
             is 0.020 after 1 step, 0.063 after 10, 0.365 stationary). This is the
             process's own start, not the paper's a_0 = 0, the action the noise is added
-            to. ``"stationary"`` draws x0 anew at each reset from N(mu, sigma^2 / (2 theta)),
-            so the noise has its full size from the first step.
+            to. ``"zero"`` means the same as None (the words of trpo_ou.py's --ou-x0);
+            ``"stationary"`` draws x0 anew at each reset from N(mu, sigma^2 / (2 theta)),
+            so the noise has its full size from the first step. Else an array
+            broadcastable to ``size``.
         rng: a ``numpy.random.Generator`` or an int seed (None: fresh entropy).
         method: ``"exact"`` (default) or ``"euler"``; see the module docstring.
     """
@@ -78,8 +80,10 @@ class OUNoise:
         self.shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
         self.theta, self.sigma, self.dt, self.method = theta, sigma, dt, method
         self.mu = np.broadcast_to(np.asarray(mu, dtype=np.float64), self.shape).copy()
+        if isinstance(x0, str) and x0 not in ("zero", "stationary"):
+            raise ValueError(f"OU x0 must be 'zero', 'stationary' or an array, got {x0!r}")
         self.stationary = isinstance(x0, str) and x0 == "stationary"
-        self.x0 = (np.zeros(self.shape) if x0 is None or self.stationary
+        self.x0 = (np.zeros(self.shape) if x0 is None or isinstance(x0, str)
                    else np.broadcast_to(np.asarray(x0, dtype=np.float64), self.shape).copy())
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         if method == "exact":

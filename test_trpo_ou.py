@@ -674,8 +674,9 @@ def test_kill_9_leaves_a_resumable_run(tmp_path):
 
 
 def test_a_budget_below_the_first_warm_up_still_trains_one_iteration(tmp_path):
-    # the first reset's warm-up (10 steps) already exceeds a budget of 1
-    trainer = trpo_ou.train(tiny_config(ou_start=True, total_steps=1), str(tmp_path), quiet=True)
+    # the first reset's warm-up (10 steps) already reaches the budget of 10
+    trainer = trpo_ou.train(tiny_config(ou_start=True, total_steps=10, batch_steps=10),
+                            str(tmp_path), quiet=True)
     assert trainer.iteration == 1 and len(read_rows(tmp_path / "progress.csv")) == 1
 
 
@@ -697,7 +698,7 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--ou", "--ou-theta", "0"], "--ou-theta must be"),
     (["--ou", "--ou-dt", "0"], "--ou-dt must be"),
     (["--ou", "--warmup-steps", "-1"], "--warmup-steps must be"),
-    (["--resume", "no/such/dir"], "no checkpoint"),
+    (["--resume", "no/such/dir"], "no run directory no/such/dir"),
     (["--total-steps", "many"], "not a whole number"),
     (["--total-steps", "1e5.5"], "not a whole number"),
     (["--env", "Walker2d-v3"], "use Walker2d-v5"),
@@ -758,8 +759,9 @@ def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
     finally:
         trpo_ou.Trainer.iterate = original
     assert not os.path.exists(os.path.join(run, "checkpoint.pt"))  # no stale run to resume
-    out = run_main("--resume", run)
-    assert out.returncode != 0 and "no checkpoint" in out.stderr
+    out = run_main("--resume", run, "--quiet")  # the new run (seed 2), from its config.json
+    assert out.returncode == 0 and "starting it again from its config.json" in out.stdout
+    assert torch.load(os.path.join(run, "checkpoint.pt"), weights_only=False)["config"]["seed"] == 2
     # A run killed mid-row: the torn last line is dropped and recomputed.
     whole = str(tmp_path / "whole")
     trpo_ou.train(tiny_config(checkpoint_every=1), whole, quiet=True)
@@ -874,8 +876,9 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     with Image.open(path) as gif:
         frames = gif.n_frames
     # InvertedPendulum renders at 25 frames/s: every step is a GIF frame.
-    assert frames == lengths[0] and f"({frames} frames of a {lengths[0]}-step" in \
-        capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert frames == lengths[0] and f"({frames} frames of a {lengths[0]}-step" in out
+    assert "\r" not in out  # not a terminal: no carriage-return counter
 
 
 def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
@@ -883,15 +886,22 @@ def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)
     before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json")}
 
+    real_save = torch.save
+
     def full_disk(obj, f):
+        if isinstance(f, io.BytesIO):  # the in-memory snapshot: no disk involved
+            return real_save(obj, f)
         f.write(b"half a checkpoint")
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(f.name))
     monkeypatch.setattr(torch, "save", full_disk)
     out = run_main("--resume", run, "--total-steps", 800)
-    assert out.returncode == 1 and "No space left on device" in out.stderr
+    assert out.returncode == 1 and "No space left on device while writing" in out.stderr
+    assert f"{run / 'checkpoint.pt'}; nothing already written is lost" in out.stderr
+    assert "checkpoint.pt holds iteration 2" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
     assert (run / "checkpoint.pt").read_bytes() == before["checkpoint.pt"]  # the last good one
-    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]  # no .tmp
+    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv",
+                                       "run.lock"]  # no .tmp
     # Rows 3-4 were written before the checkpoint at row 4 failed; a resume redoes them.
     assert len(read_rows(run / "progress.csv")) == 4
 
@@ -1110,3 +1120,176 @@ def test_combined_setting_gives_each_part_its_own_ou_settings():
     cfg = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(["--env", "Pendulum-v1", *flags])))
     sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
     assert (sampler.warmup.noise.sigma, sampler.explore.sigma) == (0.05, 0.5)
+
+
+# ---- bad input and faults (issue 21)
+@pytest.mark.parametrize("args, says", [
+    (["--seed", "-1"], "--seed must be an integer in [0, 2^32 - 1], got -1"),
+    (["--seed", "99999999999999999999999"], "got 99999999999999999999999"),
+    (["--eval-seed", "-5"], "--eval-seed must be an integer in [0, 2^32 - 1]"),
+    (["--ou-explore", "--ou-sigma", "0"], "no noise: these settings amount to plain TRPO"),
+    (["--ou", "--ou-sigma", "0"], "amount to --ou-start alone"),
+    (["--ou-start", "--warmup-steps", "0"], "no warm-up: these settings amount to plain TRPO"),
+    (["--ou", "--warmup-prob", "0"], "amount to --ou-explore alone"),
+    (["--batch-steps", "100000000", "--total-steps", "1000"], "at most 10,000,000"),
+    (["--batch-steps", "5000", "--total-steps", "1000"], "more than --total-steps 1,000"),
+    (["--cg-iters", "100000"], "--cg-iters must be at most 1,000"),
+    (["--eval-episodes", "1e9"], "--eval-episodes must be at most 10,000"),
+    (["--ou-start", "--warmup-retries", "1e9"], "--warmup-retries must be at most 1,000"),
+    (["--hidden", "100000,100000"], "GiB for one iteration on Pendulum-v1, more than half"),
+])
+def test_bad_settings_are_refused_in_one_line_before_anything_is_made(tmp_path, args, says):
+    out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "run", *args)
+    assert out.returncode == 1 and says in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
+
+
+def test_a_zero_action_warm_up_is_not_refused():  # --ou-start --ou-sigma 0: the study's start_sigma0
+    trpo_ou.Config(ou_start=True, ou_sigma=0.0).validate()
+
+
+def test_ou_noise_takes_the_command_line_words_for_x0():
+    np.testing.assert_array_equal(OUNoise(3, x0="zero").x, np.zeros(3))
+    assert OUNoise(3, x0="stationary", rng=0).x.std() > 0
+    with pytest.raises(ValueError, match="'zero', 'stationary' or an array"):
+        OUNoise(3, x0="zeros")
+
+
+def test_a_logdir_that_is_a_file_is_named_so(tmp_path):
+    (tmp_path / "file").write_text("")
+    out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "file")
+    assert out.returncode == 1 and "file is not a directory" in out.stderr
+
+
+def test_a_run_stopped_before_its_first_checkpoint_resumes_from_its_config(tmp_path, monkeypatch):
+    cfg = tiny_config(total_steps=1200)
+    trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
+    original = trpo_ou.Trainer.iterate
+
+    def killed(self):  # like kill -9 during the first iteration
+        raise KeyboardInterrupt
+    monkeypatch.setattr(trpo_ou.Trainer, "iterate", killed)
+    with pytest.raises(KeyboardInterrupt):
+        trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True)
+    monkeypatch.setattr(trpo_ou.Trainer, "iterate", original)
+    assert sorted(os.listdir(tmp_path / "cut")) == ["config.json", "progress.csv", "run.lock"]
+    again = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "cut")
+    assert again.returncode == 1 and "stopped before its first checkpoint: --resume it" in \
+        again.stderr
+    resumed = run_main("--resume", tmp_path / "cut", "--quiet")
+    assert resumed.returncode == 0 and "starting it again from its config.json" in resumed.stdout
+    assert read_rows(tmp_path / "cut" / "progress.csv") == \
+        read_rows(tmp_path / "whole" / "progress.csv")
+
+
+def test_the_first_iteration_is_checkpointed(tmp_path, monkeypatch):
+    original = trpo_ou.Trainer.iterate
+
+    def killed_in_second(self):
+        if self.iteration == 1:
+            raise KeyboardInterrupt
+        return original(self)
+    monkeypatch.setattr(trpo_ou.Trainer, "iterate", killed_in_second)
+    with pytest.raises(KeyboardInterrupt):
+        trpo_ou.train(tiny_config(checkpoint_every=10), str(tmp_path / "run"), quiet=True)
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["counters"][0] == 1
+
+
+def test_a_stop_in_the_middle_of_an_iteration_keeps_the_last_whole_one(tmp_path, monkeypatch):
+    """The signal lands after a batch was collected (the env has moved on): the run must
+    keep the state after the previous iteration, from memory, as no checkpoint holds it."""
+    cfg = tiny_config(total_steps=2400, checkpoint_every=100, ou_explore=True)
+    trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
+    original, calls = trpo_ou.Sampler.collect, []
+
+    def signalled(self, *args):
+        batch = original(self, *args)
+        calls.append(1)
+        if len(calls) == 4:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return batch
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", signalled)
+    with pytest.raises(SystemExit) as stopped:
+        trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True)
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", original)
+    assert stopped.value.code == 128 + signal.SIGTERM
+    assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["counters"][0] == 3
+    trpo_ou.train(None, str(tmp_path / "cut"), resume=True, quiet=True)
+    assert read_rows(tmp_path / "cut" / "progress.csv") == \
+        read_rows(tmp_path / "whole" / "progress.csv")
+
+
+def test_a_stop_signal_ends_a_huge_batch_at_once(tmp_path):
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
+                             "Pendulum-v1", "--batch-steps", "1000000", "--total-steps", "1e7",
+                             "--logdir", str(run)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=HERE)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (run / "progress.csv").exists():
+        time.sleep(0.1)
+    time.sleep(1.0)  # into the collection of the first batch (minutes long)
+    sent = time.time()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert time.time() - sent < 5  # about a second, on a loaded machine
+    assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err
+    assert "before its first whole iteration" in err
+    assert not (run / "checkpoint.pt").exists() and (run / "config.json").exists()
+
+
+def test_a_run_directory_has_one_writer_and_kill_9_frees_it(tmp_path):
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
+                             "Pendulum-v1", "--total-steps", "1000000", "--batch-steps", "200",
+                             "--checkpoint-every", "1", "--logdir", str(run), "--quiet"],
+                            stderr=subprocess.PIPE, text=True, cwd=HERE)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not (run / "checkpoint.pt").exists():
+            time.sleep(0.1)
+        for args in (["--resume", run], ["--env", "Pendulum-v1", "--logdir", run, "--overwrite"]):
+            out = run_main(*args)
+            assert out.returncode == 75, out.stderr
+            assert f"is in use by process {proc.pid}" in out.stderr
+            assert len(out.stderr.strip().splitlines()) == 1
+    finally:
+        proc.kill()  # SIGKILL: no handler runs, the OS drops the lock
+        proc.communicate(timeout=30)
+    rows = read_rows(run / "progress.csv")
+    with trpo_ou.lock_run_dir(str(run)) as lock, open(lock.name) as f:  # free, and ours now
+        assert f.read().strip() == str(os.getpid())
+    assert len(read_rows(run / "progress.csv")) == len(rows)  # the refused ones wrote nothing
+
+
+def test_evaluate_scores_the_mean_action_from_plain_resets(tmp_path):
+    trainer = trpo_ou.train(tiny_config(env="InvertedPendulum-v5", total_steps=800,
+                                        batch_steps=200, log_std_init=-1.0),
+                            str(tmp_path / "run"), quiet=True)
+    layers = [(m.weight.detach().double().numpy(), m.bias.detach().double().numpy())
+              for m in trainer.policy.mean if isinstance(m, torch.nn.Linear)]
+    env, expected = gym.make("InvertedPendulum-v5"), []
+    for i in range(3):  # a hand-written deterministic loop: the mean action, nothing else
+        obs, _ = env.reset(seed=trainer.cfg.eval_seed + i)
+        total, done = 0.0, False
+        while not done:
+            h = np.clip((obs - trainer.obs_norm.mean) / trainer.obs_norm.std, -10, 10)
+            for k, (w, b) in enumerate(layers):
+                h = h @ w.T + b
+                h = np.tanh(h) if k < len(layers) - 1 else h
+            action = 3.0 * np.clip(h, -1, 1)  # InvertedPendulum-v5 acts in [-3, 3]
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total, done = total + reward, terminated or truncated
+        expected.append(total)
+    returns, _ = trpo_ou.evaluate(trainer.eval_env, trainer.policy, trainer.obs_norm, 3,
+                                  trainer.cfg.eval_seed)
+    np.testing.assert_allclose(returns, expected, rtol=1e-12)
+
+
+def test_help_is_grouped_and_every_setting_is_in_one_group():
+    names = [n for group in trpo_ou.HELP_GROUPS.values() for n in group.split()]
+    assert sorted(names) == sorted(f.name for f in dataclasses.fields(trpo_ou.Config))
+    out = run_main("--help").stdout
+    positions = [out.index(f"\n{title}:") for title in trpo_ou.HELP_GROUPS]
+    assert positions == sorted(positions)
+    assert out.index("\n  --max-kl") < positions[1] < out.index("\n  --ou-sigma") < positions[2]

@@ -30,19 +30,27 @@ import argparse
 import copy
 import csv
 import dataclasses
+import functools
 import glob
 import importlib.metadata
+import io
 import itertools
 import json
 import math
 import os
 import pickle
 import signal
+import subprocess
 import sys
 import time
 import warnings
 from dataclasses import dataclass, field
 from typing import NamedTuple
+
+try:
+    import fcntl  # the run-directory lock
+except ImportError:  # Windows
+    fcntl = None
 
 import gymnasium as gym
 import numpy as np
@@ -61,6 +69,14 @@ class UserError(Exception):
 def arg(default, help, choices=None):
     return field(default=default, metadata={"help": help, "choices": choices})
 
+
+# Bounds that keep one iteration finite (Config.validate; the memory bound is in Trainer).
+SEED_MAX = 2 ** 32 - 1
+CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
+        "vf_epochs": 1_000, "eval_episodes": 10_000, "warmup_steps": 10_000,
+        "warmup_retries": 1_000}
+PLAIN = {"trpo": "plain TRPO (no OU flag)", "trpo_ou_start": "--ou-start alone (the rest as given)",
+         "trpo_ou_explore": "--ou-explore alone (the rest as given)"}
 
 # Named sets of defaults. Config's field defaults are the newest set; an older set lists
 # the values in which it differs, so that its runs keep reproducing (--defaults v1).
@@ -142,6 +158,31 @@ class Config:
                 if not ok(getattr(self, name)):
                     raise UserError(f"--{name.replace('_', '-')} must be {good}, "
                                     f"got {getattr(self, name)!r}")
+        for name in ("seed", "eval_seed"):
+            if not 0 <= getattr(self, name) <= SEED_MAX:
+                raise UserError(f"--{name.replace('_', '-')} must be an integer in "
+                                f"[0, 2^32 - 1], got {getattr(self, name)}")
+        for name, cap in CAPS.items():  # beyond these one iteration takes hours or forever
+            if getattr(self, name) > cap:
+                raise UserError(f"--{name.replace('_', '-')} must be at most {cap:,}, got "
+                                f"{getattr(self, name):,}")
+        if self.batch_steps > self.total_steps:
+            raise UserError(f"--batch-steps {self.batch_steps:,} is more than --total-steps "
+                            f"{self.total_steps:,}: the first batch alone would pass the budget")
+        # [OU] A part whose settings switch it off would train something else under its name.
+        off = [(self.ou_explore and self.ou_sigma == 0, "explore",
+                "--ou-sigma 0 gives part 2 (exploration) no noise"),
+               (self.ou_start and self.warmup_steps == 0, "start",
+                "--warmup-steps 0 gives part 1 (start states) no warm-up"),
+               (self.ou_start and self.warmup_prob == 0, "start",
+                "--warmup-prob 0 gives part 1 (start states) no warm-up")]
+        for is_off, part, why in off:
+            if is_off:
+                left = {"start": self.ou_start, "explore": self.ou_explore, part: False}
+                same = dataclasses.replace(self, ou_start=left["start"],
+                                           ou_explore=left["explore"])
+                raise UserError(f"{why}: these settings amount to {PLAIN[same.variant]}; "
+                                "give that instead")
 
     @property
     def hidden_sizes(self):
@@ -462,7 +503,7 @@ def ou_settings(cfg, part):
     own = {"sigma": cfg.warmup_sigma, "dt": cfg.warmup_dt, "x0": cfg.warmup_x0}
     ou = {"theta": cfg.ou_theta, "sigma": cfg.ou_sigma, "dt": cfg.ou_dt, "x0": cfg.ou_x0}
     ou.update({k: v for k, v in own.items() if part == 1 and v is not None})
-    return {**ou, "x0": "stationary" if ou["x0"] == "stationary" else None}  # None: zeros
+    return ou
 
 
 def warmup_settings(cfg, rng):
@@ -579,6 +620,24 @@ COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return",
            "explained_variance", "fps", "time_s"]
 
 
+def check_memory(cfg, obs_dim, act_dim):
+    """Refuse settings whose one iteration would need more than half of this machine's
+    memory. A rough upper bound: per batch row the float64 batch, its normalised float32
+    copies and the activations kept for double backprop; per parameter about 40 bytes."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # not a POSIX system: no check
+        return
+    hidden = cfg.hidden_sizes
+    per_row = 8 * (2 * obs_dim + act_dim + 5) + 16 * obs_dim + 4 * 8 * sum(hidden)
+    params = sum((a + 1) * b for a, b in itertools.pairwise([obs_dim, *hidden, act_dim + 1]))
+    need = cfg.batch_steps * per_row + 40 * 2 * params
+    if need > total / 2:
+        raise UserError(f"--batch-steps {cfg.batch_steps:,} with --hidden {cfg.hidden} needs "
+                        f"about {need / 2 ** 30:.1f} GiB for one iteration on {cfg.env}, more "
+                        f"than half of this machine's {total / 2 ** 30:.1f} GiB")
+
+
 class Trainer:
     """All training state and one ``iterate()`` = collect a batch, TRPO step, critic fit."""
 
@@ -591,6 +650,7 @@ class Trainer:
         self.sampler = Sampler(cfg, np.random.SeedSequence(cfg.seed))
         obs_dim = self.sampler.env.observation_space.shape[0]
         act_dim = self.sampler.env.action_space.shape[0]
+        check_memory(cfg, obs_dim, act_dim)  # before the networks and the first batch
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_init)
         self.value = mlp([obs_dim, *cfg.hidden_sizes, 1], out_gain=1.0)
         self.vf_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.vf_lr, fused=True)
@@ -776,6 +836,19 @@ def versions():
     return {"python": sys.version.split()[0], **{name: version(name) for name in names}}
 
 
+def code_version():
+    """The git commit of this file's checkout and whether its tracked files were unchanged;
+    None for both where that cannot be known (no git, not a checkout)."""
+    def git(*args):
+        return subprocess.run(["git", "-C", os.path.dirname(os.path.abspath(__file__)), *args],
+                              capture_output=True, text=True, timeout=10, check=True).stdout
+    try:
+        return {"commit": git("rev-parse", "HEAD").strip(),
+                "clean": git("status", "--porcelain", "--untracked-files=no").strip() == ""}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "clean": None}
+
+
 def progress_line(row, cfg):
     def fmt(v):
         return f"{v:8.1f}" if v != "" else "       -"
@@ -813,12 +886,70 @@ def resume_trainer(run_dir, total_steps=None):
     return trainer, rows
 
 
+class StopRequested(Exception):
+    """A stop signal arrived (SIGINT, SIGTERM); args[0] is its number."""
+
+
+class RunInUse(UserError):
+    """The run directory is locked by another live process (exit status 75, EX_TEMPFAIL)."""
+
+
+def lock_run_dir(run_dir):
+    """Make ``run_dir`` this process's alone: an exclusive flock on run_dir/run.lock, which
+    holds the owner's PID. The OS drops the lock when the process ends, kill -9 included,
+    so no lock is ever stale. Returns the open file; keep it open for the run's life."""
+    f = open(os.path.join(run_dir, "run.lock"), "a+")  # noqa: SIM115 (open: the lock's life)
+    if fcntl is None:  # no flock (Windows): one writer is the user's care
+        return f
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        pid = f.read().strip() or "unknown"
+        f.close()
+        raise RunInUse(f"{run_dir} is in use by process {pid}: a run directory has one "
+                       "writer; wait for it to end, or stop it") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return f
+
+
+def config_from_json(run_dir):
+    """The Config of the run directory's config.json (for a run with no checkpoint yet)."""
+    try:
+        with open(os.path.join(run_dir, "config.json")) as f:
+            config = json.load(f)
+        names = {f.name for f in dataclasses.fields(Config)}
+        cfg = Config(**{"defaults": "v1", **{k: v for k, v in config.items() if k in names}})
+        cfg.validate()
+    except (OSError, ValueError, TypeError) as e:
+        raise UserError(f"{run_dir} has no checkpoint and no readable config.json ({e})")
+    return cfg
+
+
 def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer.
-    ``resume`` continues the run there (to ``total_steps`` if given, else to its budget)."""
+    ``resume`` continues the run there (to ``total_steps`` if given, else to its budget); a
+    run stopped before its first checkpoint starts again from its config.json."""
     paths = {name: os.path.join(run_dir, name)
              for name in ("config.json", "progress.csv", "checkpoint.pt")}
+    if os.path.exists(run_dir) and not os.path.isdir(run_dir):
+        raise UserError(f"{run_dir} is not a directory")
+    if resume and not os.path.isdir(run_dir):
+        raise UserError(f"no run directory {run_dir}")
+    held = []  # the lock file, open until training ends
     if resume:
+        held.append(lock_run_dir(run_dir))
+        if not os.path.exists(paths["checkpoint.pt"]) and os.path.exists(paths["config.json"]):
+            cfg = config_from_json(run_dir)
+            if total_steps is not None:
+                cfg.total_steps = total_steps
+            print(f"{run_dir} has no checkpoint (it stopped before its first one): starting it "
+                  "again from its config.json")
+            resume = overwrite = True
+    if resume and not overwrite:
         trainer, rows = resume_trainer(run_dir, total_steps)
         cfg, steps = trainer.cfg, trainer.env_steps
         if steps >= cfg.total_steps:
@@ -828,14 +959,20 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         print(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
               f"{cfg.total_steps - steps:,} left")
     else:
+        trainer, rows = Trainer(cfg), []  # validates the settings before anything is written
+        if not resume:
+            os.makedirs(run_dir, exist_ok=True)
+            held.append(lock_run_dir(run_dir))
         if not overwrite and any(os.path.exists(paths[p]) for p in ("progress.csv",
                                                                      "checkpoint.pt")):
-            raise UserError(f"{run_dir} already holds a run: --resume it, or pass --overwrite")
-        trainer, rows = Trainer(cfg), []
-        os.makedirs(run_dir, exist_ok=True)
+            how = ("--resume it, or pass --overwrite" if os.path.exists(paths["checkpoint.pt"])
+                   else "it stopped before its first checkpoint: --resume it (it starts again "
+                   "from its config.json), or pass --overwrite")
+            raise UserError(f"{run_dir} already holds a run: {how}")
         if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
             os.remove(paths["checkpoint.pt"])
-        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions()}
+        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
+                  "code": code_version()}
         atomic_write(paths["config.json"], lambda f: json.dump(config, f, indent=2))
         print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
               f"steps into {run_dir}")
@@ -846,38 +983,83 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         writer.writerows(rows)
     atomic_write(paths["progress.csv"], write_rows)
 
-    stop = []  # the first SIGINT/SIGTERM asks to stop after this iteration, a second at once
+    # A stop signal ends the run at once, wherever it is, except while files are written:
+    # then it waits for the write to end. The run keeps its last whole iteration, from the
+    # checkpoint or, when that is older, from the in-memory snapshot of the state after it.
+    stop, writing = [], [False]
 
     def on_signal(signum, frame):
-        if stop:
-            raise KeyboardInterrupt
         stop.append(signum)
+        if not writing[0]:
+            raise StopRequested(signum)
+    saved = trainer.iteration if resume and not overwrite else None  # checkpoint.pt's iteration
+    whole, snapshot = saved, None  # the last iteration in progress.csv, its state (bytes)
+    whole_steps = trainer.env_steps
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with open(paths["progress.csv"], "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
+
+            def append_row(row):
+                writer.writerow(row)
+                f.flush()
+
+            def save(write_state):
+                atomic_write(paths["checkpoint.pt"], write_state, "wb")
             # at least one iteration: a first warm-up (part 1) can exceed a tiny budget
             while trainer.env_steps < cfg.total_steps or trainer.iteration == 0:
                 row = trainer.iterate()
-                writer.writerow(row)
-                f.flush()
-                done, stopping = trainer.env_steps >= cfg.total_steps, list(stop)  # read once
-                if done or stopping or trainer.iteration % cfg.checkpoint_every == 0:
-                    atomic_write(paths["checkpoint.pt"],
-                                 lambda f: torch.save(trainer.state_dict(), f), "wb")
+                writing[0] = True
+                try:
+                    written(paths["progress.csv"], run_dir, saved, append_row, row)
+                    whole, whole_steps = trainer.iteration, trainer.env_steps
+                    state = trainer.state_dict()
+                    done = trainer.env_steps >= cfg.total_steps
+                    if done or whole == 1 or whole % cfg.checkpoint_every == 0:
+                        written(paths["checkpoint.pt"], run_dir, saved, save,
+                                functools.partial(torch.save, state))
+                        saved, snapshot = whole, None
+                    else:
+                        snapshot = io.BytesIO()
+                        torch.save(state, snapshot)
+                finally:
+                    writing[0] = False
                 if not quiet:
                     print(progress_line(row, cfg), flush=True)
-                if stopping and not done:
-                    print(f"stopped by signal {stopping[0]} at {trainer.env_steps} steps; "
-                          f"continue with: python trpo_ou.py --resume {run_dir}", file=sys.stderr)
-                    raise SystemExit(128 + stopping[0])
+                if stop and not done:
+                    raise StopRequested(stop[0])
+    except StopRequested as e:
+        if snapshot is not None and saved != whole:
+            written(paths["checkpoint.pt"], run_dir, saved, atomic_write, paths["checkpoint.pt"],
+                    lambda c: c.write(snapshot.getvalue()), "wb")
+            saved = whole
+        kept = (f"kept {plural(whole, 'whole iteration')}, {whole_steps:,} steps" if whole
+                else "before its first whole iteration")
+        print(f"stopped by signal {e.args[0]}, {kept}; "
+              f"continue with: python trpo_ou.py --resume {run_dir}", file=sys.stderr)
+        raise SystemExit(128 + e.args[0])
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+        for lock in held:
+            lock.close()
     print(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f} "
           f"({plural(cfg.eval_episodes, 'episode')}), {trainer.time_s / 60:.1f} min of training;"
           f" watch it: python trpo_ou.py --eval {run_dir}")
     return trainer
+
+
+def written(path, run_dir, saved, write, *args):
+    """Run ``write(*args)``; an OSError (a full disk) becomes one line that names the file and says
+    what the run keeps."""
+    try:
+        write(*args)
+    except OSError as e:
+        kept = (f"checkpoint.pt holds iteration {saved}" if saved is not None
+                else "there is no checkpoint yet: --resume starts it again from config.json")
+        raise UserError(f"{e.strerror or e} while writing {path}; nothing already written is "
+                        f"lost: progress.csv keeps its whole rows, {kept}; free space, then "
+                        f"--resume {run_dir}") from None
 
 
 def plural(n, word):
@@ -923,8 +1105,8 @@ def watch(path, episodes=None, video=None, render=False):
     optionally film its first episode to ``video`` or show it on screen. ``episodes``
     defaults to 10, or to 1 with a video (only the first episode is filmed)."""
     episodes = episodes or (1 if video else 10)
-    if episodes <= 0:
-        raise UserError("--episodes must be positive")
+    if not 0 < episodes <= CAPS["eval_episodes"]:
+        raise UserError(f"--episodes must be in [1, {CAPS['eval_episodes']:,}], got {episodes}")
     if video and not video.endswith((".gif", ".mp4")):
         raise UserError(f"--video must end in .gif or .mp4, got {video}")
     if video and video.endswith(".mp4"):
@@ -954,7 +1136,8 @@ def watch(path, episodes=None, video=None, render=False):
     def film(episode, t):  # render only the frames the file keeps (about 150 ms each)
         if episode == 0 and t % every == 0:
             frames.append(env.render())
-            print(f"\rrendering frame {len(frames)}", end="", flush=True)
+            if sys.stdout.isatty():  # a counter in place; in a log, one line at the end
+                print(f"\rrendering frame {len(frames)}", end="", flush=True)
     try:
         returns, lengths = evaluate(env, policy, obs_norm, episodes, cfg.eval_seed,
                                     film if video else None)
@@ -965,7 +1148,7 @@ def watch(path, episodes=None, video=None, render=False):
         hint = "" if missing else "; headless, try MUJOCO_GL=egl"
         raise UserError(f"rendering failed ({type(e).__name__}: {e}){hint}")
     if frames:
-        print()
+        print("" if sys.stdout.isatty() else f"rendered {len(frames)} frames")
     print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
           f"{returns.std():.1f} (min {returns.min():.1f}, max {returns.max():.1f}), length "
           f"{lengths.mean():.0f} (min {lengths.min()}, max {lengths.max()})")
@@ -980,7 +1163,11 @@ def watch(path, episodes=None, video=None, render=False):
 def count(text):
     """A whole-number flag value: 100000, 100_000 and 1e5 all mean 100,000."""
     try:
-        value = float(text)  # float() reads 100_000 and 1e5 too
+        return int(text)  # exact, however long; int() reads 100_000 too
+    except ValueError:
+        pass
+    try:
+        value = float(text)  # 1e5
         return int(value) if value.is_integer() else int(text)  # int(text): the error
     except (ValueError, OverflowError):
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
@@ -993,33 +1180,52 @@ START_FLAGS = {"warmup_steps", "warmup_prob", "warmup_retries", "warmup_sigma", 
 OU_FLAGS = {"ou_theta", "ou_sigma", "ou_dt", "ou_x0"}  # [OU] read by part 1, part 2 or both
 
 
+HELP_GROUPS = {  # --help's sections, and the Config fields in each
+    "TRPO": "defaults env seed total_steps batch_steps hidden log_std_init gamma gae_lambda "
+            "max_kl damping cg_iters backtrack_iters backtrack_coef vf_lr vf_epochs "
+            "vf_minibatch norm_obs norm_reward obs_clip reward_clip",
+    "the OU strategy (the paper)": "ou_start ou_explore ou_theta ou_sigma ou_dt warmup_steps",
+    "the study's own settings (ours, not in the paper)": "ou_x0 explore_noise warmup_sigma "
+            "warmup_dt warmup_x0 warmup_prob warmup_retries policy_noise_rho",
+    "run and checkpoint": "checkpoint_every",
+    "evaluation and video": "eval_every eval_episodes eval_seed",
+}
+
+
 def build_parser():
     # No argparse defaults (SUPPRESS): the namespace holds exactly the flags given, so that
     # main() can refuse those that do not fit together; Config holds the defaults.
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 argument_default=argparse.SUPPRESS)
-    p.add_argument("--ou", action="store_true",
-                   help="[OU] the paper's strategy: both --ou-start and --ou-explore")
+    groups = {title: p.add_argument_group(title) for title in HELP_GROUPS}
+    group_of = {name: groups[title] for title, names in HELP_GROUPS.items()
+                for name in names.split()}
+    groups["the OU strategy (the paper)"].add_argument(
+        "--ou", action="store_true", help="[OU] the paper's strategy: both --ou-start and "
+        "--ou-explore")
     for f in dataclasses.fields(Config):
         shown = "unset" if f.default is None else f.default
         flag, help = "--" + f.name.replace("_", "-"), f"{f.metadata['help']} (default: {shown})"
         if f.type is bool:
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, help=help)
+            group_of[f.name].add_argument(flag, action=argparse.BooleanOptionalAction, help=help)
         else:
-            p.add_argument(flag, type=count if f.type is int else f.type, help=help,
-                           choices=f.metadata["choices"])
-    p.add_argument("--logdir", help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="reuse a run directory that holds a run")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR to its "
-                   "budget, or with --total-steps to a new one")
-    p.add_argument("--eval", metavar="PATH", help="score a run directory or checkpoint file")
-    p.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, or 1 "
-                   "with --video)")
-    p.add_argument("--video", metavar="FILE", help="with --eval: film the first episode "
-                   "(.gif, .mp4)")
-    p.add_argument("--render", action="store_true", help="with --eval: show it in a window")
-    p.add_argument("--quiet", action="store_true", help="no progress line per iteration")
+            group_of[f.name].add_argument(flag, type=count if f.type is int else f.type,
+                                          help=help, choices=f.metadata["choices"])
+    run, watching = groups["run and checkpoint"], groups["evaluation and video"]
+    run.add_argument("--logdir", help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="reuse a run directory that holds a run")
+    run.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR to its "
+                     "budget, or with --total-steps to a new one")
+    run.add_argument("--quiet", action="store_true", help="no progress line per iteration")
+    watching.add_argument("--eval", metavar="PATH",
+                          help="score a run directory or checkpoint file")
+    watching.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, "
+                          "or 1 with --video)")
+    watching.add_argument("--video", metavar="FILE", help="with --eval: film the first "
+                          "episode (.gif, .mp4)")
+    watching.add_argument("--render", action="store_true",
+                          help="with --eval: show it in a window")
     p.error = lambda message: sys.exit(f"trpo_ou.py: error: {message} (see --help)")  # one line
     return p
 
@@ -1091,10 +1297,15 @@ def main(argv=None):
             run_dir = given.get("logdir") or os.path.join(
                 "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
             train(cfg, run_dir, overwrite="overwrite" in given, quiet="quiet" in given)
+    except RunInUse as e:
+        print(f"trpo_ou.py: error: {e}", file=sys.stderr)
+        sys.exit(75)  # EX_TEMPFAIL: a grid engine may try again later
     except UserError as e:
         sys.exit(f"trpo_ou.py: error: {e}")
-    except OSError as e:  # a full disk, a folder that cannot be written, ...
-        sys.exit(f"trpo_ou.py: error: {e.strerror or e}: {e.filename or ''}")
+    except OSError as e:  # a folder that cannot be written, ...
+        sys.exit(f"trpo_ou.py: error: {e.strerror or e}: {e.filename or '(no file named)'}")
+    except KeyboardInterrupt:  # before training started: nothing was written yet
+        sys.exit("trpo_ou.py: interrupted")
 
 
 if __name__ == "__main__":
