@@ -22,7 +22,8 @@ Reads the runs that ``experiments/reproduce.py`` writes into
   under the evaluation curve, the final training return, and the difference from TRPO
   (Welch interval and p-value; Holm-adjusted for the confirmation's comparisons).
 
-Statistics are over seeds (3 to 10): Student-t intervals, Welch's t-test, no bootstrap.
+Statistics are over seeds (3 to 10): Student-t intervals, Welch's t-test (both from
+scipy.stats), Holm's correction, no bootstrap.
 Figures or cells whose runs are missing are skipped with a one-line note.
 
     python plot.py [--results results] [--figures figures] [--last 3]
@@ -41,6 +42,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import EngFormatter
+from scipy import stats
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "experiments"))
 import reproduce  # the settings and the groups of runs
@@ -156,77 +158,27 @@ def ordered(keys, first):
 
 
 # --------------------------------------------------------------------------- statistics
-def betainc(a, b, x):
-    """Regularized incomplete beta I_x(a, b), continued fraction by Lentz's method
-    (Numerical Recipes, betai/betacf); relative accuracy ~1e-14."""
-    if x <= 0.0 or x >= 1.0:
-        return 0.0 if x <= 0.0 else 1.0
-    if x > (a + 1) / (a + b + 2):  # the fraction converges fast only below this point
-        return 1.0 - betainc(b, a, 1.0 - x)
-    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
-                 + a * math.log(x) + b * math.log1p(-x))
-
-    def nonzero(v):  # Lentz's guard against a division by zero
-        return v if abs(v) > 1e-300 else 1e-300
-
-    c, d = 1.0, 1.0 / nonzero(1.0 - (a + b) * x / (a + 1))
-    h = d
-    for m in range(1, 1000):
-        # Even then odd coefficient of the fraction, NR (6.4.6).
-        for aa in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-                   -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
-            d = 1.0 / nonzero(1.0 + aa * d)
-            c = nonzero(1.0 + aa / c)
-            h *= d * c
-        if abs(d * c - 1.0) < 1e-15:
-            break
-    return math.exp(log_front) * h / a
-
-
-def t_sf(t, df):
-    """P(T > t) for Student's t with df degrees of freedom: I_{df/(df+t^2)}(df/2, 1/2) / 2."""
-    tail = 0.5 * betainc(df / 2, 0.5, df / (df + t * t))
-    return tail if t >= 0 else 1.0 - tail
-
-
-def t_quantile(q, df):
-    """The q-quantile of Student's t with df (> 0, not necessarily whole) degrees of freedom,
-    by bisection on t_sf; agrees with scipy.stats.t.ppf to ~1e-10."""
-    if q < 0.5:
-        return -t_quantile(1.0 - q, df)
-    lo, hi = 0.0, 1.0
-    while t_sf(hi, df) > 1.0 - q:  # bracket the quantile
-        lo, hi = hi, 2.0 * hi
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if t_sf(mid, df) > 1.0 - q else (lo, mid)
-        if hi - lo < 1e-12 * hi:
-            break
-    return 0.5 * (lo + hi)
-
-
 def t_interval(values, axis=0):
     """Mean and its 95% Student-t interval, mean +- t_{0.975, n-1} s / sqrt(n), over axis."""
     values = np.asarray(values, dtype=float)
     n, mean = values.shape[axis], values.mean(axis=axis)
     if n < 2:
         return mean, mean * math.nan, mean * math.nan
-    half = t_quantile(0.975, n - 1) * values.std(axis=axis, ddof=1) / math.sqrt(n)
+    half = stats.t.ppf(0.975, n - 1) * values.std(axis=axis, ddof=1) / math.sqrt(n)
     return mean, mean - half, mean + half
 
 
 def welch(a, b):
     """mean(b) - mean(a), its 95% Welch-Satterthwaite t-interval and the two-sided p-value of
-    Welch's t-test; NaN where undefined (fewer than 2 seeds, or no spread at all)."""
+    Welch's t-test (scipy.stats.ttest_ind, equal_var=False); NaN where undefined (fewer than
+    2 seeds, or no spread at all)."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     diff = b.mean() - a.mean()
     if len(a) < 2 or len(b) < 2 or a.var() + b.var() == 0:
         return diff, math.nan, math.nan, math.nan
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)  # squared standard errors
-    se = math.sqrt(va + vb)
-    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))  # Satterthwaite
-    half = t_quantile(0.975, df) * se
-    return diff, diff - half, diff + half, 2.0 * t_sf(abs(diff) / se, df)
+    test = stats.ttest_ind(b, a, equal_var=False)
+    low, high = test.confidence_interval(0.95)
+    return diff, float(low), float(high), float(test.pvalue)
 
 
 def holm(p_values, family=None):

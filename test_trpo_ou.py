@@ -966,17 +966,11 @@ def test_learns_inverted_pendulum():
 
 
 # --------------------------------------------------------------- the study's statistics, choice
-def test_student_t_quantiles_against_scipy():
-    # scipy.stats.t.ppf(0.975, df), computed once (scipy is not a dependency)
-    for df, q in [(1, 12.706204736174694), (2, 4.302652729749462), (4, 2.7764451051977934),
-                  (9, 2.262157162798205), (30, 2.0422724563012378)]:
-        assert math.isclose(plot.t_quantile(0.975, df), q, rel_tol=1e-9)
-
-
 def test_welch_test_against_scipy():
     a, b = [4100, 4500, 3900, 4700, 4300], [60, 1300, 40, 90, 3800, 120]
     diff, low, high, p = plot.welch(a, b)
-    # scipy.stats.ttest_ind(b, a, equal_var=False): p and confidence_interval()
+    # The sign is b - a (setting minus TRPO); p and interval are the Welch-Satterthwaite
+    # formulas' values, computed once, so an argument swap or a pooled variance fails here.
     assert math.isclose(diff, np.mean(b) - np.mean(a))
     assert math.isclose(p, 0.0021576277174248544, rel_tol=1e-6)
     assert math.isclose(low, -4970.667888748443, rel_tol=1e-6)
