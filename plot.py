@@ -34,6 +34,7 @@ import csv
 import json
 import math
 import os
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -339,7 +340,9 @@ def sections():
             ("screen", "Screening: one change at a time, 3 seeds", screen, {**trpo, **ablation}),
             ("confirm", "Confirmation: the settings chosen after screening, on fresh seeds",
              cells_of(reproduce.confirm()), {}),
-            ("peer", "Peer implementation: sb3-contrib TRPO", cells_of(reproduce.peer()), trpo)]
+            ("peer", "Peer implementation: sb3-contrib TRPO", cells_of(reproduce.peer()), trpo),
+            ("suite", "The other MuJoCo tasks at the v1 defaults: TRPO and the peer",
+             cells_of(reproduce.suite_v1() + reproduce.suite_peer()), {})]
 
 
 def pick(runs, cells):
@@ -364,13 +367,19 @@ def fmt_diff(a, b):
     return f"{diff:+.0f}{interval}", fmt_p(p)
 
 
+def flags_of_any(setting):
+    """The setting's flags, None for one this checkout does not know."""
+    try:
+        return reproduce.flags_of(setting)
+    except (KeyError, ValueError):
+        return None
+
+
 def flags_text(setting):
     if setting == reproduce.PEER:
         return "benchmarks/sb3_trpo.py"
-    try:
-        return f"`{' '.join(reproduce.flags_of(setting))}`" if reproduce.flags_of(setting) else ""
-    except (KeyError, ValueError):
-        return "?"
+    flags = flags_of_any(setting)
+    return "?" if flags is None else f"`{' '.join(flags)}`" if flags else ""
 
 
 def table_rows(runs, cells, refs, last):
@@ -446,27 +455,29 @@ def confirmation_tests(runs, conf, last):
     return lines
 
 
+def section_lines(runs, key, cells, refs, last):
+    """The markdown of one group's section of the results table (without its heading)."""
+    if key == "confirm" and reproduce.load_confirmation() is None:
+        return ["experiments/confirmation.json is missing: no confirmation yet."]
+    lines, missing = table_rows(runs, cells, refs, last)
+    if missing:
+        warn(f"{key}: no runs yet for {', '.join(missing)}")
+    if not pick(runs, cells):  # only reference rows: nothing of the group to show
+        return [f"No runs yet (of {sum(map(len, cells.values()))})."]
+    out = HEADER + lines
+    if any(c not in cells for c in refs):
+        out += ["", "\\* reference rows, from the paper and ablation groups' seeds."]
+    if key == "confirm":
+        out += ["", *confirmation_tests(runs, reproduce.load_confirmation(), last)]
+    return out
+
+
 def results_tables(runs, last):
     out = []
     claimed = set()
-    conf = reproduce.load_confirmation()
     for key, title, cells, refs in sections():
         claimed |= {(env, s, k) for (env, s), seeds in cells.items() for k in seeds}
-        out += ["", f"## {title}", ""]
-        if key == "confirm" and conf is None:
-            out.append("experiments/confirmation.json is missing: no confirmation yet.")
-            continue
-        lines, missing = table_rows(runs, cells, refs, last)
-        if missing:
-            warn(f"{key}: no runs yet for {', '.join(missing)}")
-        if not pick(runs, cells):  # only reference rows: nothing of the group to show
-            out.append(f"No runs yet (of {sum(map(len, cells.values()))}).")
-            continue
-        out += HEADER + lines
-        if any(c not in cells for c in refs):
-            out += ["", "\\* reference rows, from the paper and ablation groups' seeds."]
-        if key == "confirm":
-            out += ["", *confirmation_tests(runs, conf, last)]
+        out += ["", f"## {title}", "", *section_lines(runs, key, cells, refs, last)]
     other = [r for r in runs if (r.env, r.setting, r.seed) not in claimed]
     if other:
         cells = cells_of(sorted((r.env, r.setting, r.seed) for r in other))
@@ -578,15 +589,260 @@ def plot_start_states(csv_path, path):
     save(fig, path)
 
 
+# --------------------------------------------------------------------------- docs blocks
+# The tables of README.md and docs/*.md are blocks between "<!-- BEGIN name -->" and
+# "<!-- END name -->", written here from the committed results (finished runs only, so a
+# tree with live runs and a clean clone agree), so no number in them is typed by hand.
+BLOCK = re.compile(r"(<!-- BEGIN (\S+) -->\n)(.*?)(<!-- END \2 -->)", re.DOTALL)
+DOC_FILES = ["README.md", "docs/*.md"]
+DRAWS_SETTINGS = ["trpo_ou", "trpo_ou_start", "trpo_ou_explore", "start_p0.25", "start_p0.5",
+                  "rho0.5", "both_start_p0.25_explore"]  # Humanoid-v5, seeds 0-4 each
+MARKS = (300_000, 700_000, 1_000_000)
+# Tianshou's TRPO benchmark at 1M steps (v3 envs, Walker2d and Humanoid included): max over
+# training of the mean eval curve over 10 seeds, +- its std over seeds, as published.
+TIANSHOU = {"Walker2d-v5": "3826.7 +- 782.7", "Humanoid-v5": "810.1 +- 126.1",
+            "Hopper-v5": "2046.0 +- 1037.9", "HalfCheetah-v5": "4471.2 +- 804.9",
+            "Ant-v5": "2866.7 +- 707.9", "Swimmer-v5": "40.9 +- 19.6",
+            "InvertedPendulum-v5": "1000.0 +- 0.0", "InvertedDoublePendulum-v5": "8435.2 +- 1073.3",
+            "Reacher-v5": "-5.1 +- 0.8"}
+
+
+def table(header, rows):
+    """A markdown table: header cells, then one list of cells per row."""
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(str(c) for c in row) + " |" for row in rows)]
+
+
+def progress_column(results, run, name):
+    """One column of a run's progress.csv as floats (NaN where empty)."""
+    path = Path(results) / run.env / run.setting / f"seed{run.seed}" / "progress.csv"
+    with open(path, newline="") as f:
+        return np.array([float(row[name]) if row[name] else math.nan
+                         for row in csv.DictReader(f) if row.get(name) is not None])
+
+
+def finals_text(rs, last):
+    """Final eval: 'mean [95% t-CI]', median and n of the runs, or 'not run yet'."""
+    if not rs:
+        return ["not run yet", "", "0"]
+    final = [final_eval(r, last) for r in rs]
+    return [fmt_ci(final), f"{np.median(final):.0f}", str(len(rs))]
+
+
+def suite_block(runs, last):
+    cells = {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
+             **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer())}
+    rows = []
+    for env in reproduce.SUITE:
+        ours = pick(runs, {(env, "trpo"): cells.get((env, "trpo"), [])})
+        peer = pick(runs, {(env, reproduce.PEER): cells.get((env, reproduce.PEER), [])})
+        rows.append([env, *finals_text(ours, last), *finals_text(peer, last), TIANSHOU[env]])
+    return table(["env", "ours (v1): final eval [95% t-CI]", "median", "seeds",
+                  "peer sb3-contrib: final eval [95% t-CI]", "median", "seeds",
+                  ("Tianshou TRPO (v3 envs): max over training of the 10-seed mean eval, "
+                   "+- std over seeds")], rows)
+
+
+def draws_block(runs, reruns, last):
+    """Humanoid-v5 TRPO drawn twice on seeds 0-4 (and 4 more seeds of the second draw),
+    and each setting of seeds 0-4 against each draw (Welch, unadjusted)."""
+    def finals(rs):
+        return [final_eval(r, last) for r in rs]
+    env = "Humanoid-v5"
+    draws = [("committed runs, seeds 0-4 (the reference)",
+              pick(runs, {(env, "trpo"): range(5)})),
+             ("rerun by the current code, seeds 0-4", pick(reruns, {(env, "trpo"): range(5)})),
+             ("rerun by the current code, seeds 0-8", pick(reruns, {(env, "trpo"): range(9)}))]
+    lines = table(["TRPO draw", "final eval per seed", "mean [95% t-CI]", "median",
+                   "final training return"],
+                  [[name, ", ".join(f"{v:.0f}" for v in finals(rs)), fmt_ci(finals(rs)),
+                    f"{np.median(finals(rs)):.0f}", fmt_ci([final_train(r) for r in rs])]
+                   for name, rs in draws])
+    rows = []
+    for setting in DRAWS_SETTINGS:
+        xs = finals(pick(runs, {(env, setting): range(5)}))
+        rows.append([label(setting), fmt_ci(xs),
+                     *(" p = ".join(fmt_diff(finals(rs), xs)) for _, rs in draws)])
+    return lines + [""] + table(["setting (seeds 0-4)", "final eval", "minus the committed TRPO",
+                                 "minus the rerun, seeds 0-4", "minus the rerun, seeds 0-8"],
+                                rows)
+
+
+def marks_block(runs, reruns):
+    """Humanoid-v5: mean eval return at 300k / 700k / 1M steps (each run's evaluations within
+    40k steps of the mark, then the mean over seeds), confirmation seeds 0-4."""
+    def at(rs, mark):
+        near = [r.eval_return[np.abs(r.eval_steps - mark) <= 40_000] for r in rs]
+        return f"{np.mean([v.mean() for v in near if len(v)]):.0f}"
+    env = "Humanoid-v5"
+    groups = [("TRPO, committed (seeds 0-4)", pick(runs, {(env, "trpo"): range(5)})),
+              ("TRPO, rerun (seeds 0-8)", pick(reruns, {(env, "trpo"): range(9)}))]
+    groups += [(label(s), pick(runs, {(env, s): range(5)})) for s in DRAWS_SETTINGS[2:]]
+    return table(["Humanoid-v5", *(f"{m // 1000}k" for m in MARKS)],
+                 [[name, *(at(rs, m) for m in MARKS)] for name, rs in groups])
+
+
+def span(values, spec):
+    """'lo-hi' of the values as formatted, or the one value when both read the same."""
+    lo, hi = format(min(values), spec), format(max(values), spec)
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def warmup_block(runs, results):
+    """Share of the simulator steps that were warm-up steps, over the run and over its first
+    10 iterations (min-max over seeds), for every setting with part 1."""
+    rows = []
+    for env in ordered({r.env for r in runs}, PAPER_FIGURES):
+        for setting in ordered({r.setting for r in runs if r.env == env}, LABELS):
+            if not {"--ou", "--ou-start"} & set(flags_of_any(setting) or []):
+                continue
+            rs = [r for r in runs if r.env == env and r.setting == setting]
+            shares = []
+            for r in rs:
+                warm, steps = (progress_column(results, r, c) for c in ("warmup_steps",
+                                                                         "env_steps"))
+                shares.append((warm[-1] / steps[-1], warm[9] / steps[9]))
+            whole, first = np.array(shares).T * 100
+            rows.append([env, label(setting), len(rs), span(whole, ".1f") + "%",
+                         span(first, ".0f") + "%"])
+    return table(["env", "setting", "seeds", "warm-up share of the steps",
+                  "in the first 10 iterations"], rows)
+
+
+def seeds_block(runs, last):
+    """Walker2d-v5 seeds 0-9: final and best evaluation return of TRPO and TRPO + OU."""
+    def of(setting, k):
+        r = pick(runs, {("Walker2d-v5", setting): [k]})
+        return [f"{final_eval(r[0], last):.0f}", f"{r[0].eval_return.max():.0f}"] if r else ["", ""]
+    return table(["seed", "TRPO final", "TRPO best", "TRPO + OU final", "TRPO + OU best"],
+                 [[k, *of("trpo", k), *of("trpo_ou", k)] for k in range(10)])
+
+
+def pooled_block(runs, last):
+    """Walker2d-v5, every finished seed of start_p0.25 against every one of TRPO (not
+    pre-declared: the screening's and the confirmation's seeds together)."""
+    env, rows = "Walker2d-v5", []
+    base = [final_eval(r, last) for r in runs if r.env == env and r.setting == "trpo"]
+    for setting in ("trpo", "start_p0.25"):
+        rs = [r for r in runs if r.env == env and r.setting == setting]
+        xs = [final_eval(r, last) for r in rs]
+        diff = fmt_diff(base, xs) if setting != "trpo" else ("", "")
+        rows.append([label(setting), reproduce.seeds_text(r.seed for r in rs), fmt_ci(xs),
+                     *diff])
+    return table(["Walker2d-v5", "seeds", "final eval [95% t-CI]", "minus TRPO [Welch 95% CI]",
+                  "p"], rows)
+
+
+def runtime_block(runs, results):
+    """Training wall-clock of the finished runs of plain TRPO, from progress.csv's time_s."""
+    rows = []
+    for env in ordered({r.env for r in runs}, PAPER_FIGURES):
+        rs = [r for r in runs if r.env == env and r.setting == "trpo"]
+        if rs:
+            minutes = np.array([progress_column(results, r, "time_s")[-1] for r in rs]) / 60
+            rows.append([env, len(rs), f"{np.median(minutes):.1f}", span(minutes, ".1f")])
+    return table(["env", "TRPO runs", "minutes to 1M steps, median", "min-max"], rows)
+
+
+def ou_std_block(theta=0.15, sigma=0.2, dt=0.01):
+    """Std of the OU noise (in action half-ranges) k steps after a start at x0 = 0: the
+    exact transition's variance sigma^2 (1 - e^(-2 theta dt k)) / (2 theta)."""
+    stationary = OUNoise(1, theta=theta, sigma=sigma, dt=dt).stationary_std
+    rows = [[k, f"{stationary * math.sqrt(1 - math.exp(-2 * theta * dt * k)):.3f}"]
+            for k in (1, 10, 100)]
+    return table([f"steps after x0 = 0 (theta {theta}, sigma {sigma}, dt {dt})", "std"],
+                 rows + [["stationary", f"{stationary:.3f}"]])
+
+
+def file_block(path):
+    """A committed file that a script writes: its table lines, else all of it as text."""
+    text = Path(path).read_text()
+    rows = [line for line in text.splitlines() if line.startswith("|")]
+    return rows or ["```text", *text.rstrip("\n").splitlines(), "```"]
+
+
+def provenance(results):
+    """results/PROVENANCE.md: the code commit of each cell's runs, from their config.json."""
+    cells = {}
+    for path in sorted(Path(results).glob("**/seed*/config.json")):
+        code = json.loads(path.read_text()).get("code") or {}
+        commit, clean = code.get("commit"), code.get("clean")
+        state = ("unknown" if commit is None else
+                 f"{commit}" + {True: "", False: " (tree not clean)", None: " (clean?)"}[clean])
+        cell = str(path.parent.parent.relative_to(results))
+        cells.setdefault((cell, state), []).append(int(path.parent.name[len("seed"):]))
+    rows = [[cell, reproduce.seeds_text(seeds), state]
+            for (cell, state), seeds in sorted(cells.items())]
+    return "\n".join([
+        "# Provenance of the committed runs", "",
+        ("The code commit that ran each run, from the `code` field of its config.json "
+         "(`commit`, and `clean`: whether the working tree had no uncommitted change); "
+         "\"unknown\" where nobody can tell. Written by `python plot.py --docs`."), "",
+        *table(["cell", "seeds", "code commit"], rows)]) + "\n"
+
+
+def docs_blocks(results, last):
+    """name -> a function giving the block's lines; each reads only committed files."""
+    runs = [r for r in load_runs(results) if not r.in_progress]
+    reruns = [r for r in load_runs(Path(results) / "reruns") if not r.in_progress]
+    blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
+              for key, _, cells, refs in sections()}
+    blocks.update({"suite": lambda: suite_block(runs, last),
+                   "draws": lambda: draws_block(runs, reruns, last),
+                   "marks": lambda: marks_block(runs, reruns),
+                   "warmup": lambda: warmup_block(runs, results),
+                   "seeds": lambda: seeds_block(runs, last),
+                   "pooled": lambda: pooled_block(runs, last),
+                   "runtime": lambda: runtime_block(runs, results),
+                   "ou_std": ou_std_block})
+    return blocks
+
+
+def refresh_docs(root=".", results="results", last=3, write=True):
+    """Rewrite every block of README.md and docs/*.md, and results/PROVENANCE.md; return the
+    files whose text changed (all of them are left as they were when write is False)."""
+    root = Path(root)
+    blocks = docs_blocks(root / results, last)
+    changed = []
+
+    def fill(match):
+        name = match.group(2)
+        if name.startswith("file:"):
+            lines = file_block(root / name[len("file:"):])
+        elif name in blocks:
+            lines = blocks[name]()
+        else:
+            raise KeyError(f"unknown block {name!r}")
+        return match.group(1) + "\n".join(lines) + "\n" + match.group(4)
+
+    texts = {path: BLOCK.sub(fill, path.read_text())
+             for pattern in DOC_FILES for path in sorted(root.glob(pattern))}
+    texts[root / results / "PROVENANCE.md"] = provenance(root / results)
+    for path, text in texts.items():
+        if not path.exists() or path.read_text() != text:
+            changed.append(path)
+            if write:
+                path.write_text(text)
+    return changed
+
+
 # --------------------------------------------------------------------------- main
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default="results", help="folder of <env>/<setting>/seed<k>/")
     p.add_argument("--figures", default="figures", help="output folder")
     p.add_argument("--last", type=int, default=3, help="evaluations averaged as final return")
+    p.add_argument("--docs", action="store_true",
+                   help="only rewrite the tables of README.md and docs/ (between their "
+                   "BEGIN/END markers) and results/PROVENANCE.md, from finished runs")
     args = p.parse_args(argv)
     if args.last < 1:
         p.error("--last must be at least 1")
+    if args.docs:
+        root = Path(__file__).resolve().parent
+        for path in refresh_docs(root, args.results, args.last):
+            print(f"wrote {path.relative_to(root)}")
+        return
     figures = Path(args.figures)
     figures.mkdir(parents=True, exist_ok=True)
     plot_noise_figures(figures)  # needs no results
@@ -596,8 +852,6 @@ def main(argv=None):
               "progress.csv; train some first (python experiments/reproduce.py)", file=sys.stderr)
         sys.exit(1)
     cells = {key: c for key, _, c, _ in sections()}
-    claimed = {(env, s, k) for c in cells.values() for (env, s), seeds in c.items()
-               for k in seeds}
     for env in ordered({r.env for r in runs}, PAPER_FIGURES):
         env_runs = [r for r in runs if r.env == env]
         paper = pick(env_runs, {**cells["paper"], **cells["peer"]})
@@ -627,9 +881,8 @@ def main(argv=None):
             plot_strips(conf_runs, figures / f"confirmation_final_{env}.png", args.last,
                         [("reference", ["trpo"]), ("chosen by the screening", chosen)],
                         f"{env}: confirmation, final returns (seeds {seeds})")
-        other = [r for r in env_runs if (r.env, r.setting, r.seed) not in claimed]
-        if other and env not in PAPER_FIGURES:
-            plot_curves(env, other, figures / f"curves_{env}.png", env)
+        if env not in PAPER_FIGURES:  # the suite's tasks, and any other env trained
+            plot_curves(env, env_runs, figures / f"curves_{env}.png", env)
     if not any(pick(runs, cells["screen"])):
         warn("no screening runs yet: sensitivity_<env>.png not drawn")
     starts = Path(args.results) / "start_states.csv"
