@@ -768,7 +768,7 @@ def provenance(results):
         code = json.loads(path.read_text()).get("code") or {}
         commit, clean = code.get("commit"), code.get("clean")
         state = ("unknown" if commit is None else
-                 f"{commit}" + {True: "", False: " (tree not clean)", None: " (clean?)"}[clean])
+                 f"{commit}" + {True: "", False: ", tree not clean", None: ", clean: unknown"}[clean])
         cell = str(path.parent.parent.relative_to(results))
         cells.setdefault((cell, state), []).append(int(path.parent.name[len("seed"):]))
     rows = [[cell, reproduce.seeds_text(seeds), state]

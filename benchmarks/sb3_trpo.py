@@ -24,7 +24,7 @@ training; raw env rewards summed. ``plot.py`` takes the mean of the last 3 evalu
 the final return.
 
 Output, in ``--logdir`` (default ``results/<env>/sb3_trpo/seed<k>/`` under the repository
-root): ``config.json`` (settings and versions, written before training) and
+root): ``config.json`` (settings, versions and the code commit, written before training) and
 ``progress.csv``, one row per update, flushed as it goes; rows after an evaluation carry
 ``eval_return`` and ``eval_std``. A run is not resumable: an interrupted one is restarted
 with ``--overwrite``.
@@ -39,6 +39,7 @@ import argparse
 import csv
 import json
 import os
+import subprocess
 import sys
 import time
 
@@ -188,6 +189,23 @@ def versions():
             "sb3_contrib": sb3_contrib.__version__}
 
 
+def code_version():
+    """{"commit": HEAD's 40-hex hash, "clean": no uncommitted change in the tree}, the same
+    field as trpo_ou.py's runs; None for what git cannot say (no git, not a checkout)."""
+    def git(*args):
+        return subprocess.run(["git", "-C", ROOT, *args], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    try:
+        commit = git("rev-parse", "HEAD")
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": None, "clean": None}
+    try:  # untracked files do not count: new results land in the tree while runs go on
+        clean = git("status", "--porcelain", "--untracked-files=no") == ""
+    except (OSError, subprocess.CalledProcessError):
+        clean = None
+    return {"commit": commit, "clean": clean}
+
+
 def write_json_atomic(path, data):
     """Write to a temporary file, then rename it over ``path``: never a half-written file."""
     tmp = f"{path}.tmp"
@@ -266,7 +284,7 @@ def train(args):
               "normalize_advantage": model.normalize_advantage,
               "torch_threads": torch.get_num_threads(),
               "source": source,
-              "versions": versions()}
+              "versions": versions(), "code": code_version()}
     os.makedirs(args.logdir, exist_ok=True)
     write_json_atomic(os.path.join(args.logdir, "config.json"), config)
 
