@@ -1104,3 +1104,25 @@ def test_combined_setting_gives_each_part_its_own_ou_settings():
     cfg = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(["--env", "Pendulum-v1", *flags])))
     sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
     assert (sampler.warmup.noise.sigma, sampler.explore.sigma) == (0.05, 0.5)
+
+
+# ---- docs, provenance, statistics (issue 20)
+def test_committed_docs_tables_are_what_plot_docs_writes():
+    # Every block of README.md and docs/*.md, and results/PROVENANCE.md, as `python plot.py
+    # --docs` writes them from the committed results/: a table edited by hand, or one left
+    # stale after new runs, fails here.
+    changed = plot.refresh_docs(HERE, write=False)
+    assert not changed, f"stale, run python plot.py --docs: {[str(p) for p in changed]}"
+
+
+def test_plot_docs_rewrites_only_the_blocks(tmp_path):
+    (tmp_path / "docs").mkdir()
+    doc = tmp_path / "docs" / "page.md"
+    doc.write_text("Prose 1234 stays.\n<!-- BEGIN ou_std -->\n| edited |\n<!-- END ou_std -->\nEnd.\n")
+    results = tmp_path / "results"
+    results.mkdir()
+    assert plot.refresh_docs(tmp_path) == [doc, results / "PROVENANCE.md"]
+    text = doc.read_text()
+    assert text.startswith("Prose 1234 stays.\n<!-- BEGIN ou_std -->\n| steps after x0 = 0")
+    assert "| stationary | 0.365 |" in text and text.endswith("<!-- END ou_std -->\nEnd.\n")
+    assert plot.refresh_docs(tmp_path) == []  # deterministic: a second pass changes nothing
