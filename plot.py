@@ -26,7 +26,13 @@ Statistics are over seeds (3 to 10): Student-t intervals, Welch's t-test (both f
 scipy.stats), Holm's correction, no bootstrap.
 Figures or cells whose runs are missing are skipped with a one-line note.
 
+With ``--docs`` it writes nothing of the above: it rewrites the tables of README.md and
+docs/*.md (the blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->``) and
+results/PROVENANCE.md from the finished runs, in a few seconds; the test suite fails when a
+committed block differs from what it writes.
+
     python plot.py [--results results] [--figures figures] [--last 3]
+    python plot.py --docs
 """
 
 import argparse
