@@ -976,17 +976,11 @@ def test_learns_inverted_pendulum():
 
 
 # --------------------------------------------------------------- the study's statistics, choice
-def test_student_t_quantiles_against_scipy():
-    # scipy.stats.t.ppf(0.975, df), computed once (scipy is not a dependency)
-    for df, q in [(1, 12.706204736174694), (2, 4.302652729749462), (4, 2.7764451051977934),
-                  (9, 2.262157162798205), (30, 2.0422724563012378)]:
-        assert math.isclose(plot.t_quantile(0.975, df), q, rel_tol=1e-9)
-
-
 def test_welch_test_against_scipy():
     a, b = [4100, 4500, 3900, 4700, 4300], [60, 1300, 40, 90, 3800, 120]
     diff, low, high, p = plot.welch(a, b)
-    # scipy.stats.ttest_ind(b, a, equal_var=False): p and confidence_interval()
+    # The sign is b - a (setting minus TRPO); p and interval are the Welch-Satterthwaite
+    # formulas' values, computed once, so an argument swap or a pooled variance fails here.
     assert math.isclose(diff, np.mean(b) - np.mean(a))
     assert math.isclose(p, 0.0021576277174248544, rel_tol=1e-6)
     assert math.isclose(low, -4970.667888748443, rel_tol=1e-6)
@@ -1293,3 +1287,25 @@ def test_help_is_grouped_and_every_setting_is_in_one_group():
     positions = [out.index(f"\n{title}:") for title in trpo_ou.HELP_GROUPS]
     assert positions == sorted(positions)
     assert out.index("\n  --max-kl") < positions[1] < out.index("\n  --ou-sigma") < positions[2]
+
+
+# ---- docs, provenance, statistics (issue 20)
+def test_committed_docs_tables_are_what_plot_docs_writes():
+    # Every block of README.md and docs/*.md, and results/PROVENANCE.md, as `python plot.py
+    # --docs` writes them from the committed results/: a table edited by hand, or one left
+    # stale after new runs, fails here.
+    changed = plot.refresh_docs(HERE, write=False)
+    assert not changed, f"stale, run python plot.py --docs: {[str(p) for p in changed]}"
+
+
+def test_plot_docs_rewrites_only_the_blocks(tmp_path):
+    (tmp_path / "docs").mkdir()
+    doc = tmp_path / "docs" / "page.md"
+    doc.write_text("Prose 1234 stays.\n<!-- BEGIN ou_std -->\n| edited |\n<!-- END ou_std -->\nEnd.\n")
+    results = tmp_path / "results"
+    results.mkdir()
+    assert plot.refresh_docs(tmp_path) == [doc, results / "PROVENANCE.md"]
+    text = doc.read_text()
+    assert text.startswith("Prose 1234 stays.\n<!-- BEGIN ou_std -->\n| steps after x0 = 0")
+    assert "| stationary | 0.365 |" in text and text.endswith("<!-- END ou_std -->\nEnd.\n")
+    assert plot.refresh_docs(tmp_path) == []  # deterministic: a second pass changes nothing

@@ -24,7 +24,7 @@ training; raw env rewards summed. ``plot.py`` takes the mean of the last 3 evalu
 the final return.
 
 Output, in ``--logdir`` (default ``results/<env>/sb3_trpo/seed<k>/`` under the repository
-root): ``config.json`` (settings and versions, written before training) and
+root): ``config.json`` (settings, versions and the code commit, written before training) and
 ``progress.csv``, one row per update, flushed as it goes; rows after an evaluation carry
 ``eval_return`` and ``eval_std``. A run is not resumable: an interrupted one is restarted
 with ``--overwrite``.
@@ -60,6 +60,9 @@ except ImportError as e:
     BaseCallback = object  # so that the module still imports and main() can say what to do
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from trpo_ou import code_version  # the same provenance field as our runs
+
 VARIANT = "sb3_trpo"
 COLUMNS = ["iteration", "env_steps", "episodes", "train_return", "train_length",
            "eval_return", "eval_std", "kl", "value_loss", "explained_variance", "std", "time_s"]
@@ -266,7 +269,7 @@ def train(args):
               "normalize_advantage": model.normalize_advantage,
               "torch_threads": torch.get_num_threads(),
               "source": source,
-              "versions": versions()}
+              "versions": versions(), "code": code_version()}
     os.makedirs(args.logdir, exist_ok=True)
     write_json_atomic(os.path.join(args.logdir, "config.json"), config)
 
