@@ -1110,3 +1110,156 @@ def test_combined_setting_gives_each_part_its_own_ou_settings():
     cfg = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(["--env", "Pendulum-v1", *flags])))
     sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
     assert (sampler.warmup.noise.sigma, sampler.explore.sigma) == (0.05, 0.5)
+
+
+# ---- distributed grid (issue 21)
+# experiments/reproduce.py on a real Dask cluster on this machine: a scheduler and two
+# one-thread workers, one of them SIGKILLed while it trains; plus reproduce.py's small faults.
+import importlib.util  # this section's own imports, kept with it
+
+import reproduce  # experiments/ is on sys.path above
+
+REPRODUCE = os.path.join(HERE, "experiments", "reproduce.py")
+TINY_FLAGS = ("--batch-steps 100 --hidden 16,16 --vf-epochs 2 --eval-every 0 --eval-episodes 1 "
+              "--checkpoint-every 1")  # 20 iterations of 2,000 steps, a checkpoint after each
+
+
+def children_of():
+    """{pid: [child pids]} of the processes of this machine (Linux /proc)."""
+    children = {}
+    for name in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{name}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):  # not a process, or gone meanwhile
+            continue
+        children.setdefault(ppid, []).append(int(name))
+    return children
+
+
+def descendants(pid, tree):
+    found, todo = [], [pid]
+    while todo:
+        below = tree.get(todo.pop(), [])
+        found += below
+        todo += below
+    return found
+
+
+def cmdline(pid):
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().decode(errors="replace").split("\0")
+    except OSError:
+        return []
+
+
+def alive(pid):
+    """Running, not a zombie that nobody has reaped yet."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_print_commands_into_a_closed_pipe_is_quiet(tmp_path):
+    # All groups: about 200 lines, more than the pipe takes before its reader is gone.
+    p = subprocess.Popen([sys.executable, REPRODUCE, "--print-commands", "--results",
+                          str(tmp_path), "--groups", *reproduce.GROUPS], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().startswith("python experiments/reproduce.py --run ")
+    p.stdout.close()  # what `| head -1` does
+    err = p.stderr.read()
+    p.wait()
+    assert "Traceback" not in err and p.returncode == 1, err
+
+
+def test_reproduce_help_gives_defaults_and_examples(capsys):
+    with pytest.raises(SystemExit):
+        reproduce.main(["--help"])
+    out = capsys.readouterr().out
+    assert "(default: 1000000)" in out and "(default: 2)" in out and "(default: None)" not in out
+    assert out.count("  python experiments/reproduce.py ") == 2
+    assert "every worker sees" in out
+
+
+def test_a_task_on_a_worker_that_cannot_see_the_results_fails_in_one_line(tmp_path):
+    # The check runs first on the worker: called here, it needs no cluster.
+    with pytest.raises(RuntimeError, match="cannot see the results folder .*shared") as e:
+        reproduce.dask_task(HERE, str(tmp_path), ".reproduce-token", ["Pendulum-v1", "trpo", "0"])
+    assert "\n" not in str(e.value)
+    with pytest.raises(RuntimeError, match="has no repository at"):
+        reproduce.dask_task(str(tmp_path), str(tmp_path), ".reproduce-token", [])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None or
+                    not sys.platform.startswith("linux"),
+                    reason="needs Dask distributed (pip install -r experiments/requirements.txt)"
+                           " and Linux")
+def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
+    results, total, seeds = tmp_path / "results", 2000, range(4)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    started = []  # every process this test starts, to end by its PID
+
+    def start(name, *cmd, **kw):
+        with open(tmp_path / f"{name}.log", "w") as log:  # the child keeps its own copy
+            kw.setdefault("stdout", log)
+            started.append(subprocess.Popen(cmd, stderr=log, cwd=tmp_path, env=env, **kw))
+        return started[-1]
+
+    def worker(name):
+        return start(name, sys.executable, "-m", "dask", "worker", address, "--nworkers", "1",
+                     "--nthreads", "1", "--no-dashboard", "--local-directory", str(tmp_path))
+    orphans = []
+    try:
+        start("scheduler", sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
+              "--port", "0", "--no-dashboard", "--scheduler-file", "scheduler.json")
+        deadline = time.monotonic() + 120  # against a hang: this takes 30 s on a loaded machine
+        while not (tmp_path / "scheduler.json").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        address = json.loads((tmp_path / "scheduler.json").read_text())["address"]
+        workers = [worker("worker0"), worker("worker1")]
+        grid = start("grid", sys.executable, REPRODUCE, "--groups", "paper", "--envs",
+                     "Pendulum-v1", "--settings", "trpo", "--seeds", *map(str, seeds),
+                     "--total-steps", str(total), "--results", str(results), "--trpo-flags",
+                     TINY_FLAGS, "--scheduler", address, stdout=subprocess.PIPE, text=True)
+        run_dirs = [str(results / "Pendulum-v1" / "trpo" / f"seed{k}") for k in seeds]
+        killed = None  # the run dir whose worker dies, once it has a checkpoint
+        while killed is None and time.monotonic() < deadline and grid.poll() is None:
+            time.sleep(0.05)
+            ready = [d for d in run_dirs if os.path.exists(os.path.join(d, "checkpoint.pt"))
+                     and reproduce.last_env_steps(d) < total]
+            tree = children_of() if ready else {}  # a few hundred files: only when needed
+            for w in workers:
+                below = descendants(w.pid, tree)  # its worker process, the task, trpo_ou.py
+                training = [d for d in ready if any(d in cmdline(pid) for pid in below)]
+                if training:
+                    w.send_signal(signal.SIGKILL)
+                    killed, orphans = training[0], below
+                    break
+        assert killed, "no worker was seen training a run that had a checkpoint"
+        straight = {k: run_main("--env", "Pendulum-v1", "--seed", k, "--total-steps", total,
+                                "--logdir", tmp_path / f"straight{k}", "--defaults", "v1",
+                                *TINY_FLAGS.split()) for k in seeds}
+        assert all(r.returncode == 0 for r in straight.values())
+        out, _ = grid.communicate(timeout=60)
+        assert grid.returncode == 0 and "4 of 4 runs done" in out, out
+        assert not [pid for pid in orphans if alive(pid)], "the killed worker's task lives on"
+        for k in seeds:
+            run_dir = results / "Pendulum-v1" / "trpo" / f"seed{k}"
+            assert read_rows(run_dir / "progress.csv") == \
+                read_rows(tmp_path / f"straight{k}" / "progress.csv"), k
+        with open(os.path.join(killed, "stdout.log")) as f:
+            log = f.read()
+        # Started once; stopped by the signal its dying parent left it (not run on beside the
+        # retry), resumed from its checkpoint, finished once.
+        assert [log.count(s) for s in ("training trpo on", "stopped by signal 15", "resuming ",
+                                       "finished ")] == [1, 1, 1, 1], log
+    finally:
+        for p in started:
+            p.kill()
+            p.wait()
+        for pid in orphans:  # should they outlive their worker after all
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)

@@ -18,27 +18,34 @@ Every trpo_ou.py run of these groups passes ``--defaults v1``: the study's defau
 
 Resumable: a finished run is skipped, a stopped trpo_ou.py run with a checkpoint is
 continued with --resume, anything else starts afresh (--overwrite). Local runs go side by
-side (--jobs), seed-major, so a partial grid is balanced. --print-commands prints one
-self-contained line per run still to do, for GNU parallel or a Slurm array
-(experiments/slurm_array.sh); each line calls this script's --run mode, which does one run
-exactly as the local pool does.
+side (--jobs), seed-major, so a partial grid is balanced. --scheduler ADDRESS sends the runs
+to a Dask distributed cluster instead, one task per run (docs/distributed.md; the results
+folder must be one that every worker sees). --print-commands prints one self-contained
+line per run still to do, for GNU parallel or a Slurm array (experiments/slurm_array.sh).
+Every path calls this script's --run mode, which does one run exactly as the local pool does.
 
     python experiments/reproduce.py                          # groups paper and ablation
     python experiments/reproduce.py --groups screen --seeds 0 --jobs 2
     python experiments/reproduce.py --groups paper --envs Walker2d-v5 --settings trpo_ou
+    python experiments/reproduce.py --groups screen --scheduler tcp://HOST:8786
     python experiments/reproduce.py --print-commands --groups screen | parallel -j 16
     python experiments/reproduce.py --run Walker2d-v5 start_T3 1    # one run
 """
 
 import argparse
 import csv
+import ctypes
 import json
 import os
 import shlex
 import shutil
+import signal
+import socket
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
+import time
+import uuid
+from concurrent.futures import CancelledError, ThreadPoolExecutor
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIRMATION = os.path.join(ROOT, "experiments", "confirmation.json")
@@ -193,8 +200,9 @@ def is_finished(run_dir, total_steps):
     return last_env_steps(run_dir) >= total_steps
 
 
-def command_of(env, setting, seed, total_steps, run_dir):
-    """The command line of one run (resume a stopped trpo_ou.py run, else start afresh)."""
+def command_of(env, setting, seed, total_steps, run_dir, trpo_flags=()):
+    """The command line of one run (resume a stopped trpo_ou.py run, else start afresh with
+    the setting's flags and then ``trpo_flags``)."""
     if setting == PEER:
         return [sys.executable, os.path.join(ROOT, "benchmarks", "sb3_trpo.py"), "--env", env,
                 "--seed", str(seed), "--total-steps", str(total_steps), "--logdir", run_dir,
@@ -204,24 +212,131 @@ def command_of(env, setting, seed, total_steps, run_dir):
         return [*script, "--resume", run_dir, "--quiet"]
     return [*script, "--env", env, "--seed", str(seed), "--total-steps", str(total_steps),
             "--logdir", run_dir, "--overwrite", "--quiet", "--defaults", "v1",
-            *flags_of(setting)]
+            *flags_of(setting), *trpo_flags]
 
 
-def run(env, setting, seed, total_steps, results):
+def die_with_parent(sig):
+    """A preexec_fn that has the child get ``sig`` when its parent dies (Linux's
+    PR_SET_PDEATHSIG), or None elsewhere. A grid worker that is killed then leaves no orphan
+    still writing its run beside the retry of its task. The signal comes when the parent
+    *thread* ends; ours wait in the call for the child, so that is when the process dies."""
+    if not sys.platform.startswith("linux"):
+        return None
+    prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up here: the child only calls it
+    parent = os.getpid()
+
+    def set_signal():
+        prctl(1, int(sig))  # 1: PR_SET_PDEATHSIG
+        if os.getppid() != parent:  # the parent died before the line above
+            os._exit(1)
+    return set_signal
+
+
+def last_line(path):
+    try:
+        with open(path, errors="replace") as f:
+            lines = [line.strip() for line in f if line.strip()]
+        return lines[-1] if lines else ""
+    except OSError:
+        return ""
+
+
+def run(env, setting, seed, total_steps, results, trpo_flags=()):
     """Do one run unless it is finished; stdout and stderr go to the run's stdout.log.
 
     Returns (exit code, a line saying what happened)."""
     run_dir = run_dir_of(results, env, setting, seed)
     if is_finished(run_dir, total_steps):
         return 0, f"{run_dir}: done, skipped"
-    cmd = command_of(env, setting, seed, total_steps, run_dir)
+    cmd = command_of(env, setting, seed, total_steps, run_dir, trpo_flags)
     os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "stdout.log"), "a") as log:
-        code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+    log_path = os.path.join(run_dir, "stdout.log")
+    with open(log_path, "a") as log:
+        # SIGTERM: trpo_ou.py stops after its iteration and keeps a checkpoint.
+        code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+                               preexec_fn=die_with_parent(signal.SIGTERM))
     if code == 0 and seed == 0 and setting != PEER:  # one small final policy per cell in git
         shutil.copy(os.path.join(run_dir, "checkpoint.pt"),
                     os.path.join(os.path.dirname(run_dir), "policy_seed0.pt"))
-    return code, f"{run_dir}: exit {code}"
+    return code, f"{run_dir}: exit {code}" + (f" ({last_line(log_path)})" if code else "")
+
+
+def summary(outcomes):
+    """The last line of a grid, from its (exit code, message) pairs; exit status 1 if a run
+    failed."""
+    failed = sum(code != 0 for code, _ in outcomes)
+    print(f"{len(outcomes) - failed} of {len(outcomes)} runs done"
+          + (f", {failed} failed (their lines above; each run's log is its stdout.log)"
+             if failed else ""), flush=True)
+    if failed:
+        sys.exit(1)
+
+
+# --------------------------------------------------------------------------- Dask
+EX_TEMPFAIL = 75  # trpo_ou.py's exit status when another process holds the run directory
+LOCK_WAIT_S = 300  # how long a task waits for that process (an orphan stopping) to end
+
+
+def dask_task(root, results, token, argv):
+    """One run on a Dask worker: ``reproduce.py --run`` + ``argv`` in the repository at
+    ``root``, once the worker has seen ``results`` (the file ``token`` the submitter put
+    there). Runs on the worker, so it names only what it imports itself."""
+    host = socket.gethostname()
+    if not os.path.isfile(os.path.join(root, "experiments", "reproduce.py")):
+        raise RuntimeError(f"worker {host} has no repository at {root}: every worker needs it "
+                           "at the path it has where reproduce.py was started")
+    if not os.path.isfile(os.path.join(results, token)):
+        raise RuntimeError(f"worker {host} cannot see the results folder {results}: it must be "
+                           "one folder that every worker sees (a shared filesystem)")
+    cmd = [sys.executable, os.path.join(root, "experiments", "reproduce.py"), "--run", *argv]
+    deadline = time.monotonic() + LOCK_WAIT_S
+    while True:
+        # SIGKILL: when this worker dies, so does its task; trpo_ou.py below then stops.
+        done = subprocess.run(cmd, check=False, cwd=root, capture_output=True, text=True,
+                              preexec_fn=die_with_parent(signal.SIGKILL))
+        if done.returncode != EX_TEMPFAIL or time.monotonic() > deadline:
+            lines = (done.stdout.strip() or done.stderr.strip()).splitlines()
+            return done.returncode, lines[-1] if lines else f"{argv[:3]}: exit {done.returncode}"
+        time.sleep(2)  # the run is in use, most likely by the orphan of a killed worker
+
+
+def run_on_dask(address, todo, total_steps, results, trpo_flags):
+    """Submit one task per run to the scheduler at ``address``; print a line per finished
+    run and return their (exit code, message) pairs."""
+    try:
+        from distributed import Client, KilledWorker, as_completed
+    except ImportError:
+        sys.exit("reproduce.py: error: --scheduler needs Dask distributed: "
+                 "pip install -r experiments/requirements.txt")
+    try:
+        client = Client(address, timeout="10s")
+    except (OSError, ValueError) as e:  # TimeoutError is an OSError
+        sys.exit(f"reproduce.py: error: no Dask scheduler at {address}: {e}")
+    token = f".reproduce-{uuid.uuid4().hex}"  # a worker that sees this file sees the folder
+    os.makedirs(results, exist_ok=True)
+    open(os.path.join(results, token), "w").close()
+    outcomes = []
+    try:
+        print(f"to the Dask scheduler at {address}, {len(client.nthreads())} workers now; "
+              f"dashboard: {client.dashboard_link}", flush=True)
+        extra = ["--trpo-flags", shlex.join(trpo_flags)] if trpo_flags else []
+        futures = {client.submit(dask_task, ROOT, results, token,
+                                 [env, setting, str(seed), "--total-steps", str(total_steps),
+                                  "--results", results, *extra],
+                                 key=f"reproduce-{env}-{setting}-seed{seed}", retries=0):
+                   run_dir_of(results, env, setting, seed) for env, setting, seed in todo}
+        for future in as_completed(futures):
+            try:
+                code, message = future.result()
+            except (RuntimeError, OSError, KilledWorker, CancelledError) as e:
+                # the task's own error, its worker lost too often, or the scheduler gone
+                code, message = 1, f"{futures[future]}: {type(e).__name__}: {e}"
+            outcomes.append((code, message))
+            print(f"[{len(outcomes)}/{len(futures)}] {message}", flush=True)
+    finally:
+        os.remove(os.path.join(results, token))
+        client.close()
+    return outcomes
 
 
 # --------------------------------------------------------------------------- CLI
@@ -245,25 +360,59 @@ def select(groups, settings=None, envs=None, seeds=None):
     return sorted(dict.fromkeys(runs), key=lambda r: r[2])
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """--help with each real default (not None or False, not one the help already gives)
+    and the examples kept as written."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
+EXAMPLES = """examples:
+  python experiments/reproduce.py --groups screen --seeds 0 --jobs 2
+  python experiments/reproduce.py --groups screen --scheduler tcp://HOST:8786 \\
+      --results /shared/trpo-ou/results      # a folder every worker sees
+"""
+
+
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--groups", nargs="+", default=["paper", "ablation"], choices=list(GROUPS))
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=EXAMPLES,
+                                formatter_class=HelpFormatter)
+    p.add_argument("--groups", nargs="+", default=["paper", "ablation"], choices=list(GROUPS),
+                   metavar="GROUP", help=f"groups of runs: {', '.join(GROUPS)}")
     p.add_argument("--settings", "--variants", nargs="+", metavar="SETTING",
                    help="only these settings (default: every setting of the groups)")
     p.add_argument("--envs", nargs="+", help="only these envs (another env takes the "
                    "runs of Walker2d-v5)")
     p.add_argument("--seeds", nargs="+", type=int, help="only these seeds")
-    p.add_argument("--total-steps", type=int, default=1_000_000)
+    p.add_argument("--total-steps", type=int, default=1_000_000, help="budget of each run")
     p.add_argument("--results", default=os.path.join(ROOT, "results"),
-                   help="folder of <env>/<setting>/seed<k>/ (default: results/)")
+                   help="folder of <env>/<setting>/seed<k>/ (default: results/ in the "
+                        "repository); with --scheduler, one that every worker sees")
     p.add_argument("--jobs", type=int, default=2, help="runs side by side (one per core)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="send each run to this Dask "
+                   "scheduler (tcp://HOST:PORT) as a task, not to --jobs local processes; "
+                   "every worker needs the repository at this path and the --results folder "
+                   "(a shared filesystem), and one thread per core (docs/distributed.md)")
+    p.add_argument("--trpo-flags", metavar="FLAGS", help="more trpo_ou.py flags "
+                   "for each run started afresh, as one string (for quick checks, such as "
+                   "'--batch-steps 200 --checkpoint-every 1'; not the study's runs)")
     p.add_argument("--print-commands", action="store_true",
                    help="print one shell command per run still to do, run nothing")
     p.add_argument("--run", nargs=3, metavar=("ENV", "SETTING", "SEED"),
                    help="do this one run (any env; the setting from SETTINGS or the "
                         "confirmation file)")
+    p.error = lambda message: sys.exit(f"reproduce.py: error: {message} (see --help)")  # one line
     args = p.parse_args(argv)
     results = os.path.abspath(args.results)
+    try:
+        trpo_flags = shlex.split(args.trpo_flags or "")
+    except ValueError as e:
+        p.error(f"--trpo-flags: {e}")
+    if args.scheduler and (args.print_commands or args.run):
+        p.error("--scheduler does not go with --print-commands or --run")
     if args.run:
         env, setting, seed = args.run
         try:
@@ -271,7 +420,7 @@ def main(argv=None):
             seed = int(seed)
         except (KeyError, ValueError) as e:
             p.error(str(e))
-        code, message = run(env, setting, seed, args.total_steps, results)
+        code, message = run(env, setting, seed, args.total_steps, results, trpo_flags)
         print(message, flush=True)
         sys.exit(code)
     runs = select(args.groups, args.settings, args.envs, args.seeds)
@@ -283,15 +432,28 @@ def main(argv=None):
               "counted as finished; delete a run's directory to redo it", file=sys.stderr)
     if args.print_commands:
         script = shown(os.path.abspath(__file__))
-        for env, setting, seed in todo:
-            print(shlex.join(["python", script, "--run", env, setting, str(seed),
-                              "--total-steps", str(args.total_steps), "--results",
-                              shown(results)]))
+        extra = ["--trpo-flags", args.trpo_flags] if trpo_flags else []
+        try:
+            for env, setting, seed in todo:
+                print(shlex.join(["python", script, "--run", env, setting, str(seed),
+                                  "--total-steps", str(args.total_steps), "--results",
+                                  shown(results), *extra]))
+            sys.stdout.flush()
+        except BrokenPipeError:  # `| head`: the reader wants no more lines
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+            sys.exit(1)
         return
     print(f"{len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to do", flush=True)
-    with ThreadPoolExecutor(args.jobs) as pool:
-        for _, message in pool.map(lambda r: run(*r, args.total_steps, results), todo):
-            print(message, flush=True)
+    if args.scheduler:
+        outcomes = run_on_dask(args.scheduler, todo, args.total_steps, results, trpo_flags)
+    else:
+        outcomes = []
+        with ThreadPoolExecutor(args.jobs) as pool:
+            for code, message in pool.map(
+                    lambda r: run(*r, args.total_steps, results, trpo_flags), todo):
+                outcomes.append((code, message))
+                print(message, flush=True)
+    summary(outcomes)
 
 
 if __name__ == "__main__":
