@@ -1,6 +1,7 @@
 #!/bin/bash
 # Run experiments/reproduce.py's runs as a Slurm job array, one run per task and core.
-# UNTESTED here: the development machine has no Slurm. Submit from the repository root:
+# Tested on a one-node Slurm 22.05.8 by experiments/slurm_local_test.sh. Submit from the
+# repository root, on a filesystem that the compute nodes share:
 #
 #   bash experiments/slurm_array.sh --groups screen      # writes the list, submits the array
 #   mkdir -p runs; sbatch --array=1-N experiments/slurm_array.sh FILE   # or your own N-line list
