@@ -1229,7 +1229,7 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
         while killed is None and time.monotonic() < deadline and grid.poll() is None:
             time.sleep(0.05)
             ready = [d for d in run_dirs if os.path.exists(os.path.join(d, "checkpoint.pt"))
-                     and reproduce.last_env_steps(d) < total]
+                     and reproduce.last_env_steps(d) <= total // 2]  # far from its last row
             tree = children_of() if ready else {}  # a few hundred files: only when needed
             for w in workers:
                 below = descendants(w.pid, tree)  # its worker process, the task, trpo_ou.py

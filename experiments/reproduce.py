@@ -444,15 +444,19 @@ def main(argv=None):
             sys.exit(1)
         return
     print(f"{len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to do", flush=True)
-    if args.scheduler:
-        outcomes = run_on_dask(args.scheduler, todo, args.total_steps, results, trpo_flags)
-    else:
-        outcomes = []
-        with ThreadPoolExecutor(args.jobs) as pool:
-            for code, message in pool.map(
-                    lambda r: run(*r, args.total_steps, results, trpo_flags), todo):
-                outcomes.append((code, message))
-                print(message, flush=True)
+    try:
+        if args.scheduler:
+            outcomes = run_on_dask(args.scheduler, todo, args.total_steps, results, trpo_flags)
+        else:
+            outcomes = []
+            with ThreadPoolExecutor(args.jobs) as pool:
+                for code, message in pool.map(
+                        lambda r: run(*r, args.total_steps, results, trpo_flags), todo):
+                    outcomes.append((code, message))
+                    print(message, flush=True)
+    except KeyboardInterrupt:  # the local runs got the Ctrl-C too and keep a checkpoint
+        sys.exit("reproduce.py: stopped; the same command goes on (finished runs are skipped)"
+                 + ("; runs already started on workers go on there" if args.scheduler else ""))
     summary(outcomes)
 
 
