@@ -280,7 +280,7 @@ LOCK_WAIT_S = 300  # how long a task waits for that process (an orphan stopping)
 def dask_task(root, results, token, argv):
     """One run on a Dask worker: ``reproduce.py --run`` + ``argv`` in the repository at
     ``root``, once the worker has seen ``results`` (the file ``token`` the submitter put
-    there). Runs on the worker, so it names only what it imports itself."""
+    there). Dask sends it to the worker by value, with the names of this file it uses."""
     host = socket.gethostname()
     if not os.path.isfile(os.path.join(root, "experiments", "reproduce.py")):
         raise RuntimeError(f"worker {host} has no repository at {root}: every worker needs it "
