@@ -1193,6 +1193,25 @@ def test_a_task_on_a_worker_that_cannot_see_the_results_fails_in_one_line(tmp_pa
         reproduce.dask_task(str(tmp_path), str(tmp_path), ".reproduce-token", [])
 
 
+def test_a_task_waits_while_its_run_is_in_use(tmp_path, monkeypatch):
+    # A stand-in reproduce.py that exits 75 (the run directory in use, as trpo_ou.py says
+    # while an orphan holds it) but on its third try.
+    (tmp_path / "experiments").mkdir()
+    (tmp_path / "experiments" / "reproduce.py").write_text(
+        "import os, sys\n"
+        "tries = len([f for f in os.listdir('.') if f.startswith('try')])\n"
+        "open(f'try{tries}', 'w').close()\n"
+        "print(f'try {tries}')\n"
+        "sys.exit(0 if tries == 2 else 75)\n")
+    (tmp_path / ".reproduce-token").touch()
+    monkeypatch.setattr(reproduce.time, "sleep", lambda seconds: None)
+    assert reproduce.dask_task(str(tmp_path), str(tmp_path), ".reproduce-token", []) == \
+        (0, "try 2")
+    monkeypatch.setattr(reproduce, "LOCK_WAIT_S", -1)  # waited long enough: its own line
+    assert reproduce.dask_task(str(tmp_path), str(tmp_path), ".reproduce-token", []) == \
+        (75, "try 3")
+
+
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None or
                     not sys.platform.startswith("linux"),
                     reason="needs Dask distributed (pip install -r experiments/requirements.txt)"
