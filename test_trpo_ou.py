@@ -1185,9 +1185,11 @@ def test_reproduce_help_gives_defaults_and_examples(capsys):
 
 
 def test_a_task_on_a_worker_that_cannot_see_the_results_fails_in_one_line(tmp_path):
-    # The check runs first on the worker: called here, it needs no cluster.
+    # The check runs first on the worker: called here, it needs no cluster. Were it missing,
+    # the run would fail at once (no such setting) rather than train.
     with pytest.raises(RuntimeError, match="cannot see the results folder .*shared") as e:
-        reproduce.dask_task(HERE, str(tmp_path), ".reproduce-token", ["Pendulum-v1", "trpo", "0"])
+        reproduce.dask_task(HERE, str(tmp_path), ".reproduce-token",
+                            ["Pendulum-v1", "no-such-setting", "0", "--results", str(tmp_path)])
     assert "\n" not in str(e.value)
     with pytest.raises(RuntimeError, match="has no repository at"):
         reproduce.dask_task(str(tmp_path), str(tmp_path), ".reproduce-token", [])
