@@ -1236,7 +1236,7 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
     try:
         start("scheduler", sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
               "--port", "0", "--no-dashboard", "--scheduler-file", "scheduler.json")
-        deadline = time.monotonic() + 120  # against a hang: this takes 30 s on a loaded machine
+        deadline = time.monotonic() + 120  # against a hang, with room for a busy machine
         while not (tmp_path / "scheduler.json").exists() and time.monotonic() < deadline:
             time.sleep(0.05)
         address = json.loads((tmp_path / "scheduler.json").read_text())["address"]
