@@ -318,7 +318,8 @@ def run_on_dask(address, todo, total_steps, results, trpo_flags):
     outcomes = []
     try:
         print(f"to the Dask scheduler at {address}, {len(client.nthreads())} workers now; "
-              f"dashboard: {client.dashboard_link}", flush=True)
+              f"dashboard (with bokeh on the scheduler's host): {client.dashboard_link}",
+              flush=True)
         extra = ["--trpo-flags", shlex.join(trpo_flags)] if trpo_flags else []
         futures = {client.submit(dask_task, ROOT, results, token,
                                  [env, setting, str(seed), "--total-steps", str(total_steps),
