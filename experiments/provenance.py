@@ -1,55 +1,70 @@
-"""Backfill the code commit of committed runs into their config.json, from git history.
+"""Backfill the code commit of the runs committed before runs recorded it themselves.
 
-New runs record ``"code": {"commit": <40-hex or null>, "clean": true|false|null}`` when they
-start (trpo_ou.py, benchmarks/sb3_trpo.py). For runs committed before that, this script
-infers the commit from git's commit times, under one assumption: a run was committed soon
-after it finished (the project commits each run as it finishes). Then it started at the
-latest at (time of the commit that added its config.json) - (its training time, the last
-``time_s`` of progress.csv), and the code it ran is the last commit before that start that
-changed a file it executes (trpo_ou.py, ou_noise.py, experiments/reproduce.py; for the peer
-benchmarks/sb3_trpo.py). A run during whose window, start to commit, such a file was
-committed again could have started on either side of it: its commit stays null. Git cannot
-tell whether the working tree had uncommitted changes, so ``clean`` stays null for every
-backfilled run. A config.json that already has ``code`` is left alone.
+New runs record ``"code": {"commit": <40-hex or null>, "clean": true|false|null}`` in their
+config.json when they start (trpo_ou.py, benchmarks/sb3_trpo.py). For the older runs the
+only known history is what the sessions that ran them wrote down, in the README of the
+time: which commit's code ran which cells and seeds. ``STATED`` holds those statements;
+this script writes them into config.json. A run they do not cover (results/reruns/) stays
+``null``, unknown: commit times cannot tell when a run started. Nobody recorded whether
+the tree was clean, so ``clean`` is null for those runs; the first runs of the suite and
+the replication (``SUITE_START``) came from a clean checkout made for them.
 
     python experiments/provenance.py            # prints what it would write
     python experiments/provenance.py --write    # writes it; then python plot.py --docs
 """
 
 import argparse
-import csv
 import json
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-OURS = ("trpo_ou.py", "ou_noise.py", "experiments/reproduce.py")
-PEER = ("benchmarks/sb3_trpo.py",)
+sys.path.insert(0, str(ROOT / "experiments"))
+import reproduce  # the groups: which cells and seeds a statement names
+
+CONFIRMED = list(json.loads((ROOT / "experiments" / "confirmation.json").read_text())
+                 ["settings"])
+SCREEN_LATE = ("start_p0.5", "start_T1")  # the two screening cells run with seeds 7-9
+# (env, settings, seeds, commit), in the words of the README that the study sessions kept:
+# "Seeds 0-4 were run by commit 74e6c08, seeds 5-6 of Walker2d-v5 by commit 9fc5cfb; seeds
+# 7-9, the peer runs and the screening cells start_p0.5 and start_T1 by commit 3d2358c; the
+# other screening cells by commit 195837f; the confirmation runs on Walker2d-v5 by commit
+# d44b337, those on Humanoid-v5 and the Humanoid-v5 ablation's --ou-start cell by the code
+# of commit ae410f7." Seeds 0-4 there are the paper group's and the Walker2d-v5 ablation's.
+STATED = [
+    *[(env, ("trpo", "trpo_ou"), range(5), "74e6c08") for env in reproduce.ENVS],
+    ("Walker2d-v5", ("trpo_ou_start", "trpo_ou_explore"), range(5), "74e6c08"),
+    ("Walker2d-v5", ("trpo", "trpo_ou"), range(5, 7), "9fc5cfb"),
+    ("Walker2d-v5", ("trpo", "trpo_ou"), range(7, 10), "3d2358c"),
+    *[(env, (reproduce.PEER,), range(3), "3d2358c") for env in reproduce.ENVS],
+    ("Walker2d-v5", SCREEN_LATE, range(3), "3d2358c"),
+    ("Walker2d-v5", tuple(s for s in reproduce.SCREEN if s not in SCREEN_LATE), range(3),
+     "195837f"),
+    ("Walker2d-v5", (*CONFIRMED, "trpo"), range(10, 15), "d44b337"),
+    ("Humanoid-v5", (*CONFIRMED, "trpo_ou_start"), range(5), "ae410f7"),
+]
+# The first runs of the suite and the replication came from a clean checkout of 5e00a2a,
+# made for them; the runs after them record their own commit.
+SUITE_START = [
+    *[(env, ("trpo", reproduce.PEER), range(3), "5e00a2a") for env in reproduce.SUITE[2:]],
+    ("Walker2d-v5", ("trpo", "start_p0.25"), range(30, 60), "5e00a2a"),
+]
 
 
-def git(*args):
-    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True,
-                          check=True).stdout.split()
+def full_hash(short):
+    return subprocess.run(["git", "-C", str(ROOT), "rev-parse", f"{short}^{{commit}}"],
+                          capture_output=True, text=True, check=True).stdout.strip()
 
 
-def code_commits(files):
-    """(commit time, commit) of every commit that changed one of the files, oldest first."""
-    out = git("log", "--format=%ct %H", "--", *files)
-    return sorted((int(t), h) for t, h in zip(out[::2], out[1::2]))
-
-
-def inferred_commit(config_path, commits):
-    """The code commit of the run whose config.json this is, or None if ambiguous."""
-    added = git("log", "--diff-filter=A", "--format=%ct", "--", str(config_path))
-    if not added:  # not committed yet: nothing in history to go by
-        return None
-    committed = int(added[-1])  # the first commit that added it
-    with open(config_path.parent / "progress.csv", newline="") as f:
-        started = committed - float(list(csv.DictReader(f))[-1]["time_s"])
-    before = [h for t, h in commits if t <= started]
-    during = [h for t, h in commits if started < t <= committed]
-    return before[-1] if before and not during else None
+def stated_code(env, setting, seed):
+    """The code field the statements give this run: commit (None: unknown) and clean."""
+    for statements, clean in ((STATED, None), (SUITE_START, True)):
+        for env_, settings, seeds, short in statements:
+            if env == env_ and setting in settings and seed in seeds:
+                return {"commit": full_hash(short), "clean": clean}
+    return {"commit": None, "clean": None}
 
 
 def main(argv=None):
@@ -57,16 +72,17 @@ def main(argv=None):
     p.add_argument("--results", default=str(ROOT / "results"))
     p.add_argument("--write", action="store_true", help="write the code field into config.json")
     args = p.parse_args(argv)
-    commits = {files: code_commits(files) for files in (OURS, PEER)}
     for path in sorted(Path(args.results).glob("**/seed*/config.json")):
         config = json.loads(path.read_text())
-        if "code" in config:
+        if "code" in config:  # recorded by the run itself, or already backfilled
             continue
-        files = PEER if config.get("variant") == "sb3_trpo" else OURS
-        commit = inferred_commit(path, commits[files])
-        print(f"{os.path.relpath(path.parent, args.results)}: {commit or 'unknown'}")
+        rel = Path(os.path.relpath(path.parent, args.results))
+        env, setting, seed = rel.parts[-3], rel.parts[-2], int(rel.parts[-1][len("seed"):])
+        code = ({"commit": None, "clean": None} if rel.parts[0] == "reruns"
+                else stated_code(env, setting, seed))
+        print(f"{rel}: {code['commit'] or 'unknown'}")
         if args.write:
-            config["code"] = {"commit": commit, "clean": None}
+            config["code"] = code
             path.write_text(json.dumps(config, indent=2) + "\n")
 
 
