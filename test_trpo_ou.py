@@ -1483,3 +1483,16 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
         for pid in orphans:  # should they outlive their worker after all
             if alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_seeds_give_each_selected_cell_its_seeds_new_ones_included():
+    runs = reproduce.select(["paper"], seeds=[12])
+    assert ("Walker2d-v5", "trpo", 12) in runs and ("Humanoid-v5", "trpo_ou", 12) in runs
+    assert {k for _, _, k in runs} == {12} and len(runs) == 4
+    assert reproduce.select(["paper"], settings=["trpo"], envs=["Walker2d-v5"], seeds=[0, 1]) \
+        == [("Walker2d-v5", "trpo", 0), ("Walker2d-v5", "trpo", 1)]
+    out = subprocess.run([sys.executable, os.path.join(HERE, "experiments", "reproduce.py"),
+                          "--groups", "paper", "--seeds", "-3", "--print-commands"],
+                         capture_output=True, text=True, cwd=HERE, check=False)
+    assert out.returncode == 1 and "--seeds must be integers in [0, 2^32 - 1]" in out.stderr
+    assert out.stdout == "" and len(out.stderr.strip().splitlines()) == 1

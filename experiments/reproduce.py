@@ -364,7 +364,8 @@ def select(groups, settings=None, envs=None, seeds=None):
     """The runs of the groups that pass the filters, without repeats, seed-major.
 
     An env in envs that no group names (Pendulum-v1 for a quick check, say) takes the runs
-    the group gives Walker2d-v5."""
+    the group gives Walker2d-v5. ``seeds`` replaces each selected cell's seeds: it can add
+    seeds that the group does not hold (``--seeds 12 --groups paper``)."""
     runs = []
     for name in groups:
         if name == "confirm" and load_confirmation() is None:
@@ -374,8 +375,11 @@ def select(groups, settings=None, envs=None, seeds=None):
         named = list(dict.fromkeys(r[0] for r in group))  # in the group's order
         for env in named if envs is None else envs:
             like = env if env in named else "Walker2d-v5"
-            runs += [(env, s, k) for e, s, k in group if e == like
-                     and (settings is None or s in settings) and (seeds is None or k in seeds)]
+            cells = [(s, k) for e, s, k in group if e == like
+                     and (settings is None or s in settings)]
+            if seeds is not None:
+                cells = [(s, k) for s in dict.fromkeys(s for s, _ in cells) for k in seeds]
+            runs += [(env, s, k) for s, k in cells]
     # No repeats; stable sort: every cell gets seed 0 before any gets seed 1.
     return sorted(dict.fromkeys(runs), key=lambda r: r[2])
 
@@ -406,7 +410,8 @@ def main(argv=None):
                    help="only these settings (default: every setting of the groups)")
     p.add_argument("--envs", nargs="+", help="only these envs (another env takes the "
                    "runs of Walker2d-v5)")
-    p.add_argument("--seeds", nargs="+", type=int, help="only these seeds")
+    p.add_argument("--seeds", nargs="+", type=int, help="the seeds to run for each selected "
+                   "cell (default: the group's own), new ones included")
     p.add_argument("--total-steps", type=int, default=1_000_000, help="budget of each run")
     p.add_argument("--results", default=os.path.join(ROOT, "results"),
                    help="folder of <env>/<setting>/seed<k>/ (default: results/ in the "
@@ -427,6 +432,8 @@ def main(argv=None):
     p.error = lambda message: sys.exit(f"reproduce.py: error: {message} (see --help)")  # one line
     args = p.parse_args(argv)
     results = os.path.abspath(args.results)
+    if any(not 0 <= k < 2 ** 32 for k in args.seeds or ()):
+        p.error(f"--seeds must be integers in [0, 2^32 - 1], got {args.seeds}")
     try:
         trpo_flags = shlex.split(args.trpo_flags or "")
     except ValueError as e:
