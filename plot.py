@@ -768,10 +768,14 @@ def file_block(path):
 
 
 def provenance(results):
-    """results/PROVENANCE.md: the code commit of each cell's runs, from their config.json."""
+    """results/PROVENANCE.md: the code commit of each cell's finished runs, from their
+    config.json (a run still going is left out, as from every docs block)."""
     cells = {}
     for path in sorted(Path(results).glob("**/seed*/config.json")):
-        code = json.loads(path.read_text()).get("code") or {}
+        config = json.loads(path.read_text())
+        if not reproduce.is_finished(str(path.parent), config.get("total_steps", math.inf)):
+            continue
+        code = config.get("code") or {}
         commit, clean = code.get("commit"), code.get("clean")
         state = ("unknown" if commit is None else
                  f"{commit}" + {True: "", False: ", tree not clean", None: ", clean: unknown"}[clean])
