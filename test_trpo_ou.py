@@ -666,9 +666,10 @@ def test_kill_9_leaves_a_resumable_run(tmp_path):
     while time.time() < deadline and (not (run / "progress.csv").exists()
                                       or len(read_rows(run / "progress.csv")) < 5):
         time.sleep(0.05)
-    proc.kill()
+    proc.kill()  # SIGKILL: no handler runs; the OS drops its run-directory lock with it
     proc.wait(timeout=30)
-    assert run_cli("--resume", str(run)).returncode == 0
+    assert (run / "run.lock").read_text().strip() == str(proc.pid)  # the dead owner's
+    assert run_cli("--resume", str(run)).returncode == 0  # a new process, free to write
     rows = read_rows(run / "progress.csv")
     assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
 
@@ -1222,7 +1223,7 @@ def test_a_stop_signal_ends_a_huge_batch_at_once(tmp_path):
     deadline = time.time() + 60
     while time.time() < deadline and not (run / "progress.csv").exists():
         time.sleep(0.1)
-    time.sleep(1.0)  # into the collection of the first batch (minutes long)
+    time.sleep(0.5)  # into the collection of the first batch (minutes long)
     sent = time.time()
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
@@ -1232,28 +1233,23 @@ def test_a_stop_signal_ends_a_huge_batch_at_once(tmp_path):
     assert not (run / "checkpoint.pt").exists() and (run / "config.json").exists()
 
 
-def test_a_run_directory_has_one_writer_and_kill_9_frees_it(tmp_path):
+def test_a_run_directory_has_one_writer(tmp_path):
+    """flock conflicts between two opens of the file, in one process as in two: the lock
+    held here stands for a live training process (test_kill_9_... shows that a SIGKILLed
+    one leaves no stale lock)."""
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
-                             "Pendulum-v1", "--total-steps", "1000000", "--batch-steps", "200",
-                             "--checkpoint-every", "1", "--logdir", str(run), "--quiet"],
-                            stderr=subprocess.PIPE, text=True, cwd=HERE)
-    try:
-        deadline = time.time() + 60
-        while time.time() < deadline and not (run / "checkpoint.pt").exists():
-            time.sleep(0.1)
-        for args in (["--resume", run], ["--env", "Pendulum-v1", "--logdir", run, "--overwrite"]):
+    trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)
+    before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json", "progress.csv")}
+    with trpo_ou.lock_run_dir(str(run)):
+        for args in (["--resume", run, "--total-steps", 800],
+                     ["--env", "Pendulum-v1", "--total-steps", 400, "--batch-steps", 200,
+                      "--logdir", run, "--overwrite"]):
             out = run_main(*args)
             assert out.returncode == 75, out.stderr
-            assert f"is in use by process {proc.pid}" in out.stderr
+            assert f"is in use by process {os.getpid()}" in out.stderr
             assert len(out.stderr.strip().splitlines()) == 1
-    finally:
-        proc.kill()  # SIGKILL: no handler runs, the OS drops the lock
-        proc.communicate(timeout=30)
-    rows = read_rows(run / "progress.csv")
-    with trpo_ou.lock_run_dir(str(run)) as lock, open(lock.name) as f:  # free, and ours now
-        assert f.read().strip() == str(os.getpid())
-    assert len(read_rows(run / "progress.csv")) == len(rows)  # the refused ones wrote nothing
+        assert {p: (run / p).read_bytes() for p in before} == before  # nothing touched
+    assert run_main("--resume", run, "--total-steps", 800, "--quiet").returncode == 0
 
 
 def test_evaluate_scores_the_mean_action_from_plain_resets(tmp_path):
