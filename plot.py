@@ -649,6 +649,34 @@ def suite_block(runs, last):
                    "+- std over seeds")], rows)
 
 
+def replication_block(runs, path=None):
+    """The pre-declared replication (experiments/replication.json): its runs so far, and its
+    one Welch test once every run of both sides has finished (no look at the estimates
+    before: the declaration fixed the seeds, not a stopping rule)."""
+    decl = json.loads(Path(path or reproduce.REPLICATION).read_text())
+    env, sides, seeds = decl["env"], (decl["baseline"], decl["setting"]), decl["seeds"]
+    finished = {s: pick(runs, {(env, s): seeds}) for s in sides}
+    power = decl["power"]
+    declared = (f"Declared: `{decl['setting']}` ({flags_text(decl['setting'])}) against "
+             f"`{decl['baseline']}` on {env}, seeds {reproduce.seeds_text(seeds)}, "
+             f"{len(seeds)} a side; a two-sided Welch test on the final eval return, alpha "
+             f"{decl['alpha']}. Power from the committed runs' pooled seed-to-seed std "
+             f"({power['pooled_sd']:.0f}): {power['power_at_15_percent']:.2f} for a 15% "
+             f"difference ({0.15 * power['baseline_mean']:.0f}), 0.8 for "
+             f"{power['detectable_at_power_0.8']:.0f}.")
+    lines = [declared, ""]
+    if any(len(finished[s]) < len(seeds) for s in sides):
+        return lines + table(["setting", "runs finished"],
+                             [[s, f"{len(finished[s])} of {len(seeds)}"] for s in sides]) + [
+            "", "The test is reported once all runs have finished."]
+    finals = {s: [final_eval(r, decl["last_evals"]) for r in finished[s]] for s in sides}
+    diff, p = fmt_diff(finals[decl["baseline"]], finals[decl["setting"]])
+    return lines + table(["setting", "seeds", "final eval [95% t-CI]", "median",
+                          f"{decl['setting']} - {decl['baseline']} [Welch 95% CI]", "p (Welch)"],
+                         [[s, len(finals[s]), fmt_ci(finals[s]), f"{np.median(finals[s]):.0f}",
+                           *((diff, p) if s == decl["setting"] else ("", ""))] for s in sides])
+
+
 def draws_block(runs, reruns, last):
     """Humanoid-v5 TRPO drawn twice on seeds 0-4 (and 4 more seeds of the second draw),
     and each setting of seeds 0-4 against each draw (Welch, unadjusted)."""
@@ -798,6 +826,7 @@ def docs_blocks(results, last):
     blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
               for key, _, cells, refs in sections()}
     blocks.update({"suite": lambda: suite_block(runs, last),
+                   "replication": lambda: replication_block(runs),
                    "draws": lambda: draws_block(runs, reruns, last),
                    "marks": lambda: marks_block(runs, reruns),
                    "warmup": lambda: warmup_block(runs, results),

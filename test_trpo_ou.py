@@ -1492,3 +1492,20 @@ def test_seeds_give_each_selected_cell_its_seeds_new_ones_included():
                          capture_output=True, text=True, cwd=HERE, check=False)
     assert out.returncode == 1 and "--seeds must be integers in [0, 2^32 - 1]" in out.stderr
     assert out.stdout == "" and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_path):
+    decl = {**json.loads(plot.Path(reproduce.REPLICATION).read_text()), "seeds": [0, 1, 2]}
+    (tmp_path / "decl.json").write_text(json.dumps(decl))
+
+    def run(setting, seed, final):
+        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+        return plot.Run("Walker2d-v5", setting, seed, 1e6, False, steps,
+                        np.full(3, float(final)), steps, np.full(3, 1.0))
+    base, other = [run("trpo", k, v) for k, v in enumerate((4000, 4200, 3800))], \
+        [run("start_p0.25", k, v) for k, v in enumerate((4500, 4700, 4300))]
+    partial = "\n".join(plot.replication_block(base + other[:2], tmp_path / "decl.json"))
+    assert "| start_p0.25 | 2 of 3 |" in partial and "Welch 95% CI]" not in partial
+    whole = "\n".join(plot.replication_block(base + other, tmp_path / "decl.json"))
+    diff, low, high, p = plot.welch([4000, 4200, 3800], [4500, 4700, 4300])
+    assert f"| +500 [{low:+.0f}, {high:+.0f}] | {p:.3f} |" in whole and diff == 500
