@@ -620,24 +620,6 @@ COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return",
            "explained_variance", "fps", "time_s"]
 
 
-def check_memory(cfg, obs_dim, act_dim):
-    """Refuse settings whose one iteration would need more than half of this machine's
-    memory. A rough upper bound: per batch row the float64 batch, its normalised float32
-    copies and the activations kept for double backprop; per parameter about 40 bytes."""
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):  # not a POSIX system: no check
-        return
-    hidden = cfg.hidden_sizes
-    per_row = 8 * (2 * obs_dim + act_dim + 5) + 16 * obs_dim + 4 * 8 * sum(hidden)
-    params = sum((a + 1) * b for a, b in itertools.pairwise([obs_dim, *hidden, act_dim + 1]))
-    need = cfg.batch_steps * per_row + 40 * 2 * params
-    if need > total / 2:
-        raise UserError(f"--batch-steps {cfg.batch_steps:,} with --hidden {cfg.hidden} needs "
-                        f"about {need / 2 ** 30:.1f} GiB for one iteration on {cfg.env}, more "
-                        f"than half of this machine's {total / 2 ** 30:.1f} GiB")
-
-
 class Trainer:
     """All training state and one ``iterate()`` = collect a batch, TRPO step, critic fit."""
 
@@ -740,8 +722,28 @@ class Trainer:
 
 
 # =====================================================================================
-# PLUMBING. Everything above is the algorithm; below are files, resume, watching, CLI.
+# PLUMBING. Everything above is the algorithm; below are resource guards, files, resume,
+# watching, CLI.
 # =====================================================================================
+
+# -------------------------------------------------- what one iteration may take
+def check_memory(cfg, obs_dim, act_dim):
+    """Refuse settings whose one iteration would need more than half of this machine's
+    memory. A rough upper bound: per batch row the float64 batch, its normalised float32
+    copies and the activations kept for double backprop; per parameter about 40 bytes."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # not a POSIX system: no check
+        return
+    hidden = cfg.hidden_sizes
+    per_row = 8 * (2 * obs_dim + act_dim + 5) + 16 * obs_dim + 4 * 8 * sum(hidden)
+    params = sum((a + 1) * b for a, b in itertools.pairwise([obs_dim, *hidden, act_dim + 1]))
+    need = cfg.batch_steps * per_row + 40 * 2 * params
+    if need > total / 2:
+        raise UserError(f"--batch-steps {cfg.batch_steps:,} with --hidden {cfg.hidden} needs "
+                        f"about {need / 2 ** 30:.1f} GiB for one iteration on {cfg.env}, more "
+                        f"than half of this machine's {total / 2 ** 30:.1f} GiB")
+
 
 # --------------------------------------------------------- env state, for exact resume
 def find_wrapper(env, kind):
