@@ -635,6 +635,14 @@ def finals_text(rs, last):
     return [fmt_ci(final), f"{np.median(final):.0f}", str(len(rs))]
 
 
+def best_mean_eval(rs):
+    """Tianshou's metric: the maximum over training of the seed-mean evaluation curve."""
+    if not rs:
+        return ""
+    _, mean, _, _ = band([(r.eval_steps, r.eval_return) for r in rs])
+    return f"{mean.max():.0f}"
+
+
 def suite_block(runs, last):
     cells = {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
              **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer())}
@@ -642,9 +650,12 @@ def suite_block(runs, last):
     for env in reproduce.SUITE:
         ours = pick(runs, {(env, "trpo"): cells.get((env, "trpo"), [])})
         peer = pick(runs, {(env, reproduce.PEER): cells.get((env, reproduce.PEER), [])})
-        rows.append([env, *finals_text(ours, last), *finals_text(peer, last), TIANSHOU[env]])
+        rows.append([env, *finals_text(ours, last), best_mean_eval(ours),
+                     *finals_text(peer, last), best_mean_eval(peer), TIANSHOU[env]])
     return table(["env", "ours (v1): final eval [95% t-CI]", "median", "seeds",
+                  "ours (v1): max of the seed-mean eval curve",
                   "peer sb3-contrib: final eval [95% t-CI]", "median", "seeds",
+                  "peer: max of the seed-mean eval curve",
                   ("Tianshou TRPO (v3 envs): max over training of the 10-seed mean eval, "
                    "+- std over seeds")], rows)
 

@@ -1509,3 +1509,13 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     whole = "\n".join(plot.replication_block(base + other, tmp_path / "decl.json"))
     diff, low, high, p = plot.welch([4000, 4200, 3800], [4500, 4700, 4300])
     assert f"| +500 [{low:+.0f}, {high:+.0f}] | {p:.3f} |" in whole and diff == 500
+
+
+def test_tianshous_metric_is_the_max_of_the_mean_curve_not_the_mean_of_the_maxima():
+    steps = np.array([25e3, 50e3, 75e3])
+
+    def run(seed, evals):
+        return plot.Run("Ant-v5", "trpo", seed, 75e3, False, steps, np.array(evals, float),
+                        steps, np.ones(3))
+    assert plot.best_mean_eval([run(0, [1, 3, 2]), run(1, [3, 1, 2])]) == "2"
+    assert plot.best_mean_eval([]) == ""
