@@ -688,6 +688,49 @@ def replication_block(runs, path=None):
                            *((diff, p) if s == decl["setting"] else ("", ""))] for s in sides])
 
 
+def normalised_scores(runs, settings, last):
+    """{setting: {env: final eval / the peer's mean final eval there}} over the suite's envs
+    where the peer and every one of ``settings`` have finished runs."""
+    cells = {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
+             **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer())}
+    by = {(env, s): [final_eval(r, last) for r in pick(runs, {(env, s): cells.get((env, s), [])})]
+          for env in reproduce.SUITE for s in (*settings, reproduce.PEER)}
+    envs = [env for env in reproduce.SUITE if all(by[env, s] for s in (*settings,
+                                                                        reproduce.PEER))]
+    return {s: {env: np.array(by[env, s]) / np.mean(by[env, reproduce.PEER]) for env in envs}
+            for s in settings}
+
+
+def iqm_interval(scores_by_env, resamples=2000, seed=0):
+    """Interquartile mean of all runs' normalised scores, and its 95% stratified-bootstrap
+    interval (Agarwal et al. 2021): scipy.stats.bootstrap resamples each env's runs within
+    that env. NaN interval where an env has a single run (nothing to resample)."""
+    samples = list(scores_by_env.values())
+
+    def iqm(*xs, axis=-1):
+        return stats.trim_mean(np.concatenate(xs, axis=axis), 0.25, axis=axis)
+    point = float(iqm(*samples))
+    if any(len(x) < 2 for x in samples):
+        return point, math.nan, math.nan
+    boot = stats.bootstrap(samples, iqm, n_resamples=resamples, method="percentile",
+                           random_state=np.random.default_rng(seed))
+    return point, float(boot.confidence_interval.low), float(boot.confidence_interval.high)
+
+
+def aggregate_block(runs, last):
+    """The IQM of peer-normalised final scores over the envs where ours and the peer have
+    finished runs, with its stratified-bootstrap interval."""
+    scores = normalised_scores(runs, ["trpo"], last)["trpo"]
+    if not scores:
+        return ["No env has finished runs of both ours and the peer yet."]
+    point, low, high = iqm_interval(scores)
+    interval = "" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
+    return table(["defaults", "envs", "runs",
+                  "IQM of final eval / peer mean [95% stratified bootstrap CI]"],
+                 [["v1", ", ".join(scores), sum(len(v) for v in scores.values()),
+                   f"{point:.2f}{interval}"]])
+
+
 def draws_block(runs, reruns, last):
     """Humanoid-v5 TRPO drawn twice on seeds 0-4 (and 4 more seeds of the second draw),
     and each setting of seeds 0-4 against each draw (Welch, unadjusted)."""
@@ -838,6 +881,7 @@ def docs_blocks(results, last):
               for key, _, cells, refs in sections()}
     blocks.update({"suite": lambda: suite_block(runs, last),
                    "replication": lambda: replication_block(runs),
+                   "aggregate": lambda: aggregate_block(runs, last),
                    "draws": lambda: draws_block(runs, reruns, last),
                    "marks": lambda: marks_block(runs, reruns),
                    "warmup": lambda: warmup_block(runs, results),

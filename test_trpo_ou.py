@@ -1519,3 +1519,13 @@ def test_tianshous_metric_is_the_max_of_the_mean_curve_not_the_mean_of_the_maxim
                         steps, np.ones(3))
     assert plot.best_mean_eval([run(0, [1, 3, 2]), run(1, [3, 1, 2])]) == "2"
     assert plot.best_mean_eval([]) == ""
+
+
+def test_the_aggregate_is_the_iqm_of_normalised_scores_with_a_stratified_bootstrap():
+    point, low, high = plot.iqm_interval({"a": np.array([1.0, 2, 3, 4]),
+                                          "b": np.array([10.0, 20, 30, 40])})
+    assert point == np.mean([3, 4, 10, 20]) and low < point < high
+    # Resampled within each env, two constant envs keep their share: no spread at all (a
+    # bootstrap over the pooled runs would mix them and spread).
+    assert plot.iqm_interval({"a": np.ones(3), "b": np.full(3, 2.0)}) == (1.5, 1.5, 1.5)
+    assert math.isnan(plot.iqm_interval({"a": np.ones(1), "b": np.ones(3)})[1])
