@@ -283,6 +283,51 @@ def plot_curves(env, runs, path, title):
     save(fig, path)
 
 
+def plot_suite(runs, figures, last):
+    """The suite's figures: learning curves, one panel per env (ours at v1 and the peer),
+    and the performance profile of peer-normalised final scores (Agarwal et al. 2021)."""
+    cells = {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
+             **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer())}
+    fig, axes = plt.subplots(3, 3, figsize=(14, 11))
+    for ax, env in zip(axes.flat, reproduce.SUITE):
+        for s, name in (("trpo", "ours (v1)"), (reproduce.PEER, "peer sb3-contrib")):
+            rs = pick(runs, {(env, s): cells.get((env, s), [])})
+            if rs:  # min-max over seeds: a t-band of 2 or 3 seeds would fill the panel
+                grid, mean, _, _ = band([(r.eval_steps, r.eval_return) for r in rs])
+                each = [np.interp(grid, r.eval_steps, r.eval_return) for r in rs]
+                ax.plot(grid, mean, color=COLORS.get(s), label=f"{name} (n={len(rs)})")
+                ax.fill_between(grid, np.min(each, 0), np.max(each, 0), color=COLORS.get(s),
+                                alpha=0.25, linewidth=0)
+        if not ax.lines:
+            ax.text(0.5, 0.5, "not run yet", ha="center", va="center", transform=ax.transAxes)
+        ax.set(title=env, xlabel="simulator steps", ylabel="eval return")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper left", fontsize="small")
+    fig.suptitle("TRPO on the MuJoCo suite: mean eval return over seeds, shaded from the "
+                 "lowest to the highest seed")
+    fig.tight_layout()
+    save(fig, figures / "suite_curves.png")
+    scores = normalised_scores(runs, ["trpo"], last)["trpo"]
+    if not scores:
+        warn("no env has finished runs of ours and the peer: suite_profile.png not drawn")
+        return
+    pooled = np.concatenate(list(scores.values()))
+    taus = np.linspace(0, max(2.0, pooled.max()), 201)
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.plot(taus, [(pooled > t).mean() for t in taus], color=COLORS["trpo"],
+            label=f"ours (v1), {len(pooled)} runs on {len(scores)} envs")
+    ax.set(xlabel="final eval / the peer's mean on the same env (tau)",
+           ylabel="fraction of runs with a score > tau",
+           title="Performance profile (Agarwal et al. 2021)")
+    ax.axvline(1.0, color="0.5", linewidth=0.8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    save(fig, figures / "suite_profile.png")
+
+
 # --------------------------------------------------------------------------- Figures 2 and 3
 def push_body(force, dt=0.01, friction=0.1):
     """Position of a point mass pushed by force[t] (rows: steps, columns: sample paths)."""
@@ -348,7 +393,12 @@ def sections():
              cells_of(reproduce.confirm()), {}),
             ("peer", "Peer implementation: sb3-contrib TRPO", cells_of(reproduce.peer()), trpo),
             ("suite", "The other MuJoCo tasks at the v1 defaults: TRPO and the peer",
-             cells_of(reproduce.suite_v1() + reproduce.suite_peer()), {})]
+             cells_of(reproduce.suite_v1() + reproduce.suite_peer()), {}),
+            ("defaults", "Screening of candidate defaults (experiments/defaults.json), 3 seeds",
+             cells_of(reproduce.defaults()),
+             {(env, "trpo"): range(3) for env, _, _ in reproduce.defaults()}),
+            ("replication", "Replication (pre-declared, experiments/replication.json)",
+             cells_of(reproduce.replication()), {})]
 
 
 def pick(runs, cells):
@@ -465,6 +515,8 @@ def section_lines(runs, key, cells, refs, last):
     """The markdown of one group's section of the results table (without its heading)."""
     if key == "confirm" and reproduce.load_confirmation() is None:
         return ["experiments/confirmation.json is missing: no confirmation yet."]
+    if key == "replication":  # no estimate before all its runs are in: its own block
+        return replication_block(runs)
     lines, missing = table_rows(runs, cells, refs, last)
     if missing:
         warn(f"{key}: no runs yet for {', '.join(missing)}")
@@ -472,7 +524,7 @@ def section_lines(runs, key, cells, refs, last):
         return [f"No runs yet (of {sum(map(len, cells.values()))})."]
     out = HEADER + lines
     if any(c not in cells for c in refs):
-        out += ["", "\\* reference rows, from the paper and ablation groups' seeds."]
+        out += ["", "\\* reference rows, from the runs of another group."]
     if key == "confirm":
         out += ["", *confirmation_tests(runs, reproduce.load_confirmation(), last)]
     return out
@@ -979,6 +1031,7 @@ def main(argv=None):
             plot_curves(env, env_runs, figures / f"curves_{env}.png", env)
     if not any(pick(runs, cells["screen"])):
         warn("no screening runs yet: sensitivity_<env>.png not drawn")
+    plot_suite([r for r in runs if not r.in_progress], figures, args.last)
     starts = Path(args.results) / "start_states.csv"
     if starts.exists():
         plot_start_states(starts, figures / "start_states.png")
