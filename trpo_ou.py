@@ -1031,6 +1031,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
                 if stop and not done:
                     raise StopRequested(stop[0])
     except StopRequested as e:
+        writing[0] = True  # a further signal waits: this is the last write
         if snapshot is not None and saved != whole:
             written(paths["checkpoint.pt"], run_dir, saved, atomic_write, paths["checkpoint.pt"],
                     lambda c: c.write(snapshot.getvalue()), "wb")
