@@ -669,7 +669,7 @@ def test_kill_9_leaves_a_resumable_run(tmp_path):
     proc.kill()  # SIGKILL: no handler runs; the OS drops its run-directory lock with it
     proc.wait(timeout=30)
     assert (run / "run.lock").read_text().strip() == str(proc.pid)  # the dead owner's
-    assert run_cli("--resume", str(run)).returncode == 0  # a new process, free to write
+    assert run_main("--resume", run, "--quiet").returncode == 0  # free to write again
     rows = read_rows(run / "progress.csv")
     assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
 
