@@ -70,14 +70,6 @@ def arg(default, help, choices=None):
     return field(default=default, metadata={"help": help, "choices": choices})
 
 
-# Bounds that keep one iteration finite (Config.validate; the memory bound is in Trainer).
-SEED_MAX = 2 ** 32 - 1
-CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
-        "vf_epochs": 1_000, "eval_episodes": 10_000, "warmup_steps": 10_000,
-        "warmup_retries": 1_000}
-PLAIN = {"trpo": "plain TRPO (no OU flag)", "trpo_ou_start": "--ou-start alone (the rest as given)",
-         "trpo_ou_explore": "--ou-explore alone (the rest as given)"}
-
 # Named sets of defaults. Config's field defaults are the newest set; an older set lists
 # the values in which it differs, so that its runs keep reproducing (--defaults v1).
 DEFAULTS = {"v1": {}}  # v1: the study's settings (the paper comparison, ablation, screening)
@@ -158,31 +150,7 @@ class Config:
                 if not ok(getattr(self, name)):
                     raise UserError(f"--{name.replace('_', '-')} must be {good}, "
                                     f"got {getattr(self, name)!r}")
-        for name in ("seed", "eval_seed"):
-            if not 0 <= getattr(self, name) <= SEED_MAX:
-                raise UserError(f"--{name.replace('_', '-')} must be an integer in "
-                                f"[0, 2^32 - 1], got {getattr(self, name)}")
-        for name, cap in CAPS.items():  # beyond these one iteration takes hours or forever
-            if getattr(self, name) > cap:
-                raise UserError(f"--{name.replace('_', '-')} must be at most {cap:,}, got "
-                                f"{getattr(self, name):,}")
-        if self.batch_steps > self.total_steps:
-            raise UserError(f"--batch-steps {self.batch_steps:,} is more than --total-steps "
-                            f"{self.total_steps:,}: the first batch alone would pass the budget")
-        # [OU] A part whose settings switch it off would train something else under its name.
-        off = [(self.ou_explore and self.ou_sigma == 0, "explore",
-                "--ou-sigma 0 gives part 2 (exploration) no noise"),
-               (self.ou_start and self.warmup_steps == 0, "start",
-                "--warmup-steps 0 gives part 1 (start states) no warm-up"),
-               (self.ou_start and self.warmup_prob == 0, "start",
-                "--warmup-prob 0 gives part 1 (start states) no warm-up")]
-        for is_off, part, why in off:
-            if is_off:
-                left = {"start": self.ou_start, "explore": self.ou_explore, part: False}
-                same = dataclasses.replace(self, ou_start=left["start"],
-                                           ou_explore=left["explore"])
-                raise UserError(f"{why}: these settings amount to {PLAIN[same.variant]}; "
-                                "give that instead")
+        check_bounds(self)  # seeds, caps, budget, parts switched off: in the plumbing
 
     @property
     def hidden_sizes(self):
@@ -727,6 +695,46 @@ class Trainer:
 # =====================================================================================
 
 # -------------------------------------------------- what one iteration may take
+# Bounds that keep one iteration finite (Config.validate; the memory bound is in Trainer).
+SEED_MAX = 2 ** 32 - 1
+CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
+        "vf_epochs": 1_000, "eval_episodes": 10_000, "warmup_steps": 10_000,
+        "warmup_retries": 1_000}
+PLAIN = {"trpo": "plain TRPO (no OU flag)", "trpo_ou_start": "--ou-start alone (the rest as given)",
+         "trpo_ou_explore": "--ou-explore alone (the rest as given)"}
+
+
+def check_bounds(cfg):
+    """Refuse, as UserError, seeds outside what numpy and torch take, settings that make one
+    iteration unbounded, a batch above the budget, and [OU] settings that switch a part of
+    the strategy off while the run carries its name."""
+    for name in ("seed", "eval_seed"):
+        if not 0 <= getattr(cfg, name) <= SEED_MAX:
+            raise UserError(f"--{name.replace('_', '-')} must be an integer in "
+                            f"[0, 2^32 - 1], got {getattr(cfg, name)}")
+    for name, cap in CAPS.items():  # beyond these one iteration takes hours or forever
+        if getattr(cfg, name) > cap:
+            raise UserError(f"--{name.replace('_', '-')} must be at most {cap:,}, got "
+                            f"{getattr(cfg, name):,}")
+    if cfg.batch_steps > cfg.total_steps:
+        raise UserError(f"--batch-steps {cfg.batch_steps:,} is more than --total-steps "
+                        f"{cfg.total_steps:,}: the first batch alone would pass the budget")
+    # [OU] A part whose settings switch it off would train something else under its name.
+    off = [(cfg.ou_explore and cfg.ou_sigma == 0, "explore",
+            "--ou-sigma 0 gives part 2 (exploration) no noise"),
+           (cfg.ou_start and cfg.warmup_steps == 0, "start",
+            "--warmup-steps 0 gives part 1 (start states) no warm-up"),
+           (cfg.ou_start and cfg.warmup_prob == 0, "start",
+            "--warmup-prob 0 gives part 1 (start states) no warm-up")]
+    for is_off, part, why in off:
+        if is_off:
+            left = {"start": cfg.ou_start, "explore": cfg.ou_explore, part: False}
+            same = dataclasses.replace(cfg, ou_start=left["start"],
+                                       ou_explore=left["explore"])
+            raise UserError(f"{why}: these settings amount to {PLAIN[same.variant]}; "
+                            "give that instead")
+
+
 def check_memory(cfg, obs_dim, act_dim):
     """Refuse settings whose one iteration would need more than half of this machine's
     memory. A rough upper bound: per batch row the float64 batch, its normalised float32
