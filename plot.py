@@ -783,6 +783,70 @@ def aggregate_block(runs, last):
                    f"{point:.2f}{interval}"]])
 
 
+def defaults_rule(runs, path=None):
+    """The pre-declared rule of experiments/defaults.json on the finished runs: per candidate
+    (v1 first) and env, the mean final eval; its eligibility and IQM of peer-normalised
+    scores; and the choice, None until every run the rule names has finished.
+
+    Returns (envs, rows, noise, peer means, choice, runs missing); a row is (setting, flags,
+    {env: finals}, eligible, iqm)."""
+    decl = json.loads(Path(path or reproduce.DEFAULTS).read_text())
+    envs, seeds, last = decl["envs"], decl["seeds"], 3
+    finished = [r for r in runs if not r.in_progress]
+
+    def finals(env, setting, seeds):
+        return np.array([final_eval(r, last) for r in pick(finished, {(env, setting): seeds})])
+    ref = decl["reference"]["setting"]
+    candidates = {ref: [], **decl["candidates"]}
+    by = {s: {env: finals(env, s, seeds) for env in envs} for s in candidates}
+    peer = {env: finals(env, decl["peer"]["setting"], decl["peer"]["seeds"]) for env in envs}
+    noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan
+             for env in envs for v in [np.array([final_eval(r, last) for r in finished
+                                                 if r.env == env and r.setting == ref])]}
+    missing = sum(len(seeds) - len(v) for s in by for v in by[s].values()) + sum(
+        len(decl["peer"]["seeds"]) - len(v) for v in peer.values())
+    rows = []
+    for s, flags in candidates.items():
+        have = [env for env in envs if len(by[s][env]) and len(by[ref][env])]
+        eligible = all(by[s][env].mean() >= by[ref][env].mean() - noise[env] for env in have)
+        scored = [by[s][env] / peer[env].mean() for env in envs if len(peer[env])]
+        iqm = stats.trim_mean(np.concatenate(scored), 0.25) if any(map(len, scored)) \
+            else math.nan
+        rows.append((s, flags, by[s], eligible, iqm))
+    choice = None
+    if missing == 0:  # eligible, then the highest IQM, then fewer changes, v1 first
+        best = max((r for r in rows if r[3]), key=lambda r: (r[4], -len(r[1])))
+        choice = best[0]
+    return envs, rows, noise, {env: v.mean() if len(v) else math.nan
+                               for env, v in peer.items()}, choice, missing
+
+
+def defaults_block(runs, path=None):
+    envs, rows, noise, peer, choice, missing = defaults_rule(runs, path)
+    short = [env.split("-")[0] for env in envs]
+
+    def cell(v):
+        return "" if not len(v) else f"{v.mean():.0f}" + (f" ({len(v)})" if len(v) < 3 else "")
+    lines = table(["candidate", "flags", *(f"{e}: mean final eval" for e in short),
+                   "eligible", "IQM of final eval / peer mean"],
+                  [["v1" if s == "trpo" else s, flags_text(s) or "(the v1 defaults)",
+                    *(cell(by[env]) for env in envs), "yes" if ok else "no",
+                    "" if math.isnan(iqm) else f"{iqm:.2f}"]
+                   for s, _, by, ok, iqm in rows]
+                  + [["noise: sd of all v1 runs", "", *(f"{noise[e]:.0f}" for e in envs), "", ""],
+                     ["peer sb3-contrib: mean", "", *("" if math.isnan(peer[e]) else
+                                                      f"{peer[e]:.0f}" for e in envs), "", ""]])
+    lines.append("")
+    if choice is None:
+        lines.append(f"Seeds per cell in brackets where fewer than 3 have finished. The rule "
+                     f"chooses once every run it names has finished: {missing} to go; until "
+                     "then 'eligible' and the IQM are of the runs so far.")
+    else:
+        lines.append(f"The rule's choice: **{'v1' if choice == 'trpo' else choice}** "
+                     f"({flags_text(choice) or 'the v1 defaults'}).")
+    return lines
+
+
 def draws_block(runs, reruns, last):
     """Humanoid-v5 TRPO drawn twice on seeds 0-4 (and 4 more seeds of the second draw),
     and each setting of seeds 0-4 against each draw (Welch, unadjusted)."""
@@ -934,6 +998,7 @@ def docs_blocks(results, last):
     blocks.update({"suite": lambda: suite_block(runs, last),
                    "replication": lambda: replication_block(runs),
                    "aggregate": lambda: aggregate_block(runs, last),
+                   "defaults_rule": lambda: defaults_block(runs),
                    "draws": lambda: draws_block(runs, reruns, last),
                    "marks": lambda: marks_block(runs, reruns),
                    "warmup": lambda: warmup_block(runs, results),

@@ -1529,3 +1529,44 @@ def test_the_aggregate_is_the_iqm_of_normalised_scores_with_a_stratified_bootstr
     # bootstrap over the pooled runs would mix them and spread).
     assert plot.iqm_interval({"a": np.ones(3), "b": np.full(3, 2.0)}) == (1.5, 1.5, 1.5)
     assert math.isnan(plot.iqm_interval({"a": np.ones(1), "b": np.ones(3)})[1])
+
+
+def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(tmp_path):
+    decl = {**json.loads(plot.Path(reproduce.DEFAULTS).read_text()), "envs": ["A-v5", "B-v5"],
+            "candidates": {"big": ["--x", "1"], "safe": ["--y", "1"], "same": ["--y", "2",
+                                                                                "--z", "3"]}}
+    (tmp_path / "decl.json").write_text(json.dumps(decl))
+
+    def run(env, setting, seed, final, in_progress=False):
+        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+        return plot.Run(env, setting, seed, 1e6, in_progress, steps, np.full(3, float(final)),
+                        steps, np.ones(3))
+    finals = {"trpo": (1000, 100), "sb3_trpo": (1000, 100),  # v1 as good as the peer
+              "big": (3000, 85),  # far better on A; on B below v1 by 15, more than its noise
+              "safe": (1500, 100), "same": (1500, 100)}  # a tie: the fewer changes wins
+    runs = [run(env, s, k, v + 10 * k) for s, (a, b) in finals.items()
+            for env, v in (("A-v5", a), ("B-v5", b)) for k in range(3)]
+    envs, rows, noise, peer, choice, missing = plot.defaults_rule(runs, tmp_path / "decl.json")
+    assert missing == 0 and noise == {"A-v5": 10.0, "B-v5": 10.0} and peer["B-v5"] == 110
+    eligible = {s: ok for s, _, _, ok, _ in rows}
+    assert eligible == {"trpo": True, "big": False, "safe": True, "same": True}
+    assert choice == "safe"  # not big (highest IQM, not eligible), nor same (more changes)
+    iqm = {s: q for s, _, _, _, q in rows}
+    assert math.isclose(iqm["trpo"], 1.0, rel_tol=0.02) and iqm["big"] > iqm["safe"]
+    # One run still training: the rule does not choose yet.
+    runs[-1] = run("B-v5", "same", 2, 120, in_progress=True)
+    assert plot.defaults_rule(runs, tmp_path / "decl.json")[4:] == (None, 1)
+
+
+def test_the_defaults_are_the_committed_rules_choice():
+    runs = [r for r in plot.load_runs(plot.Path(__file__).parent / "results")
+            if not r.in_progress]
+    choice = plot.defaults_rule(runs)[4]
+    if choice is None:  # before the rule has chosen, only the study's set exists
+        assert list(trpo_ou.DEFAULTS) == ["v1"] and trpo_ou.Config.defaults == "v1"
+        return
+    flags = [] if choice == "trpo" else reproduce.flags_of(choice)
+    newest = trpo_ou.Config().defaults
+    chosen = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(
+        ["--defaults", "v1", *flags])))
+    assert dataclasses.replace(chosen, defaults=newest) == trpo_ou.Config()
