@@ -1547,7 +1547,8 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
     runs = [run(env, s, k, v + 10 * k) for s, (a, b) in finals.items()
             for env, v in (("A-v5", a), ("B-v5", b)) for k in range(3)]
     envs, rows, noise, peer, choice, missing = plot.defaults_rule(runs, tmp_path / "decl.json")
-    assert envs == ["A-v5", "B-v5"] and missing == 0 and noise == {"A-v5": 10.0, "B-v5": 10.0} and peer["B-v5"] == 110
+    assert envs == ["A-v5", "B-v5"] and missing == 0 and peer["B-v5"] == 110
+    assert noise == {"A-v5": 10.0, "B-v5": 10.0}
     eligible = {s: ok for s, _, _, ok, _ in rows}
     assert eligible == {"trpo": True, "big": False, "safe": True, "same": True}
     assert choice == "safe"  # not big (highest IQM, not eligible), nor same (more changes)
