@@ -62,7 +62,8 @@ LABELS = {"trpo": "TRPO", "trpo_ou": "TRPO + OU", "trpo_ou_start": "TRPO + OU st
           "trpo_ou_explore": "TRPO + OU exploration only",
           reproduce.PEER: "sb3-contrib TRPO (rl-zoo settings)"}
 COLORS = {"trpo": "tab:blue", "trpo_ou": "tab:red", "trpo_ou_start": "tab:orange",
-          "trpo_ou_explore": "tab:green", reproduce.PEER: "tab:gray"}
+          "trpo_ou_explore": "tab:green", reproduce.PEER: "tab:gray", "trpo_v2": "tab:purple",
+          "trpo_ou_v2": "tab:red", "start_p0.25_v2": "tab:olive"}
 PAPER_FIGURES = {"Walker2d-v5": "fig6_walker2d.png", "Humanoid-v5": "fig7_humanoid.png"}
 WALKS = 1000.0  # final eval return above this: the policy walks from a plain reset
 GRID = 200
@@ -80,6 +81,8 @@ def save(fig, path):
 
 
 def label(setting):
+    if setting.endswith(reproduce.V2):  # the same setting at the v2 defaults
+        return f"{label(setting[:-len(reproduce.V2)])} (v2)"
     return LABELS.get(setting, setting)
 
 
@@ -284,13 +287,12 @@ def plot_curves(env, runs, path, title):
 
 
 def plot_suite(runs, figures, last):
-    """The suite's figures: learning curves, one panel per env (ours at v1 and the peer),
-    and the performance profile of peer-normalised final scores (Agarwal et al. 2021)."""
-    cells = {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
-             **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer())}
+    """The suite's figures: learning curves, one panel per env (ours at v2 and v1, and the
+    peer), and the performance profile of peer-normalised final scores (Agarwal et al.)."""
+    cells = suite_cells()
     fig, axes = plt.subplots(3, 3, figsize=(14, 11))
     for ax, env in zip(axes.flat, reproduce.SUITE):
-        for s, name in (("trpo", "ours (v1)"), (reproduce.PEER, "peer sb3-contrib")):
+        for s, name in SUITE_SIDES:
             rs = pick(runs, {(env, s): cells.get((env, s), [])})
             if rs:  # min-max over seeds: a t-band of 2 or 3 seeds would fill the panel
                 grid, mean, _, _ = band([(r.eval_steps, r.eval_return) for r in rs])
@@ -309,15 +311,16 @@ def plot_suite(runs, figures, last):
                  "lowest to the highest seed")
     fig.tight_layout()
     save(fig, figures / "suite_curves.png")
-    scores = normalised_scores(runs, ["trpo"], last)["trpo"]
-    if not scores:
+    scores = {s: normalised_scores(runs, [s], last)[s] for s, _ in SUITE_SIDES[:2]}
+    if not any(scores.values()):
         warn("no env has finished runs of ours and the peer: suite_profile.png not drawn")
         return
-    pooled = np.concatenate(list(scores.values()))
-    taus = np.linspace(0, max(2.0, pooled.max()), 201)
+    pooled = {s: np.concatenate(list(v.values())) for s, v in scores.items() if v}
+    taus = np.linspace(0, max(2.0, *(v.max() for v in pooled.values())), 201)
     fig, ax = plt.subplots(figsize=(6, 4.2))
-    ax.plot(taus, [(pooled > t).mean() for t in taus], color=COLORS["trpo"],
-            label=f"ours (v1), {len(pooled)} runs on {len(scores)} envs")
+    for (s, name), v in ((side, pooled[side[0]]) for side in SUITE_SIDES if side[0] in pooled):
+        ax.plot(taus, [(v > t).mean() for t in taus], color=COLORS[s],
+                label=f"{name}, {len(v)} runs on {len(scores[s])} envs")
     ax.set(xlabel="final eval / the peer's mean on the same env (tau)",
            ylabel="fraction of runs with a score > tau",
            title="Performance profile (Agarwal et al. 2021)")
@@ -326,6 +329,42 @@ def plot_suite(runs, figures, last):
     ax.legend(fontsize="small")
     fig.tight_layout()
     save(fig, figures / "suite_profile.png")
+
+
+def plot_suite_ou(runs, path, decl_path=None):
+    """The declared comparisons' final eval per seed: a panel per env, TRPO, --ou and the
+    repair at v2 side by side, a dot per seed (a line joins a seed's three) and the mean with
+    its 95% t-interval."""
+    decl, finals, _ = suite_ou_tests(runs, decl_path)
+    if not any(finals.values()):
+        warn(f"no finished run of experiments/suite_ou.json yet: {path.name} not drawn")
+        return
+    sides = [decl["baseline"], *decl["settings"]]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
+    finished = [r for r in runs if not r.in_progress]
+    for ax, env in zip(axes.flat, decl["envs"]):
+        by_seed = {}
+        for x, side in enumerate(sides):
+            for r in pick(finished, {(env, side + reproduce.V2): decl["seeds"]}):
+                by_seed.setdefault(r.seed, {})[x] = final_eval(r, decl["last_evals"])
+            v = finals[env, side]
+            if v:
+                mean, low, high = t_interval(v)
+                err = None if math.isnan(low) else [[mean - low], [high - mean]]
+                ax.errorbar(x + 0.18, mean, yerr=err, fmt="D", ms=5, capsize=3, zorder=4,
+                            color=COLORS[side + reproduce.V2])
+        for points in by_seed.values():
+            xs = sorted(points)
+            ax.plot(xs, [points[x] for x in xs], color="0.6", linewidth=0.7, marker="o", ms=4,
+                    zorder=3)
+        ax.set_xticks(range(len(sides)), [f"{label(s)}\n(n={len(finals[env, s])})"
+                                          for s in sides], fontsize="small")
+        ax.set(title=env, ylabel="final eval return")
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle("The OU strategy at the v2 defaults: final eval return per seed (a line per "
+                 "seed), mean and 95% t-interval")
+    fig.tight_layout()
+    save(fig, path)
 
 
 # --------------------------------------------------------------------------- Figures 2 and 3
@@ -398,7 +437,11 @@ def sections():
              cells_of(reproduce.defaults()),
              {(env, "trpo"): range(3) for env, _, _ in reproduce.defaults()}),
             ("replication", "Replication (pre-declared, experiments/replication.json)",
-             cells_of(reproduce.replication()), {})]
+             cells_of(reproduce.replication()), {}),
+            ("suite-v2", "TRPO at the v2 defaults on the MuJoCo suite",
+             cells_of(reproduce.suite()), {}),
+            ("suite-ou", ("The OU strategy at the v2 defaults (pre-declared, "
+             "experiments/suite_ou.json)"), cells_of(reproduce.suite_ou()), {})]
 
 
 def pick(runs, cells):
@@ -517,6 +560,8 @@ def section_lines(runs, key, cells, refs, last):
         return ["experiments/confirmation.json is missing: no confirmation yet."]
     if key == "replication":  # no estimate before all its runs are in: its own block
         return replication_block(runs)
+    if key == "suite-ou":  # the same: the declared tests, once all are in
+        return suite_ou_block(runs)
     lines, missing = table_rows(runs, cells, refs, last)
     if missing:
         warn(f"{key}: no runs yet for {', '.join(missing)}")
@@ -663,6 +708,11 @@ TIANSHOU = {"Walker2d-v5": "3826.7 +- 782.7", "Humanoid-v5": "810.1 +- 126.1",
             "Ant-v5": "2866.7 +- 707.9", "Swimmer-v5": "40.9 +- 19.6",
             "InvertedPendulum-v5": "1000.0 +- 0.0", "InvertedDoublePendulum-v5": "8435.2 +- 1073.3",
             "Reacher-v5": "-5.1 +- 0.8"}
+# OpenAI Baselines' TRPO benchmark at 1M steps (the final value of its mean curve), as read
+# off its published plots: approximate, and none for Ant and Humanoid.
+BASELINES = {"HalfCheetah-v5": "~1350", "Hopper-v5": "~2200", "Walker2d-v5": "~2350",
+             "Swimmer-v5": "~95", "Reacher-v5": "~-5", "InvertedPendulum-v5": "~910",
+             "InvertedDoublePendulum-v5": "~7000"}
 
 
 def table(header, rows):
@@ -695,21 +745,35 @@ def best_mean_eval(rs):
     return f"{mean.max():.0f}"
 
 
+def suite_cells():
+    """(env, setting) -> seeds of the suite's runs: TRPO at v2 and at v1, and the peer."""
+    return {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
+            **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer()),
+            **cells_of(reproduce.suite())}
+
+
+SUITE_SIDES = (("trpo_v2", "ours (v2)"), ("trpo", "ours (v1)"), (reproduce.PEER, "peer"))
+
+
 def suite_block(runs, last):
-    cells = {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
-             **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer())}
-    rows = []
+    cells, rows = suite_cells(), []
     for env in reproduce.SUITE:
-        ours = pick(runs, {(env, "trpo"): cells.get((env, "trpo"), [])})
-        peer = pick(runs, {(env, reproduce.PEER): cells.get((env, reproduce.PEER), [])})
-        rows.append([env, *finals_text(ours, last), best_mean_eval(ours),
-                     *finals_text(peer, last), best_mean_eval(peer), TIANSHOU[env]])
-    return table(["env", "ours (v1): final eval [95% t-CI]", "median", "seeds",
-                  "ours (v1): max of the seed-mean eval curve",
-                  "peer sb3-contrib: final eval [95% t-CI]", "median", "seeds",
-                  "peer: max of the seed-mean eval curve",
+        side = {s: pick(runs, {(env, s): cells.get((env, s), [])}) for s, _ in SUITE_SIDES}
+        v2, v1, peer = (side[s] for s, _ in SUITE_SIDES)
+        diff, p = fmt_diff(*([final_eval(r, last) for r in rs] for rs in (peer, v2))) \
+            if v2 and peer else ("", "")
+        rows.append([env, *finals_text(v2, last), *finals_text(v1, last)[::2],
+                     *finals_text(peer, last)[::2], diff, p,
+                     " / ".join(best_mean_eval(rs) or "-" for rs in side.values()),
+                     TIANSHOU[env], BASELINES.get(env, "")])
+    return table(["env", "ours (v2): final eval [95% t-CI]", "median", "seeds",
+                  "ours (v1): final eval [95% t-CI]", "seeds",
+                  "peer sb3-contrib: final eval [95% t-CI]", "seeds",
+                  "v2 - peer [Welch 95% CI]", "p (Welch)",
+                  "max of the seed-mean eval curve: v2 / v1 / peer",
                   ("Tianshou TRPO (v3 envs): max over training of the 10-seed mean eval, "
-                   "+- std over seeds")], rows)
+                   "+- std over seeds"), ("OpenAI Baselines TRPO (v1 or v2 envs), read off "
+                  "its plots at 1M steps")], rows)
 
 
 def replication_block(runs, path=None):
@@ -740,11 +804,60 @@ def replication_block(runs, path=None):
                            *((diff, p) if s == decl["setting"] else ("", ""))] for s in sides])
 
 
+def suite_ou_tests(runs, path=None):
+    """The pre-declared comparisons of experiments/suite_ou.json on the finished runs:
+    (declaration, {(env, setting): finals}, tests), tests None until every run has finished,
+    else one (env, setting, diff, low, high, p, Holm p, verdict) per comparison."""
+    decl = json.loads(Path(path or reproduce.SUITE_OU).read_text())
+    v2, seeds = reproduce.V2, decl["seeds"]
+    finished = [r for r in runs if not r.in_progress]
+    sides = [decl["baseline"], *decl["settings"]]
+    finals = {(env, s): [final_eval(r, decl["last_evals"])
+                         for r in pick(finished, {(env, s + v2): seeds})]
+              for env in decl["envs"] for s in sides}
+    if any(len(v) < len(seeds) for v in finals.values()):
+        return decl, finals, None
+    pairs = [(env, s) for env in decl["envs"] for s in decl["settings"]]
+    welches = [welch(finals[env, decl["baseline"]], finals[env, s]) for env, s in pairs]
+    adjusted = holm([w[3] for w in welches])
+    tests = []
+    for (env, s), (diff, low, high, p), p_holm in zip(pairs, welches, adjusted):
+        verdict = "level" if not p_holm < decl["alpha"] else "helps" if diff > 0 else "hurts"
+        tests.append((env, s, diff, low, high, p, p_holm, verdict))
+    return decl, finals, tests
+
+
+def suite_ou_block(runs, path=None):
+    """The declared comparisons: runs finished per cell until all are in, then the 12-row
+    Holm table."""
+    decl, finals, tests = suite_ou_tests(runs, path)
+    base, n = decl["baseline"], len(decl["seeds"])
+    declared = (f"Declared in experiments/suite_ou.json before its first run: at the v2 "
+                f"defaults, on seeds {reproduce.seeds_text(decl['seeds'])}, each setting "
+                f"against {label(base)} on the same env, a two-sided Welch test on the final "
+                f"eval return, Holm over the {len(decl['envs']) * len(decl['settings'])} "
+                f"comparisons, alpha {decl['alpha']}.")
+    lines = [declared, ""]
+    if tests is None:
+        return lines + table(["env", *(f"{label(s)} (v2): runs finished" for s in
+                                       (base, *decl["settings"]))],
+                             [[env, *(f"{len(finals[env, s])} of {n}" for s in
+                                      (base, *decl["settings"]))] for env in decl["envs"]]) + [
+            "", "The tests are reported once every run has finished."]
+    rows = [[env, label(s), flags_text(s), fmt_ci(finals[env, base]), fmt_ci(finals[env, s]),
+             f"{diff:+.0f}" + ("" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"),
+             fmt_p(p), fmt_p(p_holm), verdict]
+            for env, s, diff, low, high, p, p_holm, verdict in tests]
+    return lines + table(["env", "setting", "flags", f"{label(base)} (v2): final eval [95% t-CI]",
+                          "setting (v2): final eval [95% t-CI]",
+                          f"setting - {label(base)} [Welch 95% CI]", "p (Welch)", "p (Holm)",
+                          "verdict"], rows)
+
+
 def normalised_scores(runs, settings, last):
     """{setting: {env: final eval / the peer's mean final eval there}} over the suite's envs
     where the peer and every one of ``settings`` have finished runs."""
-    cells = {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
-             **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer())}
+    cells = suite_cells()
     by = {(env, s): [final_eval(r, last) for r in pick(runs, {(env, s): cells.get((env, s), [])})]
           for env in reproduce.SUITE for s in (*settings, reproduce.PEER)}
     envs = [env for env in reproduce.SUITE if all(by[env, s] for s in (*settings,
@@ -770,17 +883,20 @@ def iqm_interval(scores_by_env, resamples=2000, seed=0):
 
 
 def aggregate_block(runs, last):
-    """The IQM of peer-normalised final scores over the envs where ours and the peer have
-    finished runs, with its stratified-bootstrap interval."""
-    scores = normalised_scores(runs, ["trpo"], last)["trpo"]
-    if not scores:
+    """The IQM of peer-normalised final scores, v2 and v1, each over the envs where it and
+    the peer have finished runs, with its stratified-bootstrap interval."""
+    rows = []
+    for setting, name in SUITE_SIDES[:2]:
+        scores = normalised_scores(runs, [setting], last)[setting]
+        if scores:
+            point, low, high = iqm_interval(scores)
+            interval = "" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
+            rows.append([name.split()[1].strip("()"), ", ".join(scores),
+                         sum(len(v) for v in scores.values()), f"{point:.2f}{interval}"])
+    if not rows:
         return ["No env has finished runs of both ours and the peer yet."]
-    point, low, high = iqm_interval(scores)
-    interval = "" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
     return table(["defaults", "envs", "runs",
-                  "IQM of final eval / peer mean [95% stratified bootstrap CI]"],
-                 [["v1", ", ".join(scores), sum(len(v) for v in scores.values()),
-                   f"{point:.2f}{interval}"]])
+                  "IQM of final eval / peer mean [95% stratified bootstrap CI]"], rows)
 
 
 def defaults_rule(runs, path=None):
@@ -999,6 +1115,7 @@ def docs_blocks(results, last):
                    "replication": lambda: replication_block(runs),
                    "aggregate": lambda: aggregate_block(runs, last),
                    "defaults_rule": lambda: defaults_block(runs),
+                   "suite_ou": lambda: suite_ou_block(runs),
                    "draws": lambda: draws_block(runs, reruns, last),
                    "marks": lambda: marks_block(runs, reruns),
                    "warmup": lambda: warmup_block(runs, results),
@@ -1097,6 +1214,7 @@ def main(argv=None):
     if not any(pick(runs, cells["screen"])):
         warn("no screening runs yet: sensitivity_<env>.png not drawn")
     plot_suite([r for r in runs if not r.in_progress], figures, args.last)
+    plot_suite_ou(runs, figures / "suite_ou_final.png")
     starts = Path(args.results) / "start_states.csv"
     if starts.exists():
         plot_start_states(starts, figures / "start_states.png")

@@ -1359,9 +1359,10 @@ def alive(pid):
 
 
 def test_print_commands_into_a_closed_pipe_is_quiet(tmp_path):
-    # All groups: about 200 lines, more than the pipe takes before its reader is gone.
+    # The v1 groups: about 400 lines, more than the pipe takes before its reader is gone.
+    v1 = [g for g in reproduce.GROUPS if g not in ("suite", "suite-ou")]
     p = subprocess.Popen([sys.executable, REPRODUCE, "--print-commands", "--results",
-                          str(tmp_path), "--groups", *reproduce.GROUPS], stdout=subprocess.PIPE,
+                          str(tmp_path), "--groups", *v1], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     assert p.stdout.readline().startswith("python experiments/reproduce.py --run ")
     p.stdout.close()  # what `| head -1` does
@@ -1414,7 +1415,7 @@ def test_a_task_waits_while_its_run_is_in_use(tmp_path, monkeypatch):
                     reason="needs Dask distributed (pip install -r experiments/requirements.txt)"
                            " and Linux")
 def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
-    results, total, seeds = tmp_path / "results", 2000, range(4)
+    results, total, seeds = tmp_path / "results", 2000, range(2)  # a run for each worker
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     started = []  # every process this test starts, to end by its PID
 
@@ -1424,18 +1425,21 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
             started.append(subprocess.Popen(cmd, stderr=log, cwd=tmp_path, env=env, **kw))
         return started[-1]
 
-    def worker(name):
-        return start(name, sys.executable, "-m", "dask", "worker", address, "--nworkers", "1",
-                     "--nthreads", "1", "--no-dashboard", "--local-directory", str(tmp_path))
+    def worker(name):  # it waits for the scheduler's file, so all three start at once
+        return start(name, sys.executable, "-m", "dask", "worker", "--scheduler-file",
+                     "scheduler.json", "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
+                     "--local-directory", str(tmp_path))
     orphans = []
     try:
         start("scheduler", sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
               "--port", "0", "--no-dashboard", "--scheduler-file", "scheduler.json")
-        deadline = time.monotonic() + 120  # against a hang, with room for a busy machine
-        while not (tmp_path / "scheduler.json").exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        address = json.loads((tmp_path / "scheduler.json").read_text())["address"]
         workers = [worker("worker0"), worker("worker1")]
+        deadline = time.monotonic() + 120  # against a hang, with room for a busy machine
+        address = None
+        while address is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+            with contextlib.suppress(OSError, ValueError, KeyError):  # not yet, or not whole
+                address = json.loads((tmp_path / "scheduler.json").read_text())["address"]
         grid = start("grid", sys.executable, REPRODUCE, "--groups", "paper", "--envs",
                      "Pendulum-v1", "--settings", "trpo", "--seeds", *map(str, seeds),
                      "--total-steps", str(total), "--results", str(results), "--trpo-flags",
@@ -1460,7 +1464,7 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
                                 *TINY_FLAGS.split()) for k in seeds}
         assert all(r.returncode == 0 for r in straight.values())
         out, _ = grid.communicate(timeout=60)
-        assert grid.returncode == 0 and "4 of 4 runs done" in out, out
+        assert grid.returncode == 0 and "2 of 2 runs done" in out, out
         assert not [pid for pid in orphans if alive(pid)], "the killed worker's task lives on"
         for k in seeds:
             run_dir = results / "Pendulum-v1" / "trpo" / f"seed{k}"
@@ -1571,3 +1575,60 @@ def test_the_defaults_are_the_committed_rules_choice():
     chosen = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(
         ["--defaults", "v1", *flags])))
     assert dataclasses.replace(chosen, defaults=newest) == trpo_ou.Config()
+
+
+def test_a_v2_setting_runs_its_flags_at_the_v2_defaults_once_they_exist(tmp_path, monkeypatch):
+    cmd = reproduce.command_of("Ant-v5", "start_p0.25_v2", 3, 1000, str(tmp_path))
+    assert cmd[cmd.index("--defaults") + 1] == "v2"
+    assert cmd[-3:] == ["--ou-start", "--warmup-prob", "0.25"]
+    cmd = reproduce.command_of("Ant-v5", "start_p0.25", 3, 1000, str(tmp_path))
+    assert cmd[cmd.index("--defaults") + 1] == "v1"
+    assert {s for _, s, _ in reproduce.suite_ou()} == {"trpo_v2", "trpo_ou_v2", "start_p0.25_v2"}
+    assert len(reproduce.suite_ou()) == 90 and len(reproduce.suite()) == 45
+    assert reproduce.defaults_missing(["trpo", "start_p0.25", reproduce.PEER]) is None
+    monkeypatch.setattr(trpo_ou, "DEFAULTS", {"v1": {}})
+    assert "has no defaults v2 yet" in reproduce.defaults_missing(["trpo", "trpo_v2"])
+    monkeypatch.setattr(trpo_ou, "DEFAULTS", {"v1": {}, "v2": {}})
+    assert reproduce.defaults_missing(["trpo_v2"]) is None
+
+
+def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_path):
+    decl = json.loads(plot.Path(reproduce.SUITE_OU).read_text())
+    (tmp_path / "decl.json").write_text(json.dumps(decl))
+
+    def run(env, setting, seed, final):
+        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+        return plot.Run(env, setting, seed, 1e6, False, steps, np.full(3, float(final)),
+                        steps, np.ones(3))
+    shift = {"trpo_v2": 0, "trpo_ou_v2": -2000, "start_p0.25_v2": 30}
+    runs = [run(env, s, k, 3000 + 100 * k + d) for env in decl["envs"]
+            for s, d in shift.items() for k in decl["seeds"]]
+    _, finals, tests = plot.suite_ou_tests(runs[1:], tmp_path / "decl.json")
+    assert tests is None and len(finals[decl["envs"][0], "trpo"]) == 4
+    assert "4 of 5" in "\n".join(plot.suite_ou_block(runs[1:], tmp_path / "decl.json"))
+    _, _, tests = plot.suite_ou_tests(runs, tmp_path / "decl.json")
+    assert len(tests) == 12 and [t[:2] for t in tests[:2]] == [("Hopper-v5", "trpo_ou"),
+                                                              ("Hopper-v5", "start_p0.25")]
+    p = [t[5] for t in tests]
+    assert np.allclose([t[6] for t in tests], plot.holm(p)) and min(p) < 0.001
+    assert {t[1]: t[7] for t in tests} == {"trpo_ou": "hurts", "start_p0.25": "level"}
+    assert all(math.isclose(t[2], -2000 if t[1] == "trpo_ou" else 30) for t in tests)
+    figure = tmp_path / "f.png"
+    plot.plot_suite_ou(runs, figure, tmp_path / "decl.json")
+    assert figure.stat().st_size > 10_000
+
+
+def test_the_suite_table_compares_v2_with_the_peer():
+    def run(env, setting, seed, final):
+        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+        return plot.Run(env, setting, seed, 1e6, False, steps, np.full(3, float(final)),
+                        steps, np.ones(3))
+    runs = [run("Swimmer-v5", "trpo_v2", k, 100 + k) for k in range(5)] + \
+        [run("Swimmer-v5", reproduce.PEER, k, 50 + 2 * k) for k in range(3)]
+    row = next(line for line in plot.suite_block(runs, 3) if line.startswith("| Swimmer-v5"))
+    diff, low, high, p = plot.welch([50, 52, 54], [100, 101, 102, 103, 104])
+    assert f"| +50 [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} |" in row and diff == 50
+    assert "| 102 [100, 104] | 102 | 5 | not run yet | 0 |" in row
+    assert "| 102 / - / 52 |" in row  # Tianshou's metric: v2 / v1 / peer
+    aggregate = "\n".join(plot.aggregate_block(runs, 3))
+    assert "| v2 | Swimmer-v5 | 5 |" in aggregate and "| v1 |" not in aggregate

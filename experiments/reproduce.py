@@ -14,9 +14,13 @@ A run is one (env, setting, seed); it trains into results/<env>/<setting>/seed<k
 * ``suite-peer``: sb3-contrib TRPO (rl-zoo settings) on those 7 tasks, seeds 0-2;
 * ``replication``: the pre-declared 30-seed replication, experiments/replication.json;
 * ``defaults``: the screening of candidate defaults, experiments/defaults.json (its rule
-  chooses the v2 defaults).
+  chooses the v2 defaults);
+* ``suite``: TRPO at the v2 defaults on all 9 tasks, seeds 0-4;
+* ``suite-ou``: the pre-declared comparisons of experiments/suite_ou.json, the OU strategy
+  against TRPO at v2 on six locomotion tasks, seeds 0-4.
 
-Every trpo_ou.py run of these groups passes ``--defaults v1``: the study's defaults, pinned.
+Every trpo_ou.py run of these groups passes ``--defaults v1``, the study's defaults, pinned;
+a setting named ``<setting>_v2`` is that setting at ``--defaults v2`` (trpo_v2: TRPO at v2).
 
 Resumable: a finished run is skipped, a stopped trpo_ou.py run with a checkpoint is
 continued with --resume, anything else starts afresh (--overwrite). Local runs go side by
@@ -53,6 +57,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIRMATION = os.path.join(ROOT, "experiments", "confirmation.json")
 REPLICATION = os.path.join(ROOT, "experiments", "replication.json")
 DEFAULTS = os.path.join(ROOT, "experiments", "defaults.json")
+SUITE_OU = os.path.join(ROOT, "experiments", "suite_ou.json")
 ENVS = ("Walker2d-v5", "Humanoid-v5")
 SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
          "InvertedDoublePendulum-v5", "Reacher-v5")  # the 9 tasks TRPO benchmarks report
@@ -87,6 +92,7 @@ SETTINGS = {
     PEER: None,
 }
 SCREEN = [s for s in SETTINGS if s.startswith(("start_", "explore_", "rho"))]
+V2 = "_v2"  # suffix of a setting at the v2 defaults, such as trpo_v2
 
 
 def load_candidates():
@@ -109,7 +115,14 @@ def load_confirmation(path=None):
     return conf
 
 
+def defaults_of(setting):
+    """The named set of trpo_ou.py defaults a setting runs at: '<setting>_v2' at v2."""
+    return "v2" if setting.endswith(V2) else "v1"
+
+
 def flags_of(setting):
+    if setting.endswith(V2):
+        return flags_of(setting[:-len(V2)])
     if setting in SETTINGS:
         return SETTINGS[setting]
     conf = load_confirmation()
@@ -186,9 +199,25 @@ def defaults():
             for k in decl["seeds"]]
 
 
+def suite():
+    return [(env, "trpo" + V2, k) for env in SUITE for k in range(5)]
+
+
+def suite_ou():
+    """The declared comparisons (experiments/suite_ou.json) and their TRPO baseline at v2."""
+    with open(SUITE_OU) as f:
+        decl = json.load(f)
+    for name, flags in decl["settings"].items():  # the declaration and SETTINGS must agree
+        assert SETTINGS[name] == flags, f"{SUITE_OU}: {name} has flags {flags}"
+    return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
+                                                               *decl["settings"])
+            for k in decl["seeds"]]
+
+
 GROUPS = {"paper": paper, "ablation": ablation, "screen": screen, "confirm": confirm,
           "peer": peer, "suite-v1": suite_v1, "suite-peer": suite_peer,
-          "replication": replication, "defaults": defaults}
+          "replication": replication, "defaults": defaults, "suite": suite,
+          "suite-ou": suite_ou}
 
 
 # --------------------------------------------------------------------------- one run
@@ -230,8 +259,23 @@ def command_of(env, setting, seed, total_steps, run_dir, trpo_flags=()):
     if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
         return [*script, "--resume", run_dir, "--quiet"]
     return [*script, "--env", env, "--seed", str(seed), "--total-steps", str(total_steps),
-            "--logdir", run_dir, "--overwrite", "--quiet", "--defaults", "v1",
+            "--logdir", run_dir, "--overwrite", "--quiet", "--defaults", defaults_of(setting),
             *flags_of(setting), *trpo_flags]
+
+
+def defaults_missing(settings):
+    """A one-line error if a setting runs at a named set of defaults that trpo_ou.py does not
+    have yet (v2 before the rule of experiments/defaults.json has chosen it), else None."""
+    wanted = {defaults_of(s) for s in settings if s != PEER} - {"v1"}
+    if not wanted:
+        return None
+    sys.path.insert(0, ROOT)
+    import trpo_ou  # only here: it brings torch
+    missing = sorted(wanted - set(trpo_ou.DEFAULTS))
+    if not missing:
+        return None
+    return (f"trpo_ou.py has no defaults {' or '.join(missing)} yet: they are the choice of the "
+            f"rule in {shown(DEFAULTS)}, made once its runs have finished")
 
 
 def die_with_parent(sig):
@@ -447,6 +491,8 @@ def main(argv=None):
             seed = int(seed)
         except (KeyError, ValueError) as e:
             p.error(str(e))
+        if defaults_missing([setting]):
+            sys.exit(f"reproduce.py: error: {defaults_missing([setting])}")
         code, message = run(env, setting, seed, args.total_steps, results, trpo_flags)
         print(message, flush=True)
         sys.exit(code)
@@ -457,6 +503,8 @@ def main(argv=None):
     if bare:
         print(f"note: {len(bare)} runs at their budget have no checkpoint.pt (a fresh clone?): "
               "counted as finished; delete a run's directory to redo it", file=sys.stderr)
+    if defaults_missing({s for _, s, _ in todo}):
+        sys.exit(f"reproduce.py: error: {defaults_missing({s for _, s, _ in todo})}")
     if args.print_commands:
         script = shown(os.path.abspath(__file__))
         extra = ["--trpo-flags", args.trpo_flags] if trpo_flags else []
