@@ -735,15 +735,17 @@ def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
     assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr
 
 
-@pytest.mark.parametrize(("args", "message"), [
-    (["--no-such-flag"], "unrecognized"),  # argparse's own error
-    (["--env", "Walker2d-v3"], "use Walker2d-v5"),  # an error from inside Gymnasium
-    (["--video", "x.gif"], "--video works only with --eval"),  # before anything runs
-])
-def test_bad_input_through_the_real_command_line(args, message):
-    out = run_cli(*args)
-    assert out.returncode == 1 and "Traceback" not in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr
+def test_bad_input_through_the_real_command_line():
+    cases = [(["--no-such-flag"], "unrecognized"),  # argparse's own error
+             (["--env", "Walker2d-v3"], "use Walker2d-v5"),  # an error from inside Gymnasium
+             (["--video", "x.gif"], "--video works only with --eval")]  # before anything runs
+    procs = [subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), *args],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              cwd=HERE) for args, _ in cases]  # side by side: seconds each
+    for proc, (args, message) in zip(procs, cases):
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 1 and "Traceback" not in err, args
+        assert len(err.strip().splitlines()) == 1 and message in err, args
 
 
 def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
@@ -817,8 +819,8 @@ def test_missing_mujoco_says_how_to_install_it(tmp_path):
 
 def test_damaged_checkpoint_and_existing_run_are_refused_without_damage(tmp_path):
     run = tmp_path / "run"
-    assert run_cli("--env", "Pendulum-v1", "--total-steps", "400", "--batch-steps", "200",
-                   "--logdir", str(run)).returncode == 0
+    assert run_main("--env", "Pendulum-v1", "--total-steps", "400", "--batch-steps", "200",
+                    "--logdir", str(run)).returncode == 0
     before = {p: (run / p).read_bytes() for p in ("progress.csv", "config.json")}
     again = run_main("--env", "Pendulum-v1", "--logdir", str(run))
     assert again.returncode != 0 and "--overwrite" in again.stderr
@@ -843,7 +845,7 @@ def test_command_line_run_logs_every_column_and_evaluates(tmp_path):
     assert steps[-1] >= 1000 and steps[-1] == 4 * 250 + int(rows[-1]["warmup_steps"])
     config = json.loads((run / "config.json").read_text())
     assert config["ou_start"] and config["ou_explore"] and "mujoco" in config["versions"]
-    scored = run_cli("--eval", str(run), "--episodes", "2")
+    scored = run_main("--eval", str(run), "--episodes", "2")  # the same path, in-process
     assert scored.returncode == 0 and "return" in scored.stdout
 
 
