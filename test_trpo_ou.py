@@ -1634,3 +1634,22 @@ def test_the_suite_table_compares_v2_with_the_peer():
     assert "| 102 / - / 52 |" in row  # Tianshou's metric: v2 / v1 / peer
     aggregate = "\n".join(plot.aggregate_block(runs, 3))
     assert "| v2 | Swimmer-v5 | 5 |" in aggregate and "| v1 |" not in aggregate
+
+
+def test_every_committed_run_is_what_reproduce_py_would_run_today():
+    """The v1 study keeps reproducing: for each committed trpo_ou.py run, the command that
+    reproduce.py gives its cell today makes the Config its config.json records (a default
+    changed for v2 without its v1 value in DEFAULTS["v1"] fails here)."""
+    parser, checked = trpo_ou.build_parser(), 0
+    for path in sorted(plot.Path(HERE, "results").glob("*/*/seed*/config.json")):
+        recorded = json.loads(path.read_text())
+        env, setting, seed = path.parts[-4], path.parts[-3], int(path.parts[-2][len("seed"):])
+        if setting == reproduce.PEER:
+            continue
+        cmd = reproduce.command_of(env, setting, seed, recorded["total_steps"], "run")
+        given = vars(parser.parse_args(cmd[2:]))
+        cfg = dataclasses.asdict(trpo_ou.config_of(given))
+        differ = {k: (v, cfg[k]) for k, v in recorded.items() if k in cfg and cfg[k] != v}
+        assert not differ, f"{path}: {differ}"
+        checked += 1
+    assert checked >= 160  # the runs of every group so far
