@@ -1074,6 +1074,71 @@ def ou_std_block(theta=0.15, sigma=0.2, dt=0.01):
                  rows + [["stationary", f"{stationary:.3f}"]])
 
 
+# Each setting's value in the best TRPO implementations (sb3-contrib with the rl-zoo's MuJoCo
+# block, Tianshou, Spinning Up, OpenAI Baselines' trpo_mpi), as their code and configs set it.
+ELSEWHERE = {
+    "batch_steps": "sb3 2048 (zoo 2 envs x 1024); Tianshou 1024 (16 envs x 64); Spinning Up "
+                   "4000; Baselines 1024",
+    "gamma": "0.99 in all four",
+    "gae_lambda": "sb3, Tianshou 0.95; Spinning Up 0.97; Baselines 0.98",
+    "max_kl": "0.01 in all four",
+    "damping": "0.1 in all four",
+    "cg_iters": "sb3 15 (zoo 25); Tianshou, Spinning Up, Baselines 10",
+    "backtrack_iters": "10 in all four",
+    "backtrack_coef": "0.8; Baselines 0.5",
+    "hidden": "64,64 tanh; Baselines 32,32",
+    "log_std_init": "sb3 0; Tianshou, Spinning Up -0.5",
+    "vf_lr": "Adam 1e-3 in all four",
+    "vf_epochs": "sb3 10 (zoo 20); Tianshou 20 full-batch steps; Spinning Up 80 full-batch "
+                 "steps; Baselines 5",
+    "vf_minibatch": "sb3 128; Baselines 64; Tianshou, Spinning Up the full batch",
+    "norm_obs": "zoo, Tianshou, Baselines (clip 5); not Spinning Up",
+    "norm_reward": "zoo, Tianshou; not Spinning Up, Baselines",
+    "obs_clip": "zoo 10; Baselines 5",
+    "reward_clip": "zoo 10",
+    "ou_theta": "usually 0.15 (DDPG; Baselines, SB3, Tianshou, garage); the paper gives none",
+    "ou_sigma": "usually 0.2 to 0.3; the paper gives none",
+    "ou_dt": "usually 1e-2, as the paper says",
+    "warmup_steps": "the paper gives no T; longer warm-ups fall before their episode starts "
+                    "(docs/implementation.md)",
+}
+TABLE_SETTINGS = ["batch_steps", "gamma", "gae_lambda", "max_kl", "damping", "cg_iters",
+                  "backtrack_iters", "backtrack_coef", "hidden", "log_std_init", "vf_lr",
+                  "vf_epochs", "vf_minibatch", "norm_obs", "norm_reward", "obs_clip",
+                  "reward_clip", "ou_theta", "ou_sigma", "ou_dt", "warmup_steps"]
+
+
+def defaults_table(newest=None, v1=None, name=None):
+    """Every TRPO and OU default of trpo_ou.py (or ``newest``, the set called ``name``): its
+    value, the study's v1 where it differs (``v1``: the values in which v1 differs) and why
+    (the candidate of experiments/defaults.json that changed it), and the values of the best
+    implementations."""
+    if newest is None:
+        import dataclasses
+
+        import trpo_ou  # only here: it brings torch
+        newest = {f.name: f.default for f in dataclasses.fields(trpo_ou.Config)}
+        v1, name = trpo_ou.DEFAULTS["v1"], trpo_ou.Config.defaults
+    v1 = {**newest, **v1}
+    decl = json.loads(Path(reproduce.DEFAULTS).read_text())
+    changes = {k: v for k, v in newest.items() if v1[k] != v}
+    chosen = [c for c, flags in decl["candidates"].items()  # the candidate that made them
+              if {f[2:].replace("-", "_"): float(v) for f, v in zip(flags[::2], flags[1::2])}
+              == changes]
+    why = decl["why"][chosen[0]] if chosen else ""
+    rows = []
+    for key in TABLE_SETTINGS:
+        changed = key in changes
+        flag = f"--{key.replace('_', '-')}"
+        if isinstance(newest[key], bool):
+            flag += f" / --no-{flag[2:]}"
+        rows.append([f"`{flag}`", f"{newest[key]}",
+                     f"{v1[key]}" if changed else "the same", why if changed else "",
+                     ELSEWHERE.get(key, "")])
+    return table(["setting", f"default ({name})", "v1 (the study)",
+                  "why it changed", "in the best implementations"], rows)
+
+
 def file_block(path):
     """A committed file that a script writes: its table lines, else all of it as text."""
     text = Path(path).read_text()
@@ -1116,6 +1181,7 @@ def docs_blocks(results, last):
                    "aggregate": lambda: aggregate_block(runs, last),
                    "defaults_rule": lambda: defaults_block(runs),
                    "suite_ou": lambda: suite_ou_block(runs),
+                   "defaults_table": defaults_table,
                    "draws": lambda: draws_block(runs, reruns, last),
                    "marks": lambda: marks_block(runs, reruns),
                    "warmup": lambda: warmup_block(runs, results),

@@ -1653,3 +1653,23 @@ def test_every_committed_run_is_what_reproduce_py_would_run_today():
         assert not differ, f"{path}: {differ}"
         checked += 1
     assert checked >= 160  # the runs of every group so far
+
+
+def test_the_defaults_table_says_what_changed_from_v1_and_why():
+    import dataclasses as dc
+    newest = {f.name: f.default for f in dc.fields(trpo_ou.Config)}
+    rows = plot.defaults_table({**newest, "log_std_init": -1.0}, {"log_std_init": 0.0}, "v2")
+    assert rows[0].startswith("| setting | default (v2) | v1 (the study) |")
+    row = next(r for r in rows if r.startswith("| `--log-std-init`"))
+    why = json.loads(plot.Path(reproduce.DEFAULTS).read_text())["why"]["cand_logstd-1"]
+    assert row.startswith(f"| `--log-std-init` | -1.0 | 0.0 | {why} |")
+    assert next(r for r in rows if r.startswith("| `--gamma`")).startswith(
+        "| `--gamma` | 0.99 | the same |  |")
+    assert any(r.startswith("| `--norm-obs / --no-norm-obs` | True |") for r in rows)
+    assert "| default (v1) |" in plot.defaults_table()[0]  # trpo_ou.py's own, before v2
+    both = plot.defaults_table({**newest, "log_std_init": -0.5, "vf_epochs": 20,
+                                "vf_minibatch": 128},
+                               {"log_std_init": 0.0, "vf_epochs": 10, "vf_minibatch": 256}, "v2")
+    why = json.loads(plot.Path(reproduce.DEFAULTS).read_text())["why"]
+    changed = [r for r in both if f"| {why['cand_logstd-0.5_critic20x128']} |" in r]
+    assert len(changed) == 3 and changed[1].startswith("| `--vf-epochs` | 20 | 10 |")

@@ -189,7 +189,7 @@ class GaussianPolicy(nn.Module):
 
     def numpy_mean(self):
         """A speed copy of the mean network's forward pass, in float64 numpy, for acting one
-        step at a time: about 5x faster than torch on a single observation."""
+        step at a time (benchmarks/micro.py: 4.4 us against torch's 32.8 us)."""
         layers = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy())
                   for m in self.mean if isinstance(m, nn.Linear)]
 
