@@ -332,12 +332,12 @@ def plot_suite(runs, figures, last):
 
 
 def plot_suite_ou(runs, path, decl_path=None):
-    """The declared comparisons' final eval per seed: a panel per env, TRPO, --ou and the
-    repair at v2 side by side, a dot per seed (a line joins a seed's three) and the mean with
-    its 95% t-interval."""
-    decl, finals, _ = suite_ou_tests(runs, decl_path)
-    if not any(finals.values()):
-        warn(f"no finished run of experiments/suite_ou.json yet: {path.name} not drawn")
+    """The declared comparisons' final eval per seed, once all have finished: a panel per
+    env, TRPO, --ou and the repair at v2 side by side, a dot per seed (a line joins a seed's
+    three) and the mean with its 95% t-interval."""
+    decl, finals, tests = suite_ou_tests(runs, decl_path)
+    if tests is None:  # as the table: nothing shown before every declared run is in
+        warn(f"not every run of experiments/suite_ou.json has finished: {path.name} not drawn")
         return
     sides = [decl["baseline"], *decl["settings"]]
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
@@ -708,8 +708,9 @@ TIANSHOU = {"Walker2d-v5": "3826.7 +- 782.7", "Humanoid-v5": "810.1 +- 126.1",
             "Ant-v5": "2866.7 +- 707.9", "Swimmer-v5": "40.9 +- 19.6",
             "InvertedPendulum-v5": "1000.0 +- 0.0", "InvertedDoublePendulum-v5": "8435.2 +- 1073.3",
             "Reacher-v5": "-5.1 +- 0.8"}
-# OpenAI Baselines' TRPO benchmark at 1M steps (the final value of its mean curve), as read
-# off its published plots: approximate, and none for Ant and Humanoid.
+# OpenAI Baselines' TRPO (trpo_mpi) at 1M steps, read by eye off the MuJoCo learning curves
+# of its published benchmark page (the final value of the mean curve, v1/v2 envs) as issue
+# 18 gives them: approximate, and none for Ant and Humanoid.
 BASELINES = {"HalfCheetah-v5": "~1350", "Hopper-v5": "~2200", "Walker2d-v5": "~2350",
              "Swimmer-v5": "~95", "Reacher-v5": "~-5", "InvertedPendulum-v5": "~910",
              "InvertedDoublePendulum-v5": "~7000"}
@@ -769,7 +770,7 @@ def suite_block(runs, last):
     return table(["env", "ours (v2): final eval [95% t-CI]", "median", "seeds",
                   "ours (v1): final eval [95% t-CI]", "seeds",
                   "peer sb3-contrib: final eval [95% t-CI]", "seeds",
-                  "v2 - peer [Welch 95% CI]", "p (Welch)",
+                  "v2 - peer [Welch 95% CI]", "p (Welch, unadjusted)",
                   "max of the seed-mean eval curve: v2 / v1 / peer",
                   ("Tianshou TRPO (v3 envs): max over training of the 10-seed mean eval, "
                    "+- std over seeds"), ("OpenAI Baselines TRPO (v1 or v2 envs), read off "
@@ -819,7 +820,7 @@ def suite_ou_tests(runs, path=None):
         return decl, finals, None
     pairs = [(env, s) for env in decl["envs"] for s in decl["settings"]]
     welches = [welch(finals[env, decl["baseline"]], finals[env, s]) for env, s in pairs]
-    adjusted = holm([w[3] for w in welches])
+    adjusted = holm([w[3] for w in welches], family=len(pairs))  # NaN p: counted as 1
     tests = []
     for (env, s), (diff, low, high, p), p_holm in zip(pairs, welches, adjusted):
         verdict = "level" if not p_holm < decl["alpha"] else "helps" if diff > 0 else "hurts"
@@ -854,10 +855,16 @@ def suite_ou_block(runs, path=None):
                           "verdict"], rows)
 
 
+# The seeds the aggregate and the profile take of each, the same number on every env (the
+# suite table shows v1 with every committed run: Walker2d-v5 has 10).
+AGGREGATE_SEEDS = {"trpo": range(3), "trpo_v2": range(3, 8), reproduce.PEER: range(3)}
+
+
 def normalised_scores(runs, settings, last):
     """{setting: {env: final eval / the peer's mean final eval there}} over the suite's envs
-    where the peer and every one of ``settings`` have finished runs."""
-    cells = suite_cells()
+    where the peer and every one of ``settings`` have finished runs (AGGREGATE_SEEDS)."""
+    cells = {cell: [k for k in seeds if k in AGGREGATE_SEEDS.get(cell[1], seeds)]
+             for cell, seeds in suite_cells().items()}
     by = {(env, s): [final_eval(r, last) for r in pick(runs, {(env, s): cells.get((env, s), [])})]
           for env in reproduce.SUITE for s in (*settings, reproduce.PEER)}
     envs = [env for env in reproduce.SUITE if all(by[env, s] for s in (*settings,
@@ -899,14 +906,18 @@ def aggregate_block(runs, last):
                   "IQM of final eval / peer mean [95% stratified bootstrap CI]"], rows)
 
 
-def defaults_rule(runs, path=None):
+def defaults_rule(runs, path=None, recorded=None):
     """The pre-declared rule of experiments/defaults.json on the finished runs: per candidate
     (v1 first) and env, the mean final eval; its eligibility and IQM of peer-normalised
-    scores; and the choice, None until every run the rule names has finished.
+    scores; and the choice, None until every run the rule names has finished. Once the
+    choice is recorded (``recorded``, experiments/defaults_choice.json), each env's noise is
+    the recorded one: v1 TRPO runs that land later (the replication's) do not move it.
 
     Returns (envs, rows, noise, peer means, choice, runs missing); a row is (setting, flags,
-    {env: finals}, eligible, iqm)."""
+    {env: finals}, eligible, iqm). Candidates that tie on the IQM and on the number of
+    settings changed go in the file's order."""
     decl = json.loads(Path(path or reproduce.DEFAULTS).read_text())
+    recorded = recorded if recorded is not None else Path(reproduce.DEFAULTS_CHOICE)
     envs, seeds, last = decl["envs"], decl["seeds"], 3
     finished = [r for r in runs if not r.in_progress]
 
@@ -919,12 +930,16 @@ def defaults_rule(runs, path=None):
     noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan
              for env in envs for v in [np.array([final_eval(r, last) for r in finished
                                                  if r.env == env and r.setting == ref])]}
+    if Path(recorded).is_file():  # "" for none
+        noise = {env: json.loads(Path(recorded).read_text())["noise"][env]["sd"]
+                 for env in envs}
     missing = sum(len(seeds) - len(v) for s in by for v in by[s].values()) + sum(
         len(decl["peer"]["seeds"]) - len(v) for v in peer.values())
     rows = []
     for s, flags in candidates.items():
         have = [env for env in envs if len(by[s][env]) and len(by[ref][env])]
-        eligible = all(by[s][env].mean() >= by[ref][env].mean() - noise[env] for env in have)
+        eligible = s == ref or all(by[s][env].mean() >= by[ref][env].mean() - noise[env]
+                                   for env in have)  # NaN noise (under 2 runs): not yet
         scored = [by[s][env] / peer[env].mean() for env in envs if len(peer[env])]
         iqm = stats.trim_mean(np.concatenate(scored), 0.25) if any(map(len, scored)) \
             else math.nan
@@ -946,10 +961,12 @@ def defaults_block(runs, path=None):
     lines = table(["candidate", "flags", *(f"{e}: mean final eval" for e in short),
                    "eligible", "IQM of final eval / peer mean"],
                   [["v1" if s == "trpo" else s, flags_text(s) or "(the v1 defaults)",
-                    *(cell(by[env]) for env in envs), "yes" if ok else "no",
+                    *(cell(by[env]) for env in envs),
+                    "" if not any(map(len, by.values())) else "yes" if ok else "no",
                     "" if math.isnan(iqm) else f"{iqm:.2f}"]
                    for s, _, by, ok, iqm in rows]
-                  + [["noise: sd of all v1 runs", "", *(f"{noise[e]:.0f}" for e in envs), "", ""],
+                  + [["noise: sd of all v1 runs", "", *("" if math.isnan(noise[e]) else
+                                                        f"{noise[e]:.0f}" for e in envs), "", ""],
                      ["peer sb3-contrib: mean", "", *("" if math.isnan(peer[e]) else
                                                       f"{peer[e]:.0f}" for e in envs), "", ""]])
     lines.append("")

@@ -1539,8 +1539,8 @@ def test_the_aggregate_is_the_iqm_of_normalised_scores_with_a_stratified_bootstr
 
 def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(tmp_path):
     decl = {**json.loads(plot.Path(reproduce.DEFAULTS).read_text()), "envs": ["A-v5", "B-v5"],
-            "candidates": {"big": ["--x", "1"], "safe": ["--y", "1"], "same": ["--y", "2",
-                                                                                "--z", "3"]}}
+            "candidates": {"big": ["--x", "1"], "same": ["--y", "2", "--z", "3"],
+                           "safe": ["--y", "1"]}}  # "same" first: the tie is not file order
     (tmp_path / "decl.json").write_text(json.dumps(decl))
 
     def run(env, setting, seed, final, in_progress=False):
@@ -1552,26 +1552,38 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
               "safe": (1500, 100), "same": (1500, 100)}  # a tie: the fewer changes wins
     runs = [run(env, s, k, v + 10 * k) for s, (a, b) in finals.items()
             for env, v in (("A-v5", a), ("B-v5", b)) for k in range(3)]
-    envs, rows, noise, peer, choice, missing = plot.defaults_rule(runs, tmp_path / "decl.json")
+    # The noise is over every v1 run (here also seed 9, of no group), the means over 0-2.
+    runs += [run("A-v5", "trpo", 9, 1010), run("B-v5", "trpo", 9, 110)]
+    envs, rows, noise, peer, choice, missing = plot.defaults_rule(runs, tmp_path / "decl.json",
+                                                                  recorded="")
     assert envs == ["A-v5", "B-v5"] and missing == 0 and peer["B-v5"] == 110
-    assert noise == {"A-v5": 10.0, "B-v5": 10.0}
+    assert noise == {"A-v5": np.std([1000, 1010, 1020, 1010], ddof=1)} | {
+        "B-v5": np.std([100, 110, 120, 110], ddof=1)}  # 8.2: "big" on B is 15 below
     eligible = {s: ok for s, _, _, ok, _ in rows}
     assert eligible == {"trpo": True, "big": False, "safe": True, "same": True}
     assert choice == "safe"  # not big (highest IQM, not eligible), nor same (more changes)
     iqm = {s: q for s, _, _, _, q in rows}
     assert math.isclose(iqm["trpo"], 1.0, rel_tol=0.02) and iqm["big"] > iqm["safe"]
     # One run still training: the rule does not choose yet.
-    runs[-1] = run("B-v5", "same", 2, 120, in_progress=True)
-    assert plot.defaults_rule(runs, tmp_path / "decl.json")[4:] == (None, 1)
+    # Exactly one noise below v1 is still eligible; a recorded noise replaces the computed.
+    (tmp_path / "rec.json").write_text(json.dumps({"noise": {"A-v5": {"sd": 10.0},
+                                                             "B-v5": {"sd": 15.0}}}))
+    rows = plot.defaults_rule(runs, tmp_path / "decl.json", recorded=tmp_path / "rec.json")[1]
+    assert {s: ok for s, _, _, ok, _ in rows}["big"]
+    # One run still training: the rule does not choose yet.
+    runs[-3] = run("B-v5", "same", 2, 120, in_progress=True)  # the last of the grid
+    assert plot.defaults_rule(runs, tmp_path / "decl.json", recorded="")[4:] == (None, 1)
 
 
 def test_the_defaults_are_the_committed_rules_choice():
     runs = [r for r in plot.load_runs(plot.Path(__file__).parent / "results")
             if not r.in_progress]
     choice = plot.defaults_rule(runs)[4]
-    if choice is None:  # before the rule has chosen, only the study's set exists
+    record = plot.Path(reproduce.DEFAULTS_CHOICE)
+    if not record.exists():  # before the rule has chosen, only the study's set exists
         assert list(trpo_ou.DEFAULTS) == ["v1"] and trpo_ou.Config.defaults == "v1"
         return
+    assert choice == json.loads(record.read_text())["choice"]  # the record, still the rule's
     flags = [] if choice == "trpo" else reproduce.flags_of(choice)
     newest = trpo_ou.Config().defaults
     chosen = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(
@@ -1594,6 +1606,7 @@ def test_a_v2_setting_runs_its_flags_at_the_v2_defaults_once_they_exist(tmp_path
     assert reproduce.defaults_missing(["trpo_v2"]) is None
 
 
+@pytest.mark.filterwarnings("ignore:Precision loss")  # scipy, on the side without spread
 def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_path):
     decl = json.loads(plot.Path(reproduce.SUITE_OU).read_text())
     (tmp_path / "decl.json").write_text(json.dumps(decl))
@@ -1616,8 +1629,19 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     assert {t[1]: t[7] for t in tests} == {"trpo_ou": "hurts", "start_p0.25": "level"}
     assert all(math.isclose(t[2], -2000 if t[1] == "trpo_ou" else 30) for t in tests)
     figure = tmp_path / "f.png"
+    plot.plot_suite_ou(runs[1:], figure, tmp_path / "decl.json")  # not before all are in
+    assert not figure.exists()
     plot.plot_suite_ou(runs, figure, tmp_path / "decl.json")
     assert figure.stat().st_size > 10_000
+    # A comparison without spread on either side has no p: Holm still counts the family as
+    # 12 (the declared size), not 11.
+    flat = [run(env, s, k, 3000) if env == "Ant-v5" and s != "trpo_ou_v2" else r
+            for r, (env, s, k) in zip(runs, ((r.env, r.setting, r.seed) for r in runs))]
+    tests = plot.suite_ou_tests(flat, tmp_path / "decl.json")[2]
+    p = [t[5] for t in tests]
+    assert sum(map(math.isnan, p)) == 1
+    assert np.allclose([t[6] for t in tests], plot.holm(p, family=12), equal_nan=True)
+    assert not np.allclose([t[6] for t in tests], plot.holm(p), equal_nan=True)
 
 
 def test_the_suite_table_compares_v2_with_the_peer():
@@ -1625,7 +1649,7 @@ def test_the_suite_table_compares_v2_with_the_peer():
         steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
         return plot.Run(env, setting, seed, 1e6, False, steps, np.full(3, float(final)),
                         steps, np.ones(3))
-    runs = [run("Swimmer-v5", "trpo_v2", k, 100 + k) for k in range(5)] + \
+    runs = [run("Swimmer-v5", "trpo_v2", k, 97 + k) for k in range(3, 8)] + \
         [run("Swimmer-v5", reproduce.PEER, k, 50 + 2 * k) for k in range(3)]
     row = next(line for line in plot.suite_block(runs, 3) if line.startswith("| Swimmer-v5"))
     diff, low, high, p = plot.welch([50, 52, 54], [100, 101, 102, 103, 104])
@@ -1673,3 +1697,19 @@ def test_the_defaults_table_says_what_changed_from_v1_and_why():
     why = json.loads(plot.Path(reproduce.DEFAULTS).read_text())["why"]
     changed = [r for r in both if f"| {why['cand_logstd-0.5_critic20x128']} |" in r]
     assert len(changed) == 3 and changed[1].startswith("| `--vf-epochs` | 20 | 10 |")
+
+
+def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, monkeypatch,
+                                                                      capsys):
+    import choose_defaults
+    monkeypatch.setattr(reproduce, "DEFAULTS_CHOICE", str(tmp_path / "choice.json"))
+    with pytest.raises(SystemExit, match="runs of the rule have not finished"):
+        choose_defaults.main(["--results", str(tmp_path), "--write"])  # no runs at all
+    assert not (tmp_path / "choice.json").exists()
+    monkeypatch.setattr(choose_defaults, "record", lambda results: (0, {"choice": "trpo"}))
+    choose_defaults.main(["--results", str(tmp_path), "--write"])
+    assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo"}
+    monkeypatch.setattr(choose_defaults, "record", lambda results: (0, {"choice": "other"}))
+    with pytest.raises(SystemExit, match="exists: the choice stands"):
+        choose_defaults.main(["--results", str(tmp_path), "--write"])
+    assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo"}

@@ -15,9 +15,10 @@ A run is one (env, setting, seed); it trains into results/<env>/<setting>/seed<k
 * ``replication``: the pre-declared 30-seed replication, experiments/replication.json;
 * ``defaults``: the screening of candidate defaults, experiments/defaults.json (its rule
   chooses the v2 defaults);
-* ``suite``: TRPO at the v2 defaults on all 9 tasks, seeds 0-4;
+* ``suite``: TRPO at the v2 defaults on all 9 tasks, seeds 3-7 (seeds 0-2 of v2 on the five
+  screened tasks are the screening's own runs of the winning candidate);
 * ``suite-ou``: the pre-declared comparisons of experiments/suite_ou.json, the OU strategy
-  against TRPO at v2 on six locomotion tasks, seeds 0-4.
+  against TRPO at v2 on six locomotion tasks, seeds 3-7.
 
 Every trpo_ou.py run of these groups passes ``--defaults v1``, the study's defaults, pinned;
 a setting named ``<setting>_v2`` is that setting at ``--defaults v2`` (trpo_v2: TRPO at v2).
@@ -57,6 +58,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIRMATION = os.path.join(ROOT, "experiments", "confirmation.json")
 REPLICATION = os.path.join(ROOT, "experiments", "replication.json")
 DEFAULTS = os.path.join(ROOT, "experiments", "defaults.json")
+DEFAULTS_CHOICE = os.path.join(ROOT, "experiments", "defaults_choice.json")  # the rule's record
 SUITE_OU = os.path.join(ROOT, "experiments", "suite_ou.json")
 ENVS = ("Walker2d-v5", "Humanoid-v5")
 SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
@@ -200,7 +202,9 @@ def defaults():
 
 
 def suite():
-    return [(env, "trpo" + V2, k) for env in SUITE for k in range(5)]
+    """TRPO at v2 on fresh seeds: seeds 0-2 on the screened tasks would repeat, bit for bit,
+    the winning candidate's screening runs, the very runs that chose it."""
+    return [(env, "trpo" + V2, k) for env in SUITE for k in range(3, 8)]
 
 
 def suite_ou():
@@ -209,6 +213,7 @@ def suite_ou():
         decl = json.load(f)
     for name, flags in decl["settings"].items():  # the declaration and SETTINGS must agree
         assert SETTINGS[name] == flags, f"{SUITE_OU}: {name} has flags {flags}"
+    assert decl["defaults"] == "v2" and decl["total_steps"] == 1_000_000, SUITE_OU
     return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
                                                                *decl["settings"])
             for k in decl["seeds"]]
