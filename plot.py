@@ -860,6 +860,20 @@ def suite_ou_block(runs, path=None):
 AGGREGATE_SEEDS = {"trpo": range(3), "trpo_v2": range(3, 8), reproduce.PEER: range(3)}
 
 
+def ou_answer_block(runs, path=None):
+    """The README's answer per env: each declared setting's verdict with its Holm p and the
+    difference, once every run of experiments/suite_ou.json has finished."""
+    decl, finals, tests = suite_ou_tests(runs, path)
+    if tests is None:
+        done, planned = sum(map(len, finals.values())), len(finals) * len(decl["seeds"])
+        return [f"Not yet: {done} of its {planned} runs have finished (they wait for v2)."]
+    by = {(env, s): f"**{verdict}**: {diff:+.0f}, Holm p {fmt_p(p_holm)}"
+          for env, s, diff, _, _, _, p_holm, verdict in tests}
+    return table(["env", *(f"{label(s)} (`{' '.join(flags)}`), at v2, minus TRPO"
+                           for s, flags in decl["settings"].items())],
+                 [[env, *(by[env, s] for s in decl["settings"])] for env in decl["envs"]])
+
+
 def normalised_scores(runs, settings, last):
     """{setting: {env: final eval / the peer's mean final eval there}} over the suite's envs
     where the peer and every one of ``settings`` have finished runs (AGGREGATE_SEEDS)."""
@@ -1198,6 +1212,7 @@ def docs_blocks(results, last):
                    "aggregate": lambda: aggregate_block(runs, last),
                    "defaults_rule": lambda: defaults_block(runs),
                    "suite_ou": lambda: suite_ou_block(runs),
+                   "ou_answer": lambda: ou_answer_block(runs),
                    "defaults_table": defaults_table,
                    "draws": lambda: draws_block(runs, reruns, last),
                    "marks": lambda: marks_block(runs, reruns),

@@ -1628,6 +1628,10 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     assert np.allclose([t[6] for t in tests], plot.holm(p)) and min(p) < 0.001
     assert {t[1]: t[7] for t in tests} == {"trpo_ou": "hurts", "start_p0.25": "level"}
     assert all(math.isclose(t[2], -2000 if t[1] == "trpo_ou" else 30) for t in tests)
+    answer = plot.ou_answer_block(runs, tmp_path / "decl.json")
+    hopper = next(r for r in answer if r.startswith("| Hopper-v5 |"))
+    assert hopper.startswith("| Hopper-v5 | **hurts**: -2000, Holm p < 0.001 | **level**: +30,")
+    assert "Not yet: 89 of its 90" in plot.ou_answer_block(runs[1:], tmp_path / "decl.json")[0]
     figure = tmp_path / "f.png"
     plot.plot_suite_ou(runs[1:], figure, tmp_path / "decl.json")  # not before all are in
     assert not figure.exists()
