@@ -16,7 +16,7 @@ The OU process itself (eq. 6-7, and the typo in eq. 4 and 7) lives in ``ou_noise
 Settings marked "ours" are not in the paper: they exist to test where the strategy helps.
 
 Run:
-    python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy (about 4 min)
+    python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy, 1M steps (minutes)
     python trpo_ou.py --env Walker2d-v5               # plain TRPO
     python trpo_ou.py --resume runs/RUN_DIR           # continue a stopped run
     python trpo_ou.py --eval runs/RUN_DIR --video walker.gif
