@@ -368,7 +368,8 @@ class RunningNorm:
 
 
 def clip(x, low, high):
-    """np.clip, but about 3x faster on the small arrays of a single env step."""
+    """np.clip, but faster on the small arrays of a single env step (benchmarks/micro.py:
+    0.66 us against 1.48 us)."""
     return np.minimum(np.maximum(x, low), high)
 
 
@@ -638,7 +639,7 @@ class Trainer:
             next_values = self.value(next_obs).squeeze(-1).double().numpy()
             # Kept only so that results stay bit-identical to the committed runs: those
             # bootstrapped the segment ends with a forward pass of their own, and float32
-            # results depend on the batch size (by about 1e-7).
+            # results depend on the batch size (in their last bits).
             boot = np.flatnonzero(batch.episode_ends * (1 - batch.terminated))
             next_values[boot] = self.value(next_obs[boot]).squeeze(-1).double().numpy()
         advantages, returns = compute_gae(rewards, values, next_values, batch.terminated,
@@ -1144,7 +1145,7 @@ def watch(path, episodes=None, video=None, render=False):
     every = max(1, round(fps / 25)) if video and video.endswith(".gif") else 1  # GIF: 25/s
     frames = []
 
-    def film(episode, t):  # render only the frames the file keeps (about 150 ms each)
+    def film(episode, t):  # render only the frames the file keeps (rendering is slow)
         if episode == 0 and t % every == 0:
             frames.append(env.render())
             if sys.stdout.isatty():  # a counter in place; in a log, one line at the end

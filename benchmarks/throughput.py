@@ -9,7 +9,7 @@ Repetitions are interleaved (raw, trpo, trpo_ou, sb3, raw, ...) so that drift in
 machine's speed hits all of them alike; the table shows medians and ratios.
 
     pip install -r benchmarks/requirements.txt
-    python benchmarks/throughput.py                      # about 4 minutes on 2 cores
+    python benchmarks/throughput.py                      # minutes
     python benchmarks/throughput.py --envs Walker2d-v5 --steps 20480 --repeats 3
 """
 
