@@ -1717,3 +1717,13 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
     with pytest.raises(SystemExit, match="exists: the choice stands"):
         choose_defaults.main(["--results", str(tmp_path), "--write"])
     assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo"}
+    with pytest.raises(SystemExit, match="is not a folder"):
+        choose_defaults.main(["--results", str(tmp_path / "none")])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["choice.json"]  # no stray temporary
+    (tmp_path / "choice.json").unlink()
+
+    def full(path, write, mode="w"):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(choose_defaults.trpo_ou, "atomic_write", full)
+    with pytest.raises(SystemExit, match="No space left on device while writing .*nothing"):
+        choose_defaults.main(["--results", str(tmp_path), "--write"])

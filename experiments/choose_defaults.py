@@ -20,6 +20,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import reproduce
 
 import plot
+import trpo_ou  # atomic_write
 
 
 def record(results):
@@ -45,6 +46,8 @@ def main(argv=None):
     p.add_argument("--results", default=os.path.join(reproduce.ROOT, "results"))
     p.add_argument("--write", action="store_true", help="record the choice")
     args = p.parse_args(argv)
+    if not os.path.isdir(args.results):
+        sys.exit(f"choose_defaults.py: error: --results {args.results} is not a folder")
     missing, rec = record(args.results)
     print(json.dumps(rec, indent=1))
     if not args.write:
@@ -54,8 +57,12 @@ def main(argv=None):
     if os.path.exists(reproduce.DEFAULTS_CHOICE):
         sys.exit(f"choose_defaults.py: error: {reproduce.shown(reproduce.DEFAULTS_CHOICE)} "
                  "exists: the choice stands")
-    with open(reproduce.DEFAULTS_CHOICE, "x") as f:
-        f.write(json.dumps(rec, indent=1) + "\n")
+    try:  # whole or not at all
+        trpo_ou.atomic_write(reproduce.DEFAULTS_CHOICE,
+                             lambda f: f.write(json.dumps(rec, indent=1) + "\n"))
+    except OSError as e:
+        sys.exit(f"choose_defaults.py: error: {e.strerror or e} while writing "
+                 f"{reproduce.shown(reproduce.DEFAULTS_CHOICE)}: nothing written")
     print(f"wrote {reproduce.shown(reproduce.DEFAULTS_CHOICE)}")
 
 
