@@ -2,7 +2,8 @@
 
 Reads the runs that ``experiments/reproduce.py`` writes into
 ``results/<env>/<setting>/seed<k>/{progress.csv,config.json}`` and its groups of runs
-(paper, ablation, screen, confirm, peer), and writes into ``figures/``:
+(paper, ablation, screen, confirm, peer; the suite's suite-v1, suite-peer, defaults, suite
+and suite-ou; replication), and writes into ``figures/``:
 
 * ``fig6_walker2d.png``, ``fig7_humanoid.png``: Figures 6 and 7 of "Better Sampling Strategy
   for Locomotion Control Tasks", learning curves of TRPO and TRPO + OU (and of the peer
@@ -14,6 +15,10 @@ Reads the runs that ``experiments/reproduce.py`` writes into
 * ``confirmation_<env>.png``: learning curves of the confirmation settings and TRPO, on the
   confirmation seeds (experiments/confirmation.json); ``confirmation_final_<env>.png``: their
   final returns, a dot per seed, as in the sensitivity figure;
+* ``suite_curves.png``, ``suite_profile.png``: TRPO at v2 and v1 and the peer on the 9 MuJoCo
+  tasks, a panel per task, and the performance profile of peer-normalised final scores;
+* ``suite_ou_final.png``: the final eval per seed of the pre-declared suite comparisons
+  (experiments/suite_ou.json), once all of them have finished;
 * ``start_states.png``: speed and falls of the start states, from results/start_states.csv;
 * ``fig2_gaussian_noise.png``, ``fig3_ou_noise.png``: Figures 2 and 3, a body pushed by white
   Gaussian noise barely moves, one pushed by OU noise of the same std travels far;
@@ -22,8 +27,9 @@ Reads the runs that ``experiments/reproduce.py`` writes into
   under the evaluation curve, the final training return, and the difference from TRPO
   (Welch interval and p-value; Holm-adjusted for the confirmation's comparisons).
 
-Statistics are over seeds (3 to 10): Student-t intervals, Welch's t-test (both from
-scipy.stats), Holm's correction, no bootstrap.
+Statistics are over seeds (3 to 30): Student-t intervals, Welch's t-test (both from
+scipy.stats), Holm's correction; the suite's aggregate is an interquartile mean with a
+stratified bootstrap (scipy.stats.bootstrap).
 Figures or cells whose runs are missing are skipped with a one-line note.
 
 With ``--docs`` it writes nothing of the above: it rewrites the tables of README.md and
