@@ -43,6 +43,7 @@ committed block differs from what it writes.
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -1151,8 +1152,6 @@ def defaults_table(newest=None, v1=None, name=None):
     (the candidate of experiments/defaults.json that changed it), and the values of the best
     implementations."""
     if newest is None:
-        import dataclasses
-
         import trpo_ou  # only here: it brings torch
         newest = {f.name: f.default for f in dataclasses.fields(trpo_ou.Config)}
         v1, name = trpo_ou.DEFAULTS["v1"], trpo_ou.Config.defaults
