@@ -869,15 +869,24 @@ def progress_line(row, cfg):
             f"kl {row['kl']:.4f}  {row['fps']:6.0f} steps/s  left {max(left, 0) / 60:5.1f} min")
 
 
+def read_config(run_dir):
+    """config.json of ``run_dir`` (a dict) and the validated Config it records."""
+    try:
+        with open(os.path.join(run_dir, "config.json")) as f:
+            config = json.load(f)
+        names = {f.name for f in dataclasses.fields(Config)}
+        cfg = Config(**{"defaults": "v1", **{k: v for k, v in config.items() if k in names}})
+        cfg.validate()  # older files name no set of defaults: all theirs are v1
+    except (OSError, ValueError, TypeError, AttributeError) as e:
+        raise UserError(f"{run_dir} has no readable config.json ({type(e).__name__}: {e})")
+    return config, cfg
+
+
 def resume_trainer(run_dir, total_steps=None):
     """The Trainer of the run in ``run_dir`` and its kept rows of progress.csv.
     ``total_steps`` gives the run a new budget (to extend a finished run)."""
     ckpt, cfg = load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
-    try:
-        with open(os.path.join(run_dir, "config.json")) as f:
-            config = json.load(f)
-    except (OSError, ValueError) as e:
-        raise UserError(f"{run_dir} has no readable config.json ({e})")
+    config, _ = read_config(run_dir)
     if config.get("env") != cfg.env:
         raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for "
                         f"{config.get('env')}")
@@ -927,19 +936,6 @@ def lock_run_dir(run_dir):
     return f
 
 
-def config_from_json(run_dir):
-    """The Config of the run directory's config.json (for a run with no checkpoint yet)."""
-    try:
-        with open(os.path.join(run_dir, "config.json")) as f:
-            config = json.load(f)
-        names = {f.name for f in dataclasses.fields(Config)}
-        cfg = Config(**{"defaults": "v1", **{k: v for k, v in config.items() if k in names}})
-        cfg.validate()
-    except (OSError, ValueError, TypeError) as e:
-        raise UserError(f"{run_dir} has no checkpoint and no readable config.json ({e})")
-    return cfg
-
-
 def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer.
     ``resume`` continues the run there (to ``total_steps`` if given, else to its budget); a
@@ -954,7 +950,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
     if resume:
         held.append(lock_run_dir(run_dir))
         if not os.path.exists(paths["checkpoint.pt"]) and os.path.exists(paths["config.json"]):
-            cfg = config_from_json(run_dir)
+            _, cfg = read_config(run_dir)
             if total_steps is not None:
                 cfg.total_steps = total_steps
             print(f"{run_dir} has no checkpoint (it stopped before its first one): starting it "
@@ -1004,6 +1000,10 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         if not writing[0]:
             raise StopRequested(signum)
     saved = trainer.iteration if resume and not overwrite else None  # checkpoint.pt's iteration
+
+    def checkpoint(write_state):
+        written(paths["checkpoint.pt"], run_dir, saved, atomic_write, paths["checkpoint.pt"],
+                write_state, "wb")
     whole, snapshot = saved, None  # the last iteration in progress.csv, its state (bytes)
     whole_steps = trainer.env_steps
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -1014,9 +1014,6 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
             def append_row(row):
                 writer.writerow(row)
                 f.flush()
-
-            def save(write_state):
-                atomic_write(paths["checkpoint.pt"], write_state, "wb")
             # at least one iteration: a first warm-up (part 1) can exceed a tiny budget
             while trainer.env_steps < cfg.total_steps or trainer.iteration == 0:
                 row = trainer.iterate()
@@ -1027,8 +1024,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
                     state = trainer.state_dict()
                     done = trainer.env_steps >= cfg.total_steps
                     if done or whole == 1 or whole % cfg.checkpoint_every == 0:
-                        written(paths["checkpoint.pt"], run_dir, saved, save,
-                                functools.partial(torch.save, state))
+                        checkpoint(functools.partial(torch.save, state))
                         saved, snapshot = whole, None
                     else:
                         snapshot = io.BytesIO()
@@ -1042,8 +1038,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
     except StopRequested as e:
         writing[0] = True  # a further signal waits: this is the last write
         if snapshot is not None and saved != whole:
-            written(paths["checkpoint.pt"], run_dir, saved, atomic_write, paths["checkpoint.pt"],
-                    lambda c: c.write(snapshot.getvalue()), "wb")
+            checkpoint(lambda f: f.write(snapshot.getvalue()))
             saved = whole
         kept = (f"kept {plural(whole, 'whole iteration')}, {whole_steps:,} steps" if whole
                 else "before its first whole iteration")
