@@ -770,8 +770,9 @@ def suite_block(runs, last):
         v2, v1, peer = (side[s] for s, _ in SUITE_SIDES)
         diff, p = fmt_diff(*([final_eval(r, last) for r in rs] for rs in (peer, v2))) \
             if v2 and peer else ("", "")
-        rows.append([env, *finals_text(v2, last), *finals_text(v1, last)[::2],
-                     *finals_text(peer, last)[::2], diff, p,
+        ci_and_n = [0, 2]  # v1 and the peer: no median column
+        rows.append([env, *finals_text(v2, last), *(finals_text(v1, last)[i] for i in ci_and_n),
+                     *(finals_text(peer, last)[i] for i in ci_and_n), diff, p,
                      " / ".join(best_mean_eval(rs) or "-" for rs in side.values()),
                      TIANSHOU[env], BASELINES.get(env, "")])
     return table(["env", "ours (v2): final eval [95% t-CI]", "median", "seeds",
@@ -927,6 +928,12 @@ def aggregate_block(runs, last):
                   "IQM of final eval / peer mean [95% stratified bootstrap CI]"], rows)
 
 
+def noise_runs(runs, env, ref):
+    """The runs whose seed-to-seed std is the defaults rule's noise on ``env``: every
+    finished run there of the reference setting, whichever group it came from."""
+    return [r for r in runs if r.env == env and r.setting == ref and not r.in_progress]
+
+
 def defaults_rule(runs, path=None, recorded=None):
     """The pre-declared rule of experiments/defaults.json on the finished runs: per candidate
     (v1 first) and env, the mean final eval; its eligibility and IQM of peer-normalised
@@ -948,9 +955,8 @@ def defaults_rule(runs, path=None, recorded=None):
     candidates = {ref: [], **decl["candidates"]}
     by = {s: {env: finals(env, s, seeds) for env in envs} for s in candidates}
     peer = {env: finals(env, decl["peer"]["setting"], decl["peer"]["seeds"]) for env in envs}
-    noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan
-             for env in envs for v in [np.array([final_eval(r, last) for r in finished
-                                                 if r.env == env and r.setting == ref])]}
+    noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan for env in envs
+             for v in [np.array([final_eval(r, last) for r in noise_runs(runs, env, ref)])]}
     if Path(recorded).is_file():  # "" for none
         noise = {env: json.loads(Path(recorded).read_text())["noise"][env]["sd"]
                  for env in envs}

@@ -28,11 +28,11 @@ def record(results):
     decl = json.loads(plot.Path(reproduce.DEFAULTS).read_text())
     envs, rows, noise, peer, choice, missing = plot.defaults_rule(runs, recorded="")  # afresh
     ref = decl["reference"]["setting"]
-    noise_runs = {env: sorted(r.seed for r in runs if r.env == env and r.setting == ref)
-                  for env in envs}
     return missing, {
         "choice": choice, "flags": [] if choice in (None, ref) else reproduce.flags_of(choice),
-        "noise": {env: {"sd": float(noise[env]), "seeds": noise_runs[env]} for env in envs},
+        "noise": {env: {"sd": float(noise[env]),
+                        "seeds": sorted(r.seed for r in plot.noise_runs(runs, env, ref))}
+                  for env in envs},
         "peer_mean": {env: float(peer[env]) for env in envs},
         "candidates": {s: {"mean": {env: float(v.mean()) if len(v) else None
                                     for env, v in by.items()},
