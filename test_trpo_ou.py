@@ -1694,7 +1694,7 @@ def test_the_defaults_table_says_what_changed_from_v1_and_why():
     assert next(r for r in rows if r.startswith("| `--gamma`")).startswith(
         "| `--gamma` | 0.99 | the same |  |")
     assert any(r.startswith("| `--norm-obs / --no-norm-obs` | True |") for r in rows)
-    assert "| default (v1) |" in plot.defaults_table()[0]  # trpo_ou.py's own, before v2
+    assert f"| default ({trpo_ou.Config.defaults}) |" in plot.defaults_table()[0]  # its own
     both = plot.defaults_table({**newest, "log_std_init": -0.5, "vf_epochs": 20,
                                 "vf_minibatch": 128},
                                {"log_std_init": 0.0, "vf_epochs": 10, "vf_minibatch": 256}, "v2")

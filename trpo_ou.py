@@ -936,19 +936,18 @@ def lock_run_dir(run_dir):
     return f
 
 
-def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
-    """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer.
-    ``resume`` continues the run there (to ``total_steps`` if given, else to its budget); a
-    run stopped before its first checkpoint starts again from its config.json."""
+def open_run(cfg, run_dir, resume, overwrite, total_steps):
+    """Make ``run_dir`` this process's (its lock) and load the run to resume there, or start
+    a new one (config.json). Returns (trainer, the rows of progress.csv it keeps,
+    checkpoint.pt's iteration or None, the open lock); a resumed run may be finished."""
     paths = {name: os.path.join(run_dir, name)
              for name in ("config.json", "progress.csv", "checkpoint.pt")}
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
         raise UserError(f"{run_dir} is not a directory")
     if resume and not os.path.isdir(run_dir):
         raise UserError(f"no run directory {run_dir}")
-    held = []  # the lock file, open until training ends
     if resume:
-        held.append(lock_run_dir(run_dir))
+        lock = lock_run_dir(run_dir)
         if not os.path.exists(paths["checkpoint.pt"]) and os.path.exists(paths["config.json"]):
             _, cfg = read_config(run_dir)
             if total_steps is not None:
@@ -958,31 +957,41 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
             resume = overwrite = True
     if resume and not overwrite:
         trainer, rows = resume_trainer(run_dir, total_steps)
-        cfg, steps = trainer.cfg, trainer.env_steps
+        return trainer, rows, trainer.iteration, lock
+    trainer = Trainer(cfg)  # validates the settings before anything is written
+    if not resume:
+        os.makedirs(run_dir, exist_ok=True)
+        lock = lock_run_dir(run_dir)
+    if not overwrite and any(os.path.exists(paths[p]) for p in ("progress.csv", "checkpoint.pt")):
+        how = ("--resume it, or pass --overwrite" if os.path.exists(paths["checkpoint.pt"])
+               else "it stopped before its first checkpoint: --resume it (it starts again "
+               "from its config.json), or pass --overwrite")
+        raise UserError(f"{run_dir} already holds a run: {how}")
+    if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
+        os.remove(paths["checkpoint.pt"])
+    config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
+              "code": code_version()}
+    atomic_write(paths["config.json"], lambda f: json.dump(config, f, indent=2))
+    print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
+          f"steps into {run_dir}")
+    return trainer, [], None, lock
+
+
+def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
+    """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer.
+    ``resume`` continues the run there (to ``total_steps`` if given, else to its budget); a
+    run stopped before its first checkpoint starts again from its config.json."""
+    trainer, rows, saved, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
+    cfg, steps = trainer.cfg, trainer.env_steps
+    if saved is not None:
         if steps >= cfg.total_steps:
+            lock.close()
             print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
                   f"with --resume {run_dir} --total-steps N")
             return trainer
         print(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
               f"{cfg.total_steps - steps:,} left")
-    else:
-        trainer, rows = Trainer(cfg), []  # validates the settings before anything is written
-        if not resume:
-            os.makedirs(run_dir, exist_ok=True)
-            held.append(lock_run_dir(run_dir))
-        if not overwrite and any(os.path.exists(paths[p]) for p in ("progress.csv",
-                                                                     "checkpoint.pt")):
-            how = ("--resume it, or pass --overwrite" if os.path.exists(paths["checkpoint.pt"])
-                   else "it stopped before its first checkpoint: --resume it (it starts again "
-                   "from its config.json), or pass --overwrite")
-            raise UserError(f"{run_dir} already holds a run: {how}")
-        if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
-            os.remove(paths["checkpoint.pt"])
-        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
-                  "code": code_version()}
-        atomic_write(paths["config.json"], lambda f: json.dump(config, f, indent=2))
-        print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
-              f"steps into {run_dir}")
+    paths = {name: os.path.join(run_dir, name) for name in ("progress.csv", "checkpoint.pt")}
 
     def write_rows(f):  # the kept rows only: those after the checkpoint are made again
         writer = csv.DictWriter(f, COLUMNS)
@@ -999,7 +1008,6 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         stop.append(signum)
         if not writing[0]:
             raise StopRequested(signum)
-    saved = trainer.iteration if resume and not overwrite else None  # checkpoint.pt's iteration
 
     def checkpoint(write_state):
         written(paths["checkpoint.pt"], run_dir, saved, atomic_write, paths["checkpoint.pt"],
@@ -1048,8 +1056,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-        for lock in held:
-            lock.close()
+        lock.close()
     print(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f} "
           f"({plural(cfg.eval_episodes, 'episode')}), {trainer.time_s / 60:.1f} min of training;"
           f" watch it: python trpo_ou.py --eval {run_dir}")
