@@ -1066,14 +1066,26 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     assert start["plain_return"] != start["warmup_return"]
     check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out), True)
     assert "| other |" not in out.read_text() and "| confirmation |" in out.read_text()
-    # a fresh clone: no checkpoint.pt; seed 0 is scored from the policy_seed0.pt git keeps
+    # a fresh clone: no checkpoint.pt; seed 0 is scored from the policy_seed0.pt git keeps,
+    # seed 1 keeps its row of the earlier .csv (the --only-confirmation pass wrote it)
     os.replace(results / "trpo" / "seed0" / "checkpoint.pt", results / "trpo" / "policy_seed0.pt")
     os.remove(results / "trpo" / "seed1" / "checkpoint.pt")
-    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
-    with open(tmp_path / "check.csv", newline="") as f:
-        again = {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
-    assert set(again) == {("trpo", "0", "other"), ("trpo_ou_start", "0", "other")}
+
+    def check_again():
+        check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
+        with open(tmp_path / "check.csv", newline="") as f:
+            return {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
+    again = check_again()
+    assert set(again) == set(rows)
     assert again[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
+    assert again[("trpo", "1", "confirmation")] == rows[("trpo", "1", "confirmation")]
+    # another run in seed1/ (its progress.csv ends on another evaluation): its old row goes
+    progress = results / "trpo" / "seed1" / "progress.csv"
+    lines = progress.read_text().splitlines()
+    last = dict(zip(lines[0].split(","), lines[-1].split(",")))
+    last["eval_return"] = "-1.5"
+    progress.write_text("\n".join([*lines[:-1], ",".join(last.values())]) + "\n")
+    assert set(check_again()) == {("trpo", "0", "other"), ("trpo_ou_start", "0", "other")}
 
 
 def test_holm_step_down():

@@ -11,7 +11,10 @@ run's T, sigma, theta, dt, x0 and warm-up share, read from its checkpoint; a run
 without part 1 gets the default warm-up). A policy trained only from warm-up states may never have
 seen a robot at rest. The table (results/start_state_check.md) has a row per env, setting
 and group (the confirmation's runs, experiments/confirmation.json, or the others), and
-results/start_state_check.csv a row per run.
+results/start_state_check.csv a row per run. A later pass keeps the rows of that .csv
+for runs whose checkpoints are gone (a fresh clone, a later session), as long as the run's
+progress.csv ends on the same evaluation: so a study that lands over several sessions is
+scored run by run, as each finishes, and its .md and .csv are committed with the runs.
 
 Start-states mode (--start-states): no policy. For each env and each part-1 setting
 (``plain``: no warm-up, the reference; ``trpo_ou_start``: the default warm-up; and every
@@ -32,6 +35,7 @@ reset fallback after all retries.
 """
 
 import argparse
+import csv
 import glob
 import json
 import os
@@ -189,14 +193,37 @@ def score(path, episodes):
 
 
 SCORE_COLUMNS = ["env", "setting", "seed", "group", "plain_return", "plain_length",
-                 "warmup_return", "warmup_length"]
+                 "warmup_return", "warmup_length", "episodes", "final_eval"]
+SCORES = SCORE_COLUMNS[4:8]
+
+
+def final_eval_text(run_dir):
+    """The last evaluation return in run_dir/progress.csv, as written: what tells a run
+    from a later run in the same directory."""
+    with open(os.path.join(run_dir, "progress.csv"), newline="") as f:
+        evals = [r["eval_return"] for r in csv.DictReader(f) if r.get("eval_return")]
+    return evals[-1] if evals else ""
+
+
+def earlier_scores(csv_path, episodes):
+    """(env, setting, seed) -> scores, from this check's earlier .csv: a run scored once
+    keeps its row when its checkpoint is gone (a fresh clone, a later session), as long as
+    its progress.csv still ends on the same evaluation and the episodes are the same."""
+    try:
+        with open(csv_path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError:  # none yet
+        return {}
+    return {(r["env"], r["setting"], r["seed"]): r for r in rows
+            if r.get("episodes") == str(episodes) and r.get("final_eval")}
 
 
 def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     """Score every finished run with a checkpoint (for seed 0, the cell's policy_seed0.pt,
-    which git keeps, where checkpoint.pt is gone); a table row per (env, setting, group),
-    the group being the confirmation's runs (experiments/confirmation.json) or the others,
-    and a CSV row per run beside the table (out with .csv for .md)."""
+    which git keeps, where checkpoint.pt is gone), or take its scores from the earlier .csv;
+    a table row per (env, setting, group), the group being the confirmation's runs
+    (experiments/confirmation.json) or the others, and a CSV row per run beside the table
+    (out with .csv for .md)."""
     conf = load_confirmation()
     if conf is None:
         print("note: experiments/confirmation.json is missing: no confirmation settings yet",
@@ -204,6 +231,7 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     planned = confirm()
     confirmation = set(planned)
     csv_path = os.path.splitext(out)[0] + ".csv"
+    earlier = earlier_scores(csv_path, episodes)
     lines = [(f"Final policies, {episodes} deterministic episodes each, mean over seeds "
               "(+- std across seeds); warm-up starts are each run's own (its T, sigma, x0, "
               "warm-up share; the default warm-up for runs without part 1). Runs of the "
@@ -227,25 +255,32 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                 ckpt = os.path.join(run_dir, "checkpoint.pt")
                 if name == "0" and not os.path.exists(ckpt):  # git keeps seed 0's policy
                     ckpt = os.path.join(setting_dir, "policy_seed0.pt")
-                if not os.path.exists(ckpt):
-                    continue
                 if not name.isdigit():  # seed0_old/, say: not a run of the layout
-                    print(f"note: {run_dir} is not seed<k>/: skipped", file=sys.stderr)
+                    if os.path.exists(ckpt):
+                        print(f"note: {run_dir} is not seed<k>/: skipped", file=sys.stderr)
                     continue
-                seed = int(name)
-                if finished(run_dir):
-                    group = "confirmation" if (env, setting, seed) in confirmation else "other"
-                    if group == "confirmation" or not only_confirmation:
-                        groups[group].append((seed, ckpt))
+                if not os.path.exists(os.path.join(run_dir, "config.json")) \
+                        or not finished(run_dir):
+                    continue
+                seed, final = int(name), final_eval_text(run_dir)
+                kept = earlier.get((env, setting, name))
+                kept = kept if kept and kept["final_eval"] == final else None
+                if kept is None and not os.path.exists(ckpt):
+                    continue
+                group = "confirmation" if (env, setting, seed) in confirmation else "other"
+                if group == "confirmation" or not only_confirmation:
+                    groups[group].append((seed, ckpt, kept, final))
             for group, runs in groups.items():
                 if not runs:
                     continue
-                x = np.array([score(ckpt, episodes) for _, ckpt in runs])
-                for (seed, _), row in zip(runs, x):
+                x = np.array([[float(kept[c]) for c in SCORES] if kept else score(ckpt, episodes)
+                              for _, ckpt, kept, _ in runs])
+                for (seed, _, _, final), row in zip(runs, x):
                     csv_rows.append(",".join([env, setting, str(seed), group,
-                                              *(f"{v:.6g}" for v in row)]))
+                                              *(f"{v:.6g}" for v in row), str(episodes),
+                                              final]))
                 cells = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}" for i in (0, 2, 1, 3)]
-                seeds = seeds_text(k for k, _ in runs)
+                seeds = seeds_text(run[0] for run in runs)
                 lines.append(f"| {env} | {setting} | {group} | {seeds} | " + " | ".join(cells)
                              + " |")
                 if group == "confirmation":
