@@ -1499,6 +1499,25 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
                 os.kill(pid, signal.SIGKILL)
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["--groups", "paper", "--envs", "Nope-v5"], "unknown env Nope-v5: "),
+    (["--run", "Nope-v5", "trpo", "0"], "unknown env Nope-v5: "),
+    (["--run", "Walker2d-v5", "trpo", "abc"], "--run SEED must be an integer in [0, 2^32 - 1]"),
+    (["--run", "Walker2d-v5", "nosuch", "0"], "unknown setting 'nosuch': not in SETTINGS, "
+                                               "experiments/confirmation.json"),
+    (["--groups", "paper", "--jobs", "0"], "--jobs must be at least 1, got 0"),
+    (["--groups", "paper", "--total-steps", "0"], "--total-steps must be at least 1, got 0"),
+    (["--groups", "paper", "--settings", "trpo", "nosuch"],
+     "--settings nosuch: no such setting in --groups paper; they have trpo, trpo_ou"),
+])
+def test_reproduce_refuses_bad_input_in_one_line_before_making_anything(tmp_path, argv,
+                                                                       message):
+    with pytest.raises(SystemExit) as e:
+        reproduce.main([*argv, "--results", str(tmp_path)])
+    assert str(e.value).startswith(f"reproduce.py: error: {message}")
+    assert "\n" not in str(e.value) and os.listdir(tmp_path) == []
+
+
 def test_seeds_give_each_selected_cell_its_seeds_new_ones_included():
     runs = reproduce.select(["paper"], seeds=[12])
     assert ("Walker2d-v5", "trpo", 12) in runs and ("Humanoid-v5", "trpo_ou", 12) in runs

@@ -132,8 +132,8 @@ def flags_of(setting):
         return conf["settings"][setting]
     if setting in load_candidates():
         return load_candidates()[setting]
-    raise KeyError(f"unknown setting {setting!r}: not in SETTINGS, {CONFIRMATION} nor "
-                   f"{DEFAULTS}")
+    raise KeyError(f"unknown setting {setting!r}: not in SETTINGS, {shown(CONFIRMATION)} "
+                   f"nor {shown(DEFAULTS)}")
 
 
 # --------------------------------------------------------------------------- groups
@@ -409,6 +409,18 @@ def run_on_dask(address, todo, total_steps, results, trpo_flags):
 
 
 # --------------------------------------------------------------------------- CLI
+def unknown_env(envs):
+    """A line naming the first of ``envs`` that Gymnasium does not know, else None: checked
+    before any run directory is made."""
+    import gymnasium as gym
+    for env in dict.fromkeys(envs):
+        try:
+            gym.spec(env)
+        except gym.error.Error as e:
+            return f"unknown env {env}: {e}"
+    return None
+
+
 def select(groups, settings=None, envs=None, seeds=None):
     """The runs of the groups that pass the filters, without repeats, seed-major.
 
@@ -489,18 +501,34 @@ def main(argv=None):
         p.error(f"--trpo-flags: {e}")
     if args.scheduler and (args.print_commands or args.run):
         p.error("--scheduler does not go with --print-commands or --run")
+    if args.jobs < 1:
+        p.error(f"--jobs must be at least 1, got {args.jobs}")
+    if args.total_steps < 1:
+        p.error(f"--total-steps must be at least 1, got {args.total_steps}")
     if args.run:
         env, setting, seed = args.run
         try:
             flags_of(setting)
-            seed = int(seed)
-        except (KeyError, ValueError) as e:
-            p.error(str(e))
+        except KeyError as e:
+            p.error(e.args[0])
+        if not (seed.isdigit() and int(seed) < 2 ** 32):
+            p.error(f"--run SEED must be an integer in [0, 2^32 - 1], got {seed!r}")
+        seed = int(seed)
+        if unknown_env([env]):
+            p.error(unknown_env([env]))
         if defaults_missing([setting]):
             sys.exit(f"reproduce.py: error: {defaults_missing([setting])}")
         code, message = run(env, setting, seed, args.total_steps, results, trpo_flags)
         print(message, flush=True)
         sys.exit(code)
+    if args.settings:
+        known = {s for name in args.groups for _, s, _ in GROUPS[name]()}
+        if set(args.settings) - known:
+            p.error(f"--settings {' '.join(sorted(set(args.settings) - known))}: no such "
+                    f"setting in --groups {' '.join(args.groups)}; they have "
+                    f"{', '.join(sorted(known))}")
+    if unknown_env(args.envs or ()):
+        p.error(unknown_env(args.envs))
     runs = select(args.groups, args.settings, args.envs, args.seeds)
     todo = [r for r in runs if not is_finished(run_dir_of(results, *r), args.total_steps)]
     bare = [r for r in runs if r not in todo and r[1] != PEER and not os.path.exists(
