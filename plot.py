@@ -81,9 +81,18 @@ def warn(message):
     print(f"note: {message}", file=sys.stderr)
 
 
+def write_file(path, write, mode="w"):
+    """``write(f)`` into ``path`` through trpo_ou.atomic_write: a crash or a full disk leaves
+    the file as it was, and no temporary file."""
+    import trpo_ou  # only here: it brings torch
+    trpo_ou.atomic_write(path, write, mode)
+
+
 def save(fig, path):
-    fig.savefig(path, **SAVE)
-    plt.close(fig)
+    try:
+        write_file(path, lambda f: fig.savefig(f, format=Path(path).suffix[1:], **SAVE), "wb")
+    finally:
+        plt.close(fig)
     print(f"wrote {path}")
 
 
@@ -1259,7 +1268,7 @@ def refresh_docs(root=".", results="results", last=3, write=True):
         if not path.exists() or path.read_text() != text:
             changed.append(path)
             if write:
-                path.write_text(text)
+                write_file(path, lambda f, text=text: f.write(text))
     return changed
 
 
@@ -1272,9 +1281,19 @@ def main(argv=None):
     p.add_argument("--docs", action="store_true",
                    help="only rewrite the tables of README.md and docs/ (between their "
                    "BEGIN/END markers) and results/PROVENANCE.md, from finished runs")
+    p.error = lambda message: sys.exit(f"plot.py: error: {message} (see --help)")  # one line
     args = p.parse_args(argv)
     if args.last < 1:
         p.error("--last must be at least 1")
+    if not Path(args.results).is_dir():
+        p.error(f"--results {args.results} is not a folder")
+    try:
+        draw(args)
+    except OSError as e:  # a folder that cannot be written, a full disk: the old files stay
+        sys.exit(f"plot.py: error: {e.strerror or e}: {e.filename or args.figures}")
+
+
+def draw(args):
     if args.docs:
         root = Path(__file__).resolve().parent
         for path in refresh_docs(root, args.results, args.last):
@@ -1285,9 +1304,8 @@ def main(argv=None):
     plot_noise_figures(figures)  # needs no results
     runs = load_runs(args.results)
     if not runs:
-        print(f"error: no run with evaluations under {args.results}/<env>/<setting>/seed<k>/"
-              "progress.csv; train some first (python experiments/reproduce.py)", file=sys.stderr)
-        sys.exit(1)
+        sys.exit(f"plot.py: error: no run with evaluations under {args.results}/<env>/<setting>/"
+                 "seed<k>/progress.csv; train some first (python experiments/reproduce.py)")
     cells = {key: c for key, _, c, _ in sections()}
     for env in ordered({r.env for r in runs}, PAPER_FIGURES):
         env_runs = [r for r in runs if r.env == env]
@@ -1331,7 +1349,7 @@ def main(argv=None):
         warn(f"{starts} is absent: start_states.png not drawn")
     table = results_tables(runs, args.last)
     print(table)
-    (figures / "results_table.md").write_text(table + "\n")
+    write_file(figures / "results_table.md", lambda f: f.write(table + "\n"))
     print(f"wrote {figures / 'results_table.md'}")
 
 

@@ -1714,6 +1714,26 @@ def test_every_committed_run_is_what_reproduce_py_would_run_today():
     assert checked >= 160  # the runs of every group so far
 
 
+def test_plot_on_a_full_disk_is_one_line_and_keeps_the_old_files(tmp_path, monkeypatch):
+    import matplotlib.figure
+    figures, results = tmp_path / "figures", tmp_path / "results"
+    figures.mkdir()
+    results.mkdir()
+    (figures / "fig2_gaussian_noise.png").write_bytes(b"the old figure")
+
+    def full_disk(fig, f, **kw):
+        f.write(b"half a png")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", full_disk)
+    with pytest.raises(SystemExit) as e:
+        plot.main(["--results", str(results), "--figures", str(figures)])
+    assert str(e.value).startswith("plot.py: error: No space left on device")
+    assert os.listdir(figures) == ["fig2_gaussian_noise.png"]  # no temporary, no half file
+    assert (figures / "fig2_gaussian_noise.png").read_bytes() == b"the old figure"
+    with pytest.raises(SystemExit, match=r"^plot.py: error: --results .* is not a folder"):
+        plot.main(["--results", str(tmp_path / "none"), "--figures", str(figures)])
+
+
 def test_the_defaults_table_says_what_changed_from_v1_and_why():
     import dataclasses as dc
     newest = {f.name: f.default for f in dc.fields(trpo_ou.Config)}

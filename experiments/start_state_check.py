@@ -78,16 +78,8 @@ LAYOUT = {  # env -> (positions left out of the observation, velocity clip, heig
 }
 
 
-def atomic_write(path, text):
-    """Write text to path through a temporary file and os.replace: never a half file."""
-    tmp = f"{path}.tmp"
-    try:
-        with open(tmp, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+def write_text(path, text):
+    trpo_ou.atomic_write(path, lambda f: f.write(text))  # never a half file
 
 
 # ------------------------------------------------------------------ settings to configs
@@ -148,7 +140,7 @@ def start_states(envs, settings, starts, seed, out_dir, command):
         return f"{v:.4g}" if isinstance(v, float) else str(v)
     lines = [",".join(CSV_COLUMNS)] + [",".join(cell(r[c]) for c in CSV_COLUMNS) for r in rows]
     csv_path, md_path = (os.path.join(out_dir, f"start_states.{x}") for x in ("csv", "md"))
-    atomic_write(csv_path, "\n".join(lines) + "\n")
+    write_text(csv_path, "\n".join(lines) + "\n")
     header = (
         f"Start states of part 1 of the strategy, written by `{command}`. Each row builds the "
         "env as training does (trpo_ou.make_env with the setting's OUStartStates arguments; "
@@ -168,7 +160,7 @@ def start_states(envs, settings, starts, seed, out_dir, command):
            f"{r['height_median']:.3f} ({r['height_q10']:.3f}-{r['height_q90']:.3f}) | "
            f"{r['fall_fraction']:.1%} | {r['warmed_fraction']:.0%} | "
            f"{r['fallback_fraction']:.1%} |" for r in rows]
-    atomic_write(md_path, "\n".join(md) + "\n")
+    write_text(md_path, "\n".join(md) + "\n")
     print(f"wrote {csv_path} and {md_path}")
 
 
@@ -294,8 +286,8 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     if len(lines) == header:
         print("note: no finished runs to score, nothing written", file=sys.stderr)
         return
-    atomic_write(csv_path, "\n".join(csv_rows) + "\n")
-    atomic_write(out, "\n".join(lines) + "\n")
+    write_text(csv_path, "\n".join(csv_rows) + "\n")
+    write_text(out, "\n".join(lines) + "\n")
     print(f"wrote {out} and its .csv")
 
 
@@ -338,7 +330,11 @@ def main(argv=None):
             p.error(f"--out-dir {args.out_dir} is not a folder")
         command = "python experiments/start_state_check.py " + shlex.join(
             sys.argv[1:] if argv is None else argv)
-        start_states(args.envs, settings, args.starts, args.seed, args.out_dir, command.strip())
+        try:
+            start_states(args.envs, settings, args.starts, args.seed, args.out_dir,
+                         command.strip())
+        except OSError as e:  # a full disk: the old tables stay whole
+            p.error(f"{e.strerror or e} while writing to {args.out_dir}; nothing written")
         return
     if args.episodes <= 0:
         p.error("--episodes must be positive")
@@ -353,6 +349,8 @@ def main(argv=None):
                    args.only_confirmation)
     except trpo_ou.UserError as e:
         p.error(str(e))
+    except OSError as e:  # a full disk: the old table and .csv stay whole
+        p.error(f"{e.strerror or e} while writing {args.out}")
 
 
 if __name__ == "__main__":
