@@ -334,7 +334,7 @@ def main(argv=None):
             start_states(args.envs, settings, args.starts, args.seed, args.out_dir,
                          command.strip())
         except OSError as e:  # a full disk: the old tables stay whole
-            p.error(f"{e.strerror or e} while writing to {args.out_dir}; nothing written")
+            p.error(f"{e.strerror or e} while writing to {args.out_dir}; no file is half written")
         return
     if args.episodes <= 0:
         p.error("--episodes must be positive")
