@@ -1503,8 +1503,7 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
     (["--groups", "paper", "--envs", "Nope-v5"], "unknown env Nope-v5: "),
     (["--run", "Nope-v5", "trpo", "0"], "unknown env Nope-v5: "),
     (["--run", "Walker2d-v5", "trpo", "abc"], "--run SEED must be an integer in [0, 2^32 - 1]"),
-    (["--run", "Walker2d-v5", "nosuch", "0"], "unknown setting 'nosuch': not in SETTINGS, "
-                                               "experiments/confirmation.json"),
+    (["--run", "Walker2d-v5", "nosuch", "0"], "unknown setting 'nosuch': not in SETTINGS"),
     (["--groups", "paper", "--jobs", "0"], "--jobs must be at least 1, got 0"),
     (["--groups", "paper", "--total-steps", "0"], "--total-steps must be at least 1, got 0"),
     (["--groups", "paper", "--settings", "trpo", "nosuch"],
