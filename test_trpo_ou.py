@@ -861,6 +861,10 @@ def test_eval_of_a_checkpoint_uses_the_saved_normaliser(tmp_path):
     unnormalised, _ = trpo_ou.evaluate(trainer.eval_env, trainer.policy, trainer.obs_norm, 3,
                                        trainer.cfg.eval_seed)
     assert not np.allclose(unnormalised, expected)
+    with pytest.raises(trpo_ou.UserError, match=r"--episodes must be in \[1, 10,000\], got 0"):
+        trpo_ou.watch(str(tmp_path / "run"), episodes=0)  # not the default 10
+    with pytest.raises(trpo_ou.UserError, match="its folder does not exist"):  # before filming
+        trpo_ou.watch(str(tmp_path / "run"), video=str(tmp_path / "none" / "clip.gif"))
 
 
 def test_video_is_written(tmp_path, monkeypatch, capsys):

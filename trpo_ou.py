@@ -1118,11 +1118,13 @@ def watch(path, episodes=None, video=None, render=False):
     """Score a saved policy (deterministic, plain resets, the run's own evaluation seeds);
     optionally film its first episode to ``video`` or show it on screen. ``episodes``
     defaults to 10, or to 1 with a video (only the first episode is filmed)."""
-    episodes = episodes or (1 if video else 10)
+    episodes = (1 if video else 10) if episodes is None else episodes
     if not 0 < episodes <= CAPS["eval_episodes"]:
         raise UserError(f"--episodes must be in [1, {CAPS['eval_episodes']:,}], got {episodes}")
     if video and not video.endswith((".gif", ".mp4")):
         raise UserError(f"--video must end in .gif or .mp4, got {video}")
+    if video and not os.path.isdir(os.path.dirname(os.path.abspath(video))):
+        raise UserError(f"--video {video}: its folder does not exist")  # before the filming
     if video and video.endswith(".mp4"):
         from matplotlib import animation
         if not animation.writers.is_available("ffmpeg"):
