@@ -1068,17 +1068,27 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     assert "| Pendulum-v1 | trpo | other | 0 |" in table
     start = rows[("trpo_ou_start", "0", "other")]  # its own warm-up moves its starts
     assert start["plain_return"] != start["warmup_return"]
-    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out), True)
-    assert "| other |" not in out.read_text() and "| confirmation |" in out.read_text()
-    # a fresh clone: no checkpoint.pt; seed 0 is scored from the policy_seed0.pt git keeps,
-    # seed 1 keeps its row of the earlier .csv (the --only-confirmation pass wrote it)
-    os.replace(results / "trpo" / "seed0" / "checkpoint.pt", results / "trpo" / "policy_seed0.pt")
-    os.remove(results / "trpo" / "seed1" / "checkpoint.pt")
+    alone = tmp_path / "confirmation.md"
+    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(alone), True)
+    assert "| other |" not in alone.read_text() and "| confirmation |" in alone.read_text()
+    record = (tmp_path / "check.csv").read_text(), table
+    scored, real_score = [], check.score
+    monkeypatch.setattr(check, "score", lambda *a: scored.append(a) or real_score(*a))
 
-    def check_again():
-        check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
+    def check_again(settings=None, episodes=1):
+        check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], settings, episodes,
+                         str(out))
         with open(tmp_path / "check.csv", newline="") as f:
             return {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
+    # a pass over one setting: nothing rescored (every run's row holds), no row lost
+    check_again(["trpo_ou_start"])
+    assert not scored and ((tmp_path / "check.csv").read_text(), out.read_text()) == record
+    with pytest.raises(trpo_ou.UserError, match="holds runs scored with --episodes 1"):
+        check_again(episodes=2)  # one table, one number of episodes
+    # a fresh clone: no checkpoint.pt; seed 0 is scored from the policy_seed0.pt git keeps,
+    # seed 1 keeps its row of the .csv
+    os.replace(results / "trpo" / "seed0" / "checkpoint.pt", results / "trpo" / "policy_seed0.pt")
+    os.remove(results / "trpo" / "seed1" / "checkpoint.pt")
     again = check_again()
     assert set(again) == set(rows)
     assert again[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
@@ -1090,6 +1100,8 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     last["eval_return"] = "-1.5"
     progress.write_text("\n".join([*lines[:-1], ",".join(last.values())]) + "\n")
     assert set(check_again()) == {("trpo", "0", "other"), ("trpo_ou_start", "0", "other")}
+    (tmp_path / "check.csv").unlink()  # no record: seed 0 from policy_seed0.pt, seed 1 gone
+    assert check_again()[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
 
 
 def test_holm_step_down():

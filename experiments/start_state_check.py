@@ -11,10 +11,11 @@ run's T, sigma, theta, dt, x0 and warm-up share, read from its checkpoint; a run
 without part 1 gets the default warm-up). A policy trained only from warm-up states may never have
 seen a robot at rest. The table (results/start_state_check.md) has a row per env, setting
 and group (the confirmation's runs, experiments/confirmation.json, or the others), and
-results/start_state_check.csv a row per run. A later pass keeps the rows of that .csv
-for runs whose checkpoints are gone (a fresh clone, a later session), as long as the run's
-progress.csv ends on the same evaluation: so a study that lands over several sessions is
-scored run by run, as each finishes, and its .md and .csv are committed with the runs.
+results/start_state_check.csv a row per run. That .csv is the record: a later pass
+rescores only the runs in its --envs and --settings, keeps every other row, and keeps the
+row of a run whose checkpoint is gone (a fresh clone, a later session) as long as the run's
+progress.csv ends on the same evaluation. So a study that lands over several sessions is
+scored run by run as each finishes, and its .md and .csv are committed with the runs.
 
 Start-states mode (--start-states): no policy. For each env and each part-1 setting
 (``plain``: no warm-up, the reference; ``trpo_ou_start``: the default warm-up; and every
@@ -197,25 +198,26 @@ def final_eval_text(run_dir):
     return evals[-1] if evals else ""
 
 
-def earlier_scores(csv_path, episodes):
-    """(env, setting, seed) -> scores, from this check's earlier .csv: a run scored once
-    keeps its row when its checkpoint is gone (a fresh clone, a later session), as long as
-    its progress.csv still ends on the same evaluation and the episodes are the same."""
+def earlier_scores(csv_path):
+    """The rows of this check's earlier .csv (none from before its episodes and final_eval
+    columns): the record that a later pass adds to."""
     try:
         with open(csv_path, newline="") as f:
-            rows = list(csv.DictReader(f))
+            return [r for r in csv.DictReader(f) if r.get("episodes") and r.get("final_eval")]
     except OSError:  # none yet
-        return {}
-    return {(r["env"], r["setting"], r["seed"]): r for r in rows
-            if r.get("episodes") == str(episodes) and r.get("final_eval")}
+        return []
 
 
 def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     """Score every finished run with a checkpoint (for seed 0, the cell's policy_seed0.pt,
-    which git keeps, where checkpoint.pt is gone), or take its scores from the earlier .csv;
-    a table row per (env, setting, group), the group being the confirmation's runs
-    (experiments/confirmation.json) or the others, and a CSV row per run beside the table
-    (out with .csv for .md)."""
+    which git keeps, where checkpoint.pt is gone) under ``envs`` and ``settings``.
+
+    The .csv beside the table (out with .csv for .md) is the record, a row per run: a pass
+    scores the runs in its scope and keeps every other row. A run whose checkpoint is gone
+    (a fresh clone, a later session) keeps its row as long as its progress.csv still ends
+    on the same evaluation. The table has a row per (env, setting, group) of the whole
+    record, the group being the confirmation's runs (experiments/confirmation.json) or the
+    others."""
     conf = load_confirmation()
     if conf is None:
         print("note: experiments/confirmation.json is missing: no confirmation settings yet",
@@ -223,25 +225,22 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     planned = confirm()
     confirmation = set(planned)
     csv_path = os.path.splitext(out)[0] + ".csv"
-    earlier = earlier_scores(csv_path, episodes)
-    lines = [(f"Final policies, {episodes} deterministic episodes each, mean over seeds "
-              "(+- std across seeds); warm-up starts are each run's own (its T, sigma, x0, "
-              "warm-up share; the default warm-up for runs without part 1). Runs of the "
-              "confirmation (experiments/confirmation.json) are kept apart from the others. "
-              "Written by experiments/start_state_check.py; per run: "
-              f"{os.path.basename(csv_path)}."), "",
-             ("| env | setting | runs | seeds | return from plain resets | from its warm-up "
-              "starts | length from plain resets | from its warm-up starts |"),
-             "|---|---|---|---:|---:|---:|---:|---:|"]
-    header = len(lines)
-    csv_rows = [",".join(SCORE_COLUMNS)]
-    scored = set()
+    earlier = earlier_scores(csv_path)
+    others = sorted({r["episodes"] for r in earlier} - {str(episodes)})
+    if others:  # one table, one number of episodes
+        raise trpo_ou.UserError(f"{csv_path} holds runs scored with --episodes "
+                                f"{', '.join(others)}: give that, or another --out")
+
+    def in_scope(env, setting, group):
+        return env in envs and (settings is None or setting in settings) and (
+            group == "confirmation" or not only_confirmation)
+    kept = {(r["env"], r["setting"], r["seed"]): r for r in earlier}
+    record = []
     for env in envs:
         for setting_dir in sorted(glob.glob(os.path.join(results, env, "*"))):
             setting = os.path.basename(setting_dir)
             if settings is not None and setting not in settings:
                 continue
-            groups = {"confirmation": [], "other": []}
             for run_dir in sorted(glob.glob(os.path.join(setting_dir, "seed*"))):
                 name = os.path.basename(run_dir)[len("seed"):]
                 ckpt = os.path.join(run_dir, "checkpoint.pt")
@@ -254,39 +253,52 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                 if not os.path.exists(os.path.join(run_dir, "config.json")) \
                         or not finished(run_dir):
                     continue
-                seed, final = int(name), final_eval_text(run_dir)
-                kept = earlier.get((env, setting, name))
-                kept = kept if kept and kept["final_eval"] == final else None
-                if kept is None and not os.path.exists(ckpt):
+                group = ("confirmation" if (env, setting, int(name)) in confirmation
+                         else "other")
+                final, row = final_eval_text(run_dir), kept.get((env, setting, name))
+                if not in_scope(env, setting, group):
                     continue
-                group = "confirmation" if (env, setting, seed) in confirmation else "other"
-                if group == "confirmation" or not only_confirmation:
-                    groups[group].append((seed, ckpt, kept, final))
-            for group, runs in groups.items():
-                if not runs:
-                    continue
-                x = np.array([[float(kept[c]) for c in SCORES] if kept else score(ckpt, episodes)
-                              for _, ckpt, kept, _ in runs])
-                for (seed, _, _, final), row in zip(runs, x):
-                    csv_rows.append(",".join([env, setting, str(seed), group,
-                                              *(f"{v:.6g}" for v in row), str(episodes),
-                                              final]))
-                cells = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}" for i in (0, 2, 1, 3)]
-                seeds = seeds_text(run[0] for run in runs)
-                lines.append(f"| {env} | {setting} | {group} | {seeds} | " + " | ".join(cells)
-                             + " |")
-                if group == "confirmation":
-                    scored.add((env, setting))
-                print(lines[-1], flush=True)
+                if row is None or row["final_eval"] != final:  # not scored yet, or rerun
+                    if not os.path.exists(ckpt):
+                        continue
+                    row = dict(zip(SCORES, map(repr, map(float, score(ckpt, episodes)))))
+                record.append({**row, "env": env, "setting": setting, "seed": name,
+                               "group": group, "episodes": str(episodes), "final_eval": final})
+    if not record:
+        print("note: no finished runs to score, nothing written", file=sys.stderr)
+        return
+    scored = {(r["env"], r["setting"], r["seed"]) for r in record}
+    record += [r for r in earlier if not in_scope(r["env"], r["setting"], r["group"])
+               and (r["env"], r["setting"], r["seed"]) not in scored]  # the rest, as it was
+    order = {env: i for i, env in enumerate(envs)}
+    record.sort(key=lambda r: (order.get(r["env"], len(order)), r["env"], r["setting"],
+                               r["group"], int(r["seed"])))
+    lines = [(f"Final policies, {episodes} deterministic episodes each, mean over seeds "
+              "(+- std across seeds); warm-up starts are each run's own (its T, sigma, x0, "
+              "warm-up share; the default warm-up for runs without part 1). Runs of the "
+              "confirmation (experiments/confirmation.json) are kept apart from the others. "
+              "Written by experiments/start_state_check.py; per run: "
+              f"{os.path.basename(csv_path)}."), "",
+             ("| env | setting | runs | seeds | return from plain resets | from its warm-up "
+              "starts | length from plain resets | from its warm-up starts |"),
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    cells = {}
+    for r in record:
+        cells.setdefault((r["env"], r["setting"], r["group"]), []).append(r)
+    for (env, setting, group), rs in cells.items():
+        x = np.array([[float(r[c]) for c in SCORES] for r in rs])
+        means = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}" for i in (0, 2, 1, 3)]
+        lines.append(f"| {env} | {setting} | {group} | {seeds_text(int(r['seed']) for r in rs)} "
+                     "| " + " | ".join(means) + " |")
+        print(lines[-1], flush=True)
     missing = [f"{e} {s}" for e, s in dict.fromkeys((e, s) for e, s, _ in planned)
-               if e in envs and (e, s) not in scored and (settings is None or s in settings)]
+               if e in envs and (settings is None or s in settings)
+               and (e, s, "confirmation") not in cells]
     if missing:
         print(f"note: no finished confirmation runs yet of {', '.join(missing)}",
               file=sys.stderr)
-    if len(lines) == header:
-        print("note: no finished runs to score, nothing written", file=sys.stderr)
-        return
-    write_text(csv_path, "\n".join(csv_rows) + "\n")
+    write_text(csv_path, "\n".join([",".join(SCORE_COLUMNS)] + [
+        ",".join(r[c] for c in SCORE_COLUMNS) for r in record]) + "\n")
     write_text(out, "\n".join(lines) + "\n")
     print(f"wrote {out} and its .csv")
 
@@ -333,8 +345,8 @@ def main(argv=None):
         try:
             start_states(args.envs, settings, args.starts, args.seed, args.out_dir,
                          command.strip())
-        except OSError as e:  # a full disk: the old tables stay whole
-            p.error(f"{e.strerror or e} while writing to {args.out_dir}; no file is half written")
+        except OSError as e:  # a full disk: no table is left half written
+            p.error(f"{e.strerror or e}: {e.filename or args.out_dir}")
         return
     if args.episodes <= 0:
         p.error("--episodes must be positive")
@@ -350,7 +362,7 @@ def main(argv=None):
     except trpo_ou.UserError as e:
         p.error(str(e))
     except OSError as e:  # a full disk: the old table and .csv stay whole
-        p.error(f"{e.strerror or e} while writing {args.out}")
+        p.error(f"{e.strerror or e}: {e.filename or args.out}")
 
 
 if __name__ == "__main__":
