@@ -927,6 +927,17 @@ def test_help_shows_each_default_once():
     assert "(default: 1000000)" in text and "(default: runs/ENV_VARIANT_seedSEED_TIME)" in text
 
 
+def test_the_run_lock_is_let_go_when_train_returns_or_refuses(tmp_path):
+    run = str(tmp_path / "run")
+    trpo_ou.train(tiny_config(total_steps=800), run, quiet=True)
+    with pytest.raises(trpo_ou.UserError, match="already holds a run") as refused:
+        trpo_ou.train(tiny_config(total_steps=800), run, quiet=True)
+    trpo_ou.lock_run_dir(run).close()  # no RunInUse: the refused start let go of it
+    assert refused.tb is not None  # (its traceback, which holds open_run's frame, lives on)
+    trpo_ou.train(None, run, resume=True, quiet=True)  # finished: it says so and returns
+    trpo_ou.lock_run_dir(run).close()
+
+
 def test_resume_says_what_it_does_and_extends_the_budget(tmp_path):
     args = ["--env", "Pendulum-v1", "--batch-steps", "200", "--eval-every", "500",
             "--eval-episodes", "1", "--hidden", "16,16", "--quiet"]
@@ -1531,6 +1542,18 @@ def test_reproduce_refuses_bad_input_in_one_line_before_making_anything(tmp_path
         reproduce.main([*argv, "--results", str(tmp_path)])
     assert str(e.value).startswith(f"reproduce.py: error: {message}")
     assert "\n" not in str(e.value) and os.listdir(tmp_path) == []
+
+
+def test_reproduce_run_with_a_declaration_that_disagrees_is_one_line(tmp_path, monkeypatch):
+    def disagrees():
+        raise ValueError("experiments/confirmation.json: start_p0.25 has other flags")
+    monkeypatch.setattr(reproduce, "load_confirmation", disagrees)
+    with pytest.raises(SystemExit, match="^reproduce.py: error: experiments/confirmation.json: "
+                                         "start_p0.25 has other flags"):
+        reproduce.main(["--run", "Walker2d-v5", "not_in_settings", "0", "--results",
+                        str(tmp_path)])
+    with pytest.raises(SystemExit, match="--run SEED must be an integer"):
+        reproduce.main(["--run", "Walker2d-v5", "trpo", "\u00b2", "--results", str(tmp_path)])
 
 
 def test_seeds_give_each_selected_cell_its_seeds_new_ones_included():

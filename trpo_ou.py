@@ -800,12 +800,16 @@ CHECKPOINT_ERRORS = (OSError, EOFError, RuntimeError, KeyError, TypeError, Value
 
 def atomic_write(path, write, mode="w"):
     """write(f) into a temporary file, then rename it over ``path``: a crash never leaves a
-    half file, and a failed write (a full disk) leaves ``path`` as it was and no temporary."""
+    half file, and a failed write (a full disk) leaves ``path`` as it was and no temporary.
+    Its OSError names ``path``."""
     tmp = f"{path}.tmp"
     try:
         with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
             write(f)
         os.replace(tmp, path)
+    except OSError as e:
+        e.filename = path if e.filename in (None, tmp) else e.filename
+        raise
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
@@ -939,39 +943,46 @@ def lock_run_dir(run_dir):
 def open_run(cfg, run_dir, resume, overwrite, total_steps):
     """Make ``run_dir`` this process's (its lock) and load the run to resume there, or start
     a new one (config.json). Returns (trainer, the rows of progress.csv it keeps,
-    checkpoint.pt's iteration or None, the open lock); a resumed run may be finished."""
+    checkpoint.pt's iteration or None, the open lock); a resumed run may be finished. If the
+    run cannot start, the lock is closed again."""
     paths = {name: os.path.join(run_dir, name)
              for name in ("config.json", "progress.csv", "checkpoint.pt")}
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
         raise UserError(f"{run_dir} is not a directory")
     if resume and not os.path.isdir(run_dir):
         raise UserError(f"no run directory {run_dir}")
-    if resume:
-        lock = lock_run_dir(run_dir)
-        if not os.path.exists(paths["checkpoint.pt"]) and os.path.exists(paths["config.json"]):
+    lock = lock_run_dir(run_dir) if resume else None
+    try:
+        if resume and not os.path.exists(paths["checkpoint.pt"]) \
+                and os.path.exists(paths["config.json"]):
             _, cfg = read_config(run_dir)
             if total_steps is not None:
                 cfg.total_steps = total_steps
             print(f"{run_dir} has no checkpoint (it stopped before its first one): starting it "
                   "again from its config.json")
             resume = overwrite = True
-    if resume and not overwrite:
-        trainer, rows = resume_trainer(run_dir, total_steps)
-        return trainer, rows, trainer.iteration, lock
-    trainer = Trainer(cfg)  # validates the settings before anything is written
-    if not resume:
-        os.makedirs(run_dir, exist_ok=True)
-        lock = lock_run_dir(run_dir)
-    if not overwrite and any(os.path.exists(paths[p]) for p in ("progress.csv", "checkpoint.pt")):
-        how = ("--resume it, or pass --overwrite" if os.path.exists(paths["checkpoint.pt"])
-               else "it stopped before its first checkpoint: --resume it (it starts again "
-               "from its config.json), or pass --overwrite")
-        raise UserError(f"{run_dir} already holds a run: {how}")
-    if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
-        os.remove(paths["checkpoint.pt"])
-    config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
-              "code": code_version()}
-    atomic_write(paths["config.json"], lambda f: json.dump(config, f, indent=2))
+        if resume and not overwrite:
+            trainer, rows = resume_trainer(run_dir, total_steps)
+            return trainer, rows, trainer.iteration, lock
+        trainer = Trainer(cfg)  # validates the settings before anything is written
+        if not resume:
+            os.makedirs(run_dir, exist_ok=True)
+            lock = lock_run_dir(run_dir)
+        if not overwrite and any(os.path.exists(paths[p])
+                                 for p in ("progress.csv", "checkpoint.pt")):
+            how = ("--resume it, or pass --overwrite" if os.path.exists(paths["checkpoint.pt"])
+                   else "it stopped before its first checkpoint: --resume it (it starts again "
+                   "from its config.json), or pass --overwrite")
+            raise UserError(f"{run_dir} already holds a run: {how}")
+        if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
+            os.remove(paths["checkpoint.pt"])
+        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
+                  "code": code_version()}
+        atomic_write(paths["config.json"], lambda f: json.dump(config, f, indent=2))
+    except BaseException:
+        if lock is not None:
+            lock.close()
+        raise
     print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
           f"steps into {run_dir}")
     return trainer, [], None, lock
@@ -997,7 +1008,6 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         writer = csv.DictWriter(f, COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
-    atomic_write(paths["progress.csv"], write_rows)
 
     # A stop signal ends the run at once, wherever it is, except while files are written:
     # then it waits for the write to end. The run keeps its last whole iteration, from the
@@ -1016,6 +1026,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
     whole_steps = trainer.env_steps
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        atomic_write(paths["progress.csv"], write_rows)
         with open(paths["progress.csv"], "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
 

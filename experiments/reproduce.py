@@ -509,9 +509,9 @@ def main(argv=None):
         env, setting, seed = args.run
         try:
             flags_of(setting)
-        except KeyError as e:
-            p.error(e.args[0])
-        if not (seed.isdigit() and int(seed) < 2 ** 32):
+        except (KeyError, ValueError) as e:  # unknown, or a declaration that disagrees
+            p.error(e.args[0] if e.args else str(e))
+        if not (seed.isascii() and seed.isdigit() and int(seed) < 2 ** 32):
             p.error(f"--run SEED must be an integer in [0, 2^32 - 1], got {seed!r}")
         seed = int(seed)
         if unknown_env([env]):
