@@ -526,7 +526,7 @@ def main(argv=None):
         if set(args.settings) - known:
             p.error(f"--settings {' '.join(sorted(set(args.settings) - known))}: no such "
                     f"setting in --groups {' '.join(args.groups)}; they have "
-                    f"{', '.join(sorted(known))}")
+                    f"{', '.join(sorted(known)) or 'none'}")
     if unknown_env(args.envs or ()):
         p.error(unknown_env(args.envs))
     runs = select(args.groups, args.settings, args.envs, args.seeds)
