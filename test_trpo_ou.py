@@ -1799,13 +1799,19 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
     with pytest.raises(SystemExit, match="runs of the rule have not finished"):
         choose_defaults.main(["--results", str(tmp_path), "--write"])  # no runs at all
     assert not (tmp_path / "choice.json").exists()
-    monkeypatch.setattr(choose_defaults, "record", lambda results: (0, {"choice": "trpo"}))
+    monkeypatch.setattr(choose_defaults, "record",
+                        lambda results: (0, {"choice": "trpo", "flags": []}))
     choose_defaults.main(["--results", str(tmp_path), "--write"])
-    assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo"}
+    assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo", "flags": []}
+    assert capsys.readouterr().out.endswith(": Config's field defaults {}, DEFAULTS = "
+                                            '{"v1": {}, "v2": {}}, Config.defaults "v2"\n')
+    assert ('defaults {"log_std_init": -0.5, "vf_epochs": 20}, DEFAULTS = {"v1": '
+            '{"log_std_init": 0.0, "vf_epochs": 10}, "v2": {}}') in choose_defaults.switch(
+        ["--log-std-init", "-0.5", "--vf-epochs", "20"])  # what the switch to v2 changes
     monkeypatch.setattr(choose_defaults, "record", lambda results: (0, {"choice": "other"}))
     with pytest.raises(SystemExit, match="exists: the choice stands"):
         choose_defaults.main(["--results", str(tmp_path), "--write"])
-    assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo"}
+    assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo", "flags": []}
     with pytest.raises(SystemExit, match="is not a folder"):
         choose_defaults.main(["--results", str(tmp_path / "none")])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["choice.json"]  # no stray temporary

@@ -41,6 +41,18 @@ def record(results):
     }
 
 
+def switch(flags):
+    """The line saying what trpo_ou.py needs once the choice is recorded: the chosen values as Config's field
+    defaults, the v1 values they replace in DEFAULTS["v1"], and "v2" as the newest set."""
+    v1 = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(["--defaults", "v1"])))
+    chosen = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(
+        ["--defaults", "v1", *flags])))
+    changes = {k: v for k, v in vars(chosen).items() if getattr(v1, k) != v}
+    old = {k: getattr(v1, k) for k in changes}
+    return (f"next, in trpo_ou.py: Config's field defaults {json.dumps(changes)}, "
+            f'DEFAULTS = {{"v1": {json.dumps(old)}, "v2": {{}}}}, Config.defaults "v2"')
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default=os.path.join(reproduce.ROOT, "results"))
@@ -64,6 +76,7 @@ def main(argv=None):
         sys.exit(f"choose_defaults.py: error: {e.strerror or e} while writing "
                  f"{reproduce.shown(reproduce.DEFAULTS_CHOICE)}: nothing written")
     print(f"wrote {reproduce.shown(reproduce.DEFAULTS_CHOICE)}")
+    print(switch(rec["flags"]))
 
 
 if __name__ == "__main__":
