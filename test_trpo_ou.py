@@ -877,6 +877,7 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     except trpo_ou.UserError as e:
         pytest.skip(f"rendering unavailable here: {e}")
     assert len(returns) == 1  # with a video, only the filmed episode is played
+    assert sorted(os.listdir(tmp_path)) == ["clip.gif", "run"]  # no temporary left
     with open(path, "rb") as f:
         assert f.read(6) in (b"GIF89a", b"GIF87a")
     from PIL import Image

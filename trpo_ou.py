@@ -1107,22 +1107,29 @@ def load_policy(path):
 
 
 def write_video(frames, path, fps):
-    """GIF through Pillow (a matplotlib dependency); MP4 through matplotlib's ffmpeg writer."""
+    """GIF through Pillow (a matplotlib dependency); MP4 through matplotlib's ffmpeg writer.
+    Both through a temporary file: a failed write leaves an older video at ``path`` whole."""
     if path.endswith(".gif"):
         from PIL import Image
         images = [Image.fromarray(f).reduce(2) for f in frames]  # half size: a small file
-        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 / fps,
-                       loop=0)
+        atomic_write(path, lambda f: images[0].save(f, format="GIF", save_all=True, loop=0,
+                                                    append_images=images[1:],
+                                                    duration=1000 / fps), "wb")
         return
     import matplotlib.pyplot as plt
     from matplotlib import animation
     fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
-    image = fig.figimage(frames[0])
-    with animation.FFMpegWriter(fps=fps).saving(fig, path, dpi=100) as writer:
-        for frame in frames:
-            image.set_data(frame)
-            writer.grab_frame()
-    plt.close(fig)
+    image, tmp = fig.figimage(frames[0]), f"{path[:-len('.mp4')]}.tmp.mp4"  # ffmpeg: by name
+    try:
+        with animation.FFMpegWriter(fps=fps).saving(fig, tmp, dpi=100) as writer:
+            for frame in frames:
+                image.set_data(frame)
+                writer.grab_frame()
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def watch(path, episodes=None, video=None, render=False):
