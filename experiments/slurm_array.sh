@@ -7,8 +7,10 @@
 #   mkdir -p runs; sbatch --array=1-N experiments/slurm_array.sh FILE   # or your own N-line list
 #
 # Without SLURM_ARRAY_TASK_ID (a plain `bash` call), the arguments go to
-# `reproduce.py --print-commands`, the list is written once to runs/slurm_commands.txt
-# (git-ignored, on the shared filesystem) and an array of one task per line is submitted.
+# `reproduce.py --print-commands`, the list is written to a file of its own,
+# runs/slurm_commands_<time>_<pid>.txt (git-ignored, on the shared filesystem; a later
+# submission never rewrites the list of an array still pending), and an array of one task
+# per line is submitted. A listing that fails or finds nothing to do leaves no file.
 # Inside a task, line $SLURM_ARRAY_TASK_ID of the list is run; every line is a
 # `reproduce.py --run ENV SETTING SEED` call, which resumes or skips a run as needed.
 #SBATCH --job-name=trpo-ou
@@ -21,13 +23,16 @@ set -euo pipefail
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1  # one core per run
 if [ -z "${SLURM_ARRAY_TASK_ID:-}" ]; then
     mkdir -p runs
-    python experiments/reproduce.py --print-commands "$@" > runs/slurm_commands.txt
-    n=$(wc -l < runs/slurm_commands.txt)
+    list="runs/slurm_commands_$(date +%Y%m%d-%H%M%S)_$$.txt"
+    trap 'rm -f "$list.tmp"' EXIT
+    python experiments/reproduce.py --print-commands "$@" > "$list.tmp"
+    n=$(wc -l < "$list.tmp")
     [ "$n" -gt 0 ] || { echo "nothing to do"; exit 0; }
-    sbatch --array=1-"$n" "$0" runs/slurm_commands.txt
+    mv "$list.tmp" "$list"
+    sbatch --array=1-"$n" "$0" "$list" || { rm -f "$list"; exit 1; }
     exit
 fi
 cd "${SLURM_SUBMIT_DIR:-.}"
-line=$(sed -n "${SLURM_ARRAY_TASK_ID}p" "${1:-runs/slurm_commands.txt}")
+line=$(sed -n "${SLURM_ARRAY_TASK_ID}p" "${1:?the list of commands, one per task}")
 echo "task $SLURM_ARRAY_TASK_ID: $line"
 eval "$line"
