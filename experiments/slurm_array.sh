@@ -29,6 +29,7 @@ if [ -z "${SLURM_ARRAY_TASK_ID:-}" ]; then
     n=$(wc -l < "$list.tmp")
     [ "$n" -gt 0 ] || { echo "nothing to do"; exit 0; }
     mv "$list.tmp" "$list"
+    echo "$n runs, one task each, listed in $list"
     sbatch --array=1-"$n" "$0" "$list" || { rm -f "$list"; exit 1; }
     exit
 fi

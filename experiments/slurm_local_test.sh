@@ -93,5 +93,5 @@ for seed in 0 1; do
 done
 left=$(python experiments/reproduce.py --print-commands "${grid[@]}")
 [ -z "$left" ] || { echo "FAIL: runs left to do: $left" >&2; exit 1; }
-rm -f runs/slurm-"$job"_*.out
+rm -f runs/slurm-"$job"_*.out "$(echo "$submitted" | awk '/listed in/ { print $NF }')"
 echo "OK: both runs finished through the Slurm array, nothing left to do"
