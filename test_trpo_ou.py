@@ -1557,6 +1557,18 @@ def test_reproduce_run_with_a_declaration_that_disagrees_is_one_line(tmp_path, m
         reproduce.main(["--run", "Walker2d-v5", "trpo", "\u00b2", "--results", str(tmp_path)])
 
 
+def test_the_replications_stated_power_is_not_rewritten(tmp_path):
+    import power  # experiments/, on the path
+    before = plot.Path(power.DECLARATION).read_text()
+    assert "power" in json.loads(before)  # stated before the replication's first run
+    with pytest.raises(SystemExit, match="^power.py: error: experiments/replication.json "
+                                         "states its power already; it stands$"):
+        power.main(["--write"])
+    with pytest.raises(SystemExit, match="^power.py: error: --results .* is not a folder$"):
+        power.main(["--results", str(tmp_path / "none")])
+    assert plot.Path(power.DECLARATION).read_text() == before
+
+
 def test_seeds_give_each_selected_cell_its_seeds_new_ones_included():
     runs = reproduce.select(["paper"], seeds=[12])
     assert ("Walker2d-v5", "trpo", 12) in runs and ("Humanoid-v5", "trpo_ou", 12) in runs

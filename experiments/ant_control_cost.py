@@ -8,12 +8,17 @@ the episode length, to results/ant_control_cost.md:
     python experiments/ant_control_cost.py
 """
 
+import argparse
 import os
+import sys
 
 import gymnasium as gym
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+import trpo_ou  # atomic_write
+
 OUT = os.path.join(ROOT, "results", "ant_control_cost.md")
 
 
@@ -45,10 +50,10 @@ def main():
                      f"| {forward:+.2f} | {length:.0f} |")
     text = ("Ant-v5 under zero-mean actions clip(std * n, -1, 1), 10 episodes each "
             "(experiments/ant_control_cost.py).\n\n" + "\n".join(lines) + "\n")
-    with open(OUT, "w") as f:
-        f.write(text)
+    trpo_ou.atomic_write(OUT, lambda f: f.write(text))  # never a half file
     print(text, end="")
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()  # no options
     main()

@@ -20,6 +20,7 @@ from scipy import optimize, stats
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 import plot
+import trpo_ou  # atomic_write
 
 DECLARATION = os.path.join(ROOT, "experiments", "replication.json")
 
@@ -58,15 +59,22 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default=os.path.join(ROOT, "results"))
     p.add_argument("--write", action="store_true", help="store it in the declaration")
+    p.error = lambda message: sys.exit(f"power.py: error: {message}")  # one line
     args = p.parse_args(argv)
+    if not os.path.isdir(args.results):
+        p.error(f"--results {args.results} is not a folder")
     with open(DECLARATION) as f:
         decl = json.load(f)
-    decl["power"] = section(decl, args.results)
-    print(json.dumps(decl["power"], indent=1))
+    if args.write and "power" in decl:  # stated before the runs: later runs do not move it
+        p.error(f"{os.path.relpath(DECLARATION, ROOT)} states its power already; it stands")
+    stated = section(decl, args.results)
+    print(json.dumps(stated, indent=1))
     if args.write:
-        with open(DECLARATION, "w") as f:
-            json.dump(decl, f, indent=1)
-            f.write("\n")
+        text = json.dumps({**decl, "power": stated}, indent=1) + "\n"
+        try:
+            trpo_ou.atomic_write(DECLARATION, lambda f: f.write(text))  # whole or not at all
+        except OSError as e:
+            p.error(f"{e.strerror or e}: {e.filename}: nothing written")
 
 
 if __name__ == "__main__":

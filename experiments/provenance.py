@@ -21,8 +21,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "experiments"))
+sys.path[:0] = [str(ROOT), str(ROOT / "experiments")]
 import reproduce  # the groups: which cells and seeds a statement names
+
+import trpo_ou  # atomic_write
 
 CONFIRMED = list(json.loads((ROOT / "experiments" / "confirmation.json").read_text())
                  ["settings"])
@@ -81,9 +83,9 @@ def main(argv=None):
         code = ({"commit": None, "clean": None} if rel.parts[0] == "reruns"
                 else stated_code(env, setting, seed))
         print(f"{rel}: {code['commit'] or 'unknown'}")
-        if args.write:
-            config["code"] = code
-            path.write_text(json.dumps(config, indent=2) + "\n")
+        if args.write:  # a committed config.json: whole or not at all
+            text = json.dumps({**config, "code": code}, indent=2) + "\n"
+            trpo_ou.atomic_write(str(path), lambda f, text=text: f.write(text))
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ rests on this table.
     python experiments/warmup_falls.py          # writes results/warmup_falls.md
 """
 
+import argparse
 import os
 import sys
 
@@ -31,9 +32,10 @@ def main(resets=200, lengths=(10, 20, 30, 50)):
             cells.append(f"{warmup.falls} ({warmup.falls / resets:.0%})")
         lines.append(f"| {env_id} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
-    with open(os.path.join(ROOT, "results", "warmup_falls.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
+    trpo_ou.atomic_write(os.path.join(ROOT, "results", "warmup_falls.md"),
+                         lambda f: f.write("\n".join(lines) + "\n"))  # never a half file
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()  # no options
     main()
