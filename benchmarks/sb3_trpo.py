@@ -61,7 +61,7 @@ except ImportError as e:
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from trpo_ou import code_version  # the same provenance field as our runs
+from trpo_ou import atomic_write, code_version  # the provenance field of our runs
 
 VARIANT = "sb3_trpo"
 COLUMNS = ["iteration", "env_steps", "episodes", "train_return", "train_length",
@@ -191,19 +191,6 @@ def versions():
             "sb3_contrib": sb3_contrib.__version__}
 
 
-def write_json_atomic(path, data):
-    """Write to a temporary file, then rename it over ``path``: never a half-written file."""
-    tmp = f"{path}.tmp"
-    try:
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):  # only when something failed before the rename
-            os.remove(tmp)
-
-
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="Walker2d-v5", help="Gymnasium env id")
@@ -271,7 +258,8 @@ def train(args):
               "source": source,
               "versions": versions(), "code": code_version()}
     os.makedirs(args.logdir, exist_ok=True)
-    write_json_atomic(os.path.join(args.logdir, "config.json"), config)
+    atomic_write(os.path.join(args.logdir, "config.json"),  # never a half file
+                 lambda f: f.write(json.dumps(config, indent=2) + "\n"))
 
     with open(progress_path, "w", newline="") as f:
         writer = csv.DictWriter(f, COLUMNS)

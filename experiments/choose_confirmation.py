@@ -130,6 +130,8 @@ def main(argv=None):
     p.add_argument("--results", default=os.path.join(reproduce.ROOT, "results"))
     p.add_argument("--write", action="store_true", help=f"write {reproduce.CONFIRMATION}")
     args = p.parse_args(argv)
+    if not os.path.isdir(args.results):
+        sys.exit(f"choose_confirmation.py: error: --results {args.results} is not a folder")
     score = scores(plot.load_runs(args.results), args.results)
     for part, candidates in PARTS.items():
         print(f"{part}:")
