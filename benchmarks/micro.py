@@ -8,6 +8,7 @@
 3. the critic fit, 10 epochs on 2,048 samples: Adam vs fused Adam, minibatches 128 and 256.
 """
 
+import argparse
 import functools
 import os
 import statistics
@@ -60,4 +61,5 @@ def main():
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()  # no options
     main()

@@ -38,7 +38,10 @@ def main():
     torch.set_num_threads(1)
     cfg = trpo_ou.Config(env=args.env, total_steps=10 ** 9, eval_every=0,
                          ou_start=args.ou, ou_explore=args.ou)
-    trainer = trpo_ou.Trainer(cfg)
+    try:
+        trainer = trpo_ou.Trainer(cfg)
+    except trpo_ou.UserError as e:
+        p.error(str(e))
     trainer.iterate()  # warm up allocators and caches
     table = defaultdict(float)
     env = trainer.sampler.env

@@ -288,6 +288,9 @@ def main(argv=None):
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:  # a --logdir that cannot be made or written, a full disk
+        print(f"error: {e.strerror or e}: {e.filename or '(no file named)'}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:  # before training started: nothing written worth keeping
         print("interrupted", file=sys.stderr)
         return 130
