@@ -1112,8 +1112,23 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     last["eval_return"] = "-1.5"
     progress.write_text("\n".join([*lines[:-1], ",".join(last.values())]) + "\n")
     assert set(check_again()) == {("trpo", "0", "other"), ("trpo_ou_start", "0", "other")}
-    (tmp_path / "check.csv").unlink()  # no record: seed 0 from policy_seed0.pt, seed 1 gone
+    for name in ("check.csv", "check.md"):  # afresh: seed 0 from policy_seed0.pt, seed 1 gone
+        (tmp_path / name).unlink()
     assert check_again()[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
+    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"] * 2, None, 1, str(out))
+    assert len((tmp_path / "check.csv").read_text().splitlines()) == 1 + 2  # an env given twice
+    record = (tmp_path / "check.csv").read_text()
+    (tmp_path / "check.csv").write_text(record.replace(",other,", ",other,x", 1))
+    with pytest.raises(trpo_ou.UserError, match="check.csv line 2 is not a row of this check"):
+        check_again()
+    legacy = "\n".join(",".join(r.split(",")[:8]) for r in record.splitlines()) + "\n"
+    (tmp_path / "check.csv").write_text(legacy)  # a table from before the record's columns
+    with pytest.raises(trpo_ou.UserError, match="lacks episodes, final_eval"):
+        check_again()
+    assert (tmp_path / "check.csv").read_text() == legacy  # refused, not overwritten
+    (tmp_path / "check.csv").unlink()
+    with pytest.raises(trpo_ou.UserError, match="check.md has no record beside it"):
+        check_again()  # a table alone is not overwritten either
 
 
 def test_holm_step_down():

@@ -808,7 +808,8 @@ def atomic_write(path, write, mode="w"):
             write(f)
         os.replace(tmp, path)
     except OSError as e:
-        e.filename = path if e.filename in (None, tmp) else e.filename
+        if e.filename in (None, tmp):
+            e.filename, e.filename2 = path, None
         raise
     finally:
         if os.path.exists(tmp):
@@ -974,8 +975,9 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
                    else "it stopped before its first checkpoint: --resume it (it starts again "
                    "from its config.json), or pass --overwrite")
             raise UserError(f"{run_dir} already holds a run: {how}")
-        if os.path.exists(paths["checkpoint.pt"]):  # --overwrite: never resume the old run
-            os.remove(paths["checkpoint.pt"])
+        for name in ("checkpoint.pt", "progress.csv"):  # --overwrite: none of the old run
+            if os.path.exists(paths[name]):
+                os.remove(paths[name])
         config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
                   "code": code_version()}
         atomic_write(paths["config.json"], lambda f: json.dump(config, f, indent=2))
@@ -1024,9 +1026,15 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
                 write_state, "wb")
     whole, snapshot = saved, None  # the last iteration in progress.csv, its state (bytes)
     whole_steps = trainer.env_steps
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {}
     try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            previous[s] = signal.signal(s, on_signal)
+        writing[0] = True  # a signal waits for the kept rows to be written
         atomic_write(paths["progress.csv"], write_rows)
+        writing[0] = False
+        if stop:
+            raise StopRequested(stop[0])
         with open(paths["progress.csv"], "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
 
@@ -1118,9 +1126,11 @@ def write_video(frames, path, fps):
         return
     import matplotlib.pyplot as plt
     from matplotlib import animation
+    root, ext = os.path.splitext(path)
+    tmp = f"{root}.tmp{ext}"  # ffmpeg reads the format from the name
     fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
-    image, tmp = fig.figimage(frames[0]), f"{path[:-len('.mp4')]}.tmp.mp4"  # ffmpeg: by name
     try:
+        image = fig.figimage(frames[0])
         with animation.FFMpegWriter(fps=fps).saving(fig, tmp, dpi=100) as writer:
             for frame in frames:
                 image.set_data(frame)

@@ -50,7 +50,10 @@ def main():
                      f"| {forward:+.2f} | {length:.0f} |")
     text = ("Ant-v5 under zero-mean actions clip(std * n, -1, 1), 10 episodes each "
             "(experiments/ant_control_cost.py).\n\n" + "\n".join(lines) + "\n")
-    trpo_ou.atomic_write(OUT, lambda f: f.write(text))  # never a half file
+    try:
+        trpo_ou.atomic_write(OUT, lambda f: f.write(text))  # never a half file
+    except OSError as e:
+        sys.exit(f"ant_control_cost.py: error: {e.strerror or e}: {e.filename}")
     print(text, end="")
 
 

@@ -67,7 +67,10 @@ def main(argv=None):
         decl = json.load(f)
     if args.write and "power" in decl:  # stated before the runs: later runs do not move it
         p.error(f"{os.path.relpath(DECLARATION, ROOT)} states its power already; it stands")
-    stated = section(decl, args.results)
+    try:
+        stated = section(decl, args.results)
+    except ValueError as e:  # too few committed runs for a std
+        p.error(f"no power from the runs under {args.results}: {e}")
     print(json.dumps(stated, indent=1))
     if args.write:
         text = json.dumps({**decl, "power": stated}, indent=1) + "\n"

@@ -85,7 +85,10 @@ def main(argv=None):
         print(f"{rel}: {code['commit'] or 'unknown'}")
         if args.write:  # a committed config.json: whole or not at all
             text = json.dumps({**config, "code": code}, indent=2) + "\n"
-            trpo_ou.atomic_write(str(path), lambda f, text=text: f.write(text))
+            try:
+                trpo_ou.atomic_write(str(path), lambda f, text=text: f.write(text))
+            except OSError as e:  # the file stays as it was
+                sys.exit(f"provenance.py: error: {e.strerror or e}: {e.filename}")
 
 
 if __name__ == "__main__":

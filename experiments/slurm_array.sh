@@ -29,9 +29,11 @@ if [ -z "${SLURM_ARRAY_TASK_ID:-}" ]; then
     n=$(wc -l < "$list.tmp")
     [ "$n" -gt 0 ] || { echo "nothing to do"; exit 0; }
     mv "$list.tmp" "$list"
-    echo "$n runs, one task each, listed in $list"
-    sbatch --array=1-"$n" "$0" "$list" || { rm -f "$list"; exit 1; }
-    exit
+    code=0
+    sbatch --array=1-"$n" "$0" "$list" || code=$?
+    # On a failure the list stays: sbatch may have queued the array before it failed.
+    echo "$n runs, one task each, listed in $list$([ $code -eq 0 ] || echo "; sbatch failed")"
+    exit $code
 fi
 cd "${SLURM_SUBMIT_DIR:-.}"
 line=$(sed -n "${SLURM_ARRAY_TASK_ID}p" "${1:?the list of commands, one per task}")

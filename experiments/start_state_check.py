@@ -199,13 +199,31 @@ def final_eval_text(run_dir):
 
 
 def earlier_scores(csv_path):
-    """The rows of this check's earlier .csv (none from before its episodes and final_eval
-    columns): the record that a later pass adds to."""
+    """The rows of this check's earlier .csv, by (env, setting, seed): the record that a
+    later pass adds to. A .csv that is not such a record (one from before the episodes and
+    final_eval columns, a row that does not parse) is refused, not overwritten."""
     try:
         with open(csv_path, newline="") as f:
-            return [r for r in csv.DictReader(f) if r.get("episodes") and r.get("final_eval")]
-    except OSError:  # none yet
-        return []
+            reader = csv.DictReader(f)
+            rows = list(reader)
+    except FileNotFoundError:  # none yet
+        return {}
+    lacks = sorted(set(SCORE_COLUMNS) - set(reader.fieldnames or ()))
+    if lacks:
+        raise trpo_ou.UserError(f"{csv_path} is not a record of this check (it lacks "
+                                f"{', '.join(lacks)}): pass another --out, or move it aside "
+                                "to score afresh")
+    record = {}
+    for line, r in enumerate(rows, start=2):
+        try:
+            [float(r[c]) for c in SCORES]
+            int(r["episodes"])
+            assert r["seed"].isascii() and r["seed"].isdigit()
+        except (ValueError, TypeError, AssertionError):
+            raise trpo_ou.UserError(f"{csv_path} line {line} is not a row of this check; mend "
+                                    "it or move the file aside") from None
+        record[(r["env"], r["setting"], r["seed"])] = r
+    return record
 
 
 def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
@@ -225,16 +243,21 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
     planned = confirm()
     confirmation = set(planned)
     csv_path = os.path.splitext(out)[0] + ".csv"
-    earlier = earlier_scores(csv_path)
-    others = sorted({r["episodes"] for r in earlier} - {str(episodes)})
+    if os.path.exists(out) and not os.path.exists(csv_path):
+        raise trpo_ou.UserError(f"{out} has no record beside it ({os.path.basename(csv_path)}):"
+                                " pass another --out, or move it aside to score afresh")
+    kept, envs = earlier_scores(csv_path), list(dict.fromkeys(envs))
+    others = sorted({r["episodes"] for r in kept.values()} - {str(episodes)})
     if others:  # one table, one number of episodes
         raise trpo_ou.UserError(f"{csv_path} holds runs scored with --episodes "
                                 f"{', '.join(others)}: give that, or another --out")
 
+    def group_of(env, setting, seed):  # as confirmation.json says now
+        return "confirmation" if (env, setting, int(seed)) in confirmation else "other"
+
     def in_scope(env, setting, group):
         return env in envs and (settings is None or setting in settings) and (
             group == "confirmation" or not only_confirmation)
-    kept = {(r["env"], r["setting"], r["seed"]): r for r in earlier}
     record = []
     for env in envs:
         for setting_dir in sorted(glob.glob(os.path.join(results, env, "*"))):
@@ -253,8 +276,7 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                 if not os.path.exists(os.path.join(run_dir, "config.json")) \
                         or not finished(run_dir):
                     continue
-                group = ("confirmation" if (env, setting, int(name)) in confirmation
-                         else "other")
+                group = group_of(env, setting, name)
                 final, row = final_eval_text(run_dir), kept.get((env, setting, name))
                 if not in_scope(env, setting, group):
                     continue
@@ -268,8 +290,8 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
         print("note: no finished runs to score, nothing written", file=sys.stderr)
         return
     scored = {(r["env"], r["setting"], r["seed"]) for r in record}
-    record += [r for r in earlier if not in_scope(r["env"], r["setting"], r["group"])
-               and (r["env"], r["setting"], r["seed"]) not in scored]  # the rest, as it was
+    record += [{**r, "group": group} for key, r in kept.items() if key not in scored
+               for group in [group_of(*key)] if not in_scope(r["env"], r["setting"], group)]
     order = {env: i for i, env in enumerate(envs)}
     record.sort(key=lambda r: (order.get(r["env"], len(order)), r["env"], r["setting"],
                                r["group"], int(r["seed"])))

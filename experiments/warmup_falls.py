@@ -32,8 +32,11 @@ def main(resets=200, lengths=(10, 20, 30, 50)):
             cells.append(f"{warmup.falls} ({warmup.falls / resets:.0%})")
         lines.append(f"| {env_id} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
-    trpo_ou.atomic_write(os.path.join(ROOT, "results", "warmup_falls.md"),
-                         lambda f: f.write("\n".join(lines) + "\n"))  # never a half file
+    try:
+        trpo_ou.atomic_write(os.path.join(ROOT, "results", "warmup_falls.md"),
+                             lambda f: f.write("\n".join(lines) + "\n"))  # never a half file
+    except OSError as e:
+        sys.exit(f"warmup_falls.py: error: {e.strerror or e}: {e.filename}")
 
 
 if __name__ == "__main__":
