@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import gymnasium as gym
 import numpy as np
@@ -887,6 +888,32 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert frames == lengths[0] and f"({frames} frames of a {lengths[0]}-step" in out
     assert "\r" not in out  # not a terminal: no carriage-return counter
+
+
+def test_an_mp4_is_written_by_name_through_a_temporary_that_keeps_its_extension(tmp_path,
+                                                                                monkeypatch):
+    from matplotlib import animation
+    names = []
+
+    class FakeFFMpeg:  # stands in for ffmpeg (not needed on this machine): writes by name
+        def __init__(self, fps):
+            pass
+
+        @contextlib.contextmanager
+        def saving(self, fig, name, dpi):
+            names.append(name)
+            with open(name, "wb") as f:
+                yield types.SimpleNamespace(grab_frame=lambda: f.write(b"frame"))
+            if len(names) == 2:  # the second video: ffmpeg fails after writing part of it
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), name)
+    monkeypatch.setattr(animation, "FFMpegWriter", FakeFFMpeg)
+    path, frames = tmp_path / "clip.mp4", [np.zeros((20, 30, 3), np.uint8)] * 3
+    trpo_ou.write_video(frames, str(path), 25)
+    assert path.read_bytes() == b"frame" * 3 and names[0].endswith(".mp4")  # format by name
+    with pytest.raises(OSError) as failed:
+        trpo_ou.write_video(frames[:1], str(path), 25)
+    assert failed.value.filename == str(path)  # the error names the video, not the temporary
+    assert path.read_bytes() == b"frame" * 3 and os.listdir(tmp_path) == ["clip.mp4"]
 
 
 def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):

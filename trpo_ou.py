@@ -701,6 +701,10 @@ SEED_MAX = 2 ** 32 - 1
 CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
         "vf_epochs": 1_000, "eval_episodes": 10_000, "warmup_steps": 10_000,
         "warmup_retries": 1_000}
+SWITCHED_OFF = [  # [OU] (part, a setting of it that switches it off at 0, why)
+    ("ou_explore", "ou_sigma", "--ou-sigma 0 gives part 2 (exploration) no noise"),
+    ("ou_start", "warmup_steps", "--warmup-steps 0 gives part 1 (start states) no warm-up"),
+    ("ou_start", "warmup_prob", "--warmup-prob 0 gives part 1 (start states) no warm-up")]
 PLAIN = {"trpo": "plain TRPO (no OU flag)", "trpo_ou_start": "--ou-start alone (the rest as given)",
          "trpo_ou_explore": "--ou-explore alone (the rest as given)"}
 
@@ -720,20 +724,10 @@ def check_bounds(cfg):
     if cfg.batch_steps > cfg.total_steps:
         raise UserError(f"--batch-steps {cfg.batch_steps:,} is more than --total-steps "
                         f"{cfg.total_steps:,}: the first batch alone would pass the budget")
-    # [OU] A part whose settings switch it off would train something else under its name.
-    off = [(cfg.ou_explore and cfg.ou_sigma == 0, "explore",
-            "--ou-sigma 0 gives part 2 (exploration) no noise"),
-           (cfg.ou_start and cfg.warmup_steps == 0, "start",
-            "--warmup-steps 0 gives part 1 (start states) no warm-up"),
-           (cfg.ou_start and cfg.warmup_prob == 0, "start",
-            "--warmup-prob 0 gives part 1 (start states) no warm-up")]
-    for is_off, part, why in off:
-        if is_off:
-            left = {"start": cfg.ou_start, "explore": cfg.ou_explore, part: False}
-            same = dataclasses.replace(cfg, ou_start=left["start"],
-                                       ou_explore=left["explore"])
-            raise UserError(f"{why}: these settings amount to {PLAIN[same.variant]}; "
-                            "give that instead")
+    for part, name, why in SWITCHED_OFF:  # [OU] it would train something else under its name
+        if getattr(cfg, part) and getattr(cfg, name) == 0:
+            same = dataclasses.replace(cfg, **{part: False}).variant
+            raise UserError(f"{why}: these settings amount to {PLAIN[same]}; give that instead")
 
 
 def check_memory(cfg, obs_dim, act_dim):
@@ -756,11 +750,9 @@ def check_memory(cfg, obs_dim, act_dim):
 
 # --------------------------------------------------------- env state, for exact resume
 def find_wrapper(env, kind):
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, kind):
-            return env
+    while isinstance(env, gym.Wrapper) and not isinstance(env, kind):
         env = env.env
-    return None
+    return env if isinstance(env, kind) else None
 
 
 def get_env_state(env):
@@ -801,11 +793,16 @@ CHECKPOINT_ERRORS = (OSError, EOFError, RuntimeError, KeyError, TypeError, Value
 def atomic_write(path, write, mode="w"):
     """write(f) into a temporary file, then rename it over ``path``: a crash never leaves a
     half file, and a failed write (a full disk) leaves ``path`` as it was and no temporary.
-    Its OSError names ``path``."""
-    tmp = f"{path}.tmp"
+    Its OSError names ``path``. With ``mode`` None, write(name) writes the temporary itself;
+    its name keeps ``path``'s extension (ffmpeg reads the format from it)."""
+    root, ext = os.path.splitext(path)
+    tmp = f"{path}.tmp" if mode else f"{root}.tmp{ext}"
     try:
-        with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
-            write(f)
+        if mode is None:
+            write(tmp)
+        else:
+            with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
+                write(f)
         os.replace(tmp, path)
     except OSError as e:
         if e.filename in (None, tmp):
@@ -835,45 +832,6 @@ def load_checkpoint(path):
     return ckpt, cfg
 
 
-def read_progress(path, last_iteration):
-    """Rows of progress.csv up to ``last_iteration``; partial or later rows are dropped."""
-    with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if None not in r.values() and None not in r]
-    return [r for r in rows if r["iteration"].isdigit() and int(r["iteration"]) <= last_iteration]
-
-
-def versions():
-    def version(name):
-        try:
-            return importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            return None
-    names = ("torch", "gymnasium", "mujoco", "numpy")
-    return {"python": sys.version.split()[0], **{name: version(name) for name in names}}
-
-
-def code_version():
-    """The git commit of this file's checkout and whether its tracked files were unchanged;
-    None for both where that cannot be known (no git, not a checkout)."""
-    def git(*args):
-        return subprocess.run(["git", "-C", os.path.dirname(os.path.abspath(__file__)), *args],
-                              capture_output=True, text=True, timeout=10, check=True).stdout
-    try:
-        return {"commit": git("rev-parse", "HEAD").strip(),
-                "clean": git("status", "--porcelain", "--untracked-files=no").strip() == ""}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "clean": None}
-
-
-def progress_line(row, cfg):
-    def fmt(v):
-        return f"{v:8.1f}" if v != "" else "       -"
-    left = (cfg.total_steps - row["env_steps"]) / max(row["fps"], 1e-9)
-    return (f"it {row['iteration']:4d}  steps {row['env_steps']:8d}  "
-            f"train {fmt(row['train_return'])}  eval {fmt(row['eval_return'])}  "
-            f"kl {row['kl']:.4f}  {row['fps']:6.0f} steps/s  left {max(left, 0) / 60:5.1f} min")
-
-
 def read_config(run_dir):
     """config.json of ``run_dir`` (a dict) and the validated Config it records."""
     try:
@@ -887,32 +845,27 @@ def read_config(run_dir):
     return config, cfg
 
 
-def resume_trainer(run_dir, total_steps=None):
-    """The Trainer of the run in ``run_dir`` and its kept rows of progress.csv.
-    ``total_steps`` gives the run a new budget (to extend a finished run)."""
-    ckpt, cfg = load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
-    config, _ = read_config(run_dir)
-    if config.get("env") != cfg.env:
-        raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for "
-                        f"{config.get('env')}")
-    trainer = Trainer(cfg)
+def versions():
+    def version(name):
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+    return {"python": sys.version.split()[0],
+            **{name: version(name) for name in ("torch", "gymnasium", "mujoco", "numpy")}}
+
+
+def code_version():
+    """The git commit of this file's checkout and whether its tracked files were unchanged;
+    None for both where that cannot be known (no git, not a checkout)."""
+    def git(*args):
+        return subprocess.run(["git", "-C", os.path.dirname(os.path.abspath(__file__)), *args],
+                              capture_output=True, text=True, timeout=10, check=True).stdout
     try:
-        trainer.load_state_dict(ckpt)
-    except CHECKPOINT_ERRORS as e:
-        raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
-    if total_steps is not None:
-        if total_steps <= trainer.env_steps:
-            raise UserError(f"{run_dir} already has {trainer.env_steps:,} steps: "
-                            "--total-steps must be more")
-        cfg.total_steps = config["total_steps"] = total_steps  # the checkpoint gets it too
-        atomic_write(os.path.join(run_dir, "config.json"), lambda f: json.dump(config, f, indent=2))
-    progress = os.path.join(run_dir, "progress.csv")
-    rows = read_progress(progress, trainer.iteration) if os.path.exists(progress) else []
-    return trainer, rows
-
-
-class StopRequested(Exception):
-    """A stop signal arrived (SIGINT, SIGTERM); args[0] is its number."""
+        return {"commit": git("rev-parse", "HEAD").strip(),
+                "clean": git("status", "--porcelain", "--untracked-files=no").strip() == ""}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "clean": None}
 
 
 class RunInUse(UserError):
@@ -941,21 +894,47 @@ def lock_run_dir(run_dir):
     return f
 
 
+def resume_trainer(run_dir, total_steps=None):
+    """The Trainer of the run in ``run_dir`` and the rows of progress.csv it keeps (up to its
+    checkpoint; partial or later rows are dropped). ``total_steps`` gives the run a new
+    budget (to extend a finished run)."""
+    ckpt, cfg = load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
+    config, _ = read_config(run_dir)
+    if config.get("env") != cfg.env:
+        raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for "
+                        f"{config.get('env')}")
+    trainer = Trainer(cfg)
+    try:
+        trainer.load_state_dict(ckpt)
+    except CHECKPOINT_ERRORS as e:
+        raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
+    if total_steps is not None:
+        if total_steps <= trainer.env_steps:
+            raise UserError(f"{run_dir} already has {trainer.env_steps:,} steps: "
+                            "--total-steps must be more")
+        cfg.total_steps = config["total_steps"] = total_steps  # the checkpoint gets it too
+        atomic_write(os.path.join(run_dir, "config.json"), lambda f: json.dump(config, f, indent=2))
+    progress = os.path.join(run_dir, "progress.csv")
+    if not os.path.exists(progress):
+        return trainer, []
+    with open(progress, newline="") as f:
+        return trainer, [r for r in csv.DictReader(f) if None not in r.values() and None not in r
+                         and r["iteration"].isdigit() and int(r["iteration"]) <= trainer.iteration]
+
+
 def open_run(cfg, run_dir, resume, overwrite, total_steps):
-    """Make ``run_dir`` this process's (its lock) and load the run to resume there, or start
-    a new one (config.json). Returns (trainer, the rows of progress.csv it keeps,
-    checkpoint.pt's iteration or None, the open lock); a resumed run may be finished. If the
-    run cannot start, the lock is closed again."""
-    paths = {name: os.path.join(run_dir, name)
-             for name in ("config.json", "progress.csv", "checkpoint.pt")}
+    """Lock ``run_dir``, then load the run there to resume it (``total_steps``: a new budget)
+    or start a new one (config.json). Returns (trainer, the rows of progress.csv it keeps,
+    checkpoint.pt's iteration or None, the open lock), or closes the lock and raises."""
+    config_path, ckpt_path, progress = (os.path.join(run_dir, name) for name in
+                                        ("config.json", "checkpoint.pt", "progress.csv"))
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
         raise UserError(f"{run_dir} is not a directory")
     if resume and not os.path.isdir(run_dir):
         raise UserError(f"no run directory {run_dir}")
     lock = lock_run_dir(run_dir) if resume else None
     try:
-        if resume and not os.path.exists(paths["checkpoint.pt"]) \
-                and os.path.exists(paths["config.json"]):
+        if resume and not os.path.exists(ckpt_path) and os.path.exists(config_path):
             _, cfg = read_config(run_dir)
             if total_steps is not None:
                 cfg.total_steps = total_steps
@@ -969,18 +948,17 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
         if not resume:
             os.makedirs(run_dir, exist_ok=True)
             lock = lock_run_dir(run_dir)
-        if not overwrite and any(os.path.exists(paths[p])
-                                 for p in ("progress.csv", "checkpoint.pt")):
-            how = ("--resume it, or pass --overwrite" if os.path.exists(paths["checkpoint.pt"])
+        if not overwrite and (os.path.exists(progress) or os.path.exists(ckpt_path)):
+            how = ("--resume it, or pass --overwrite" if os.path.exists(ckpt_path)
                    else "it stopped before its first checkpoint: --resume it (it starts again "
                    "from its config.json), or pass --overwrite")
             raise UserError(f"{run_dir} already holds a run: {how}")
-        for name in ("checkpoint.pt", "progress.csv"):  # --overwrite: none of the old run
-            if os.path.exists(paths[name]):
-                os.remove(paths[name])
+        for path in (ckpt_path, progress):  # --overwrite: none of the old run
+            if os.path.exists(path):
+                os.remove(path)
         config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
                   "code": code_version()}
-        atomic_write(paths["config.json"], lambda f: json.dump(config, f, indent=2))
+        atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
     except BaseException:
         if lock is not None:
             lock.close()
@@ -990,26 +968,43 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
     return trainer, [], None, lock
 
 
+class StopRequested(Exception):
+    """A stop signal arrived (SIGINT, SIGTERM); args[0] is its number."""
+
+
 def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer.
     ``resume`` continues the run there (to ``total_steps`` if given, else to its budget); a
     run stopped before its first checkpoint starts again from its config.json."""
     trainer, rows, saved, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
     cfg, steps = trainer.cfg, trainer.env_steps
+    if saved is not None and steps >= cfg.total_steps:
+        lock.close()
+        print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
+              f"with --resume {run_dir} --total-steps N")
+        return trainer
     if saved is not None:
-        if steps >= cfg.total_steps:
-            lock.close()
-            print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
-                  f"with --resume {run_dir} --total-steps N")
-            return trainer
         print(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
               f"{cfg.total_steps - steps:,} left")
-    paths = {name: os.path.join(run_dir, name) for name in ("progress.csv", "checkpoint.pt")}
+    progress, ckpt_path = (os.path.join(run_dir, n) for n in ("progress.csv", "checkpoint.pt"))
 
     def write_rows(f):  # the kept rows only: those after the checkpoint are made again
         writer = csv.DictWriter(f, COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
+
+    def written(path, write, *args):  # a full disk: one line that says what the run keeps
+        try:
+            write(*args)
+        except OSError as e:
+            kept = (f"checkpoint.pt holds iteration {saved}" if saved is not None
+                    else "there is no checkpoint yet: --resume starts it again from config.json")
+            raise UserError(f"{e.strerror or e} while writing {path}; nothing already written "
+                            f"is lost: progress.csv keeps its whole rows, {kept}; free space, "
+                            f"then --resume {run_dir}") from None
+
+    def checkpoint(write_state):
+        written(ckpt_path, atomic_write, ckpt_path, write_state, "wb")
 
     # A stop signal ends the run at once, wherever it is, except while files are written:
     # then it waits for the write to end. The run keeps its last whole iteration, from the
@@ -1020,22 +1015,15 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         stop.append(signum)
         if not writing[0]:
             raise StopRequested(signum)
-
-    def checkpoint(write_state):
-        written(paths["checkpoint.pt"], run_dir, saved, atomic_write, paths["checkpoint.pt"],
-                write_state, "wb")
-    whole, snapshot = saved, None  # the last iteration in progress.csv, its state (bytes)
-    whole_steps = trainer.env_steps
-    previous = {}
+    whole, whole_steps, snapshot, previous = saved, steps, None, {}
     try:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            previous[s] = signal.signal(s, on_signal)
+        previous.update((s, signal.signal(s, on_signal)) for s in (signal.SIGINT, signal.SIGTERM))
         writing[0] = True  # a signal waits for the kept rows to be written
-        atomic_write(paths["progress.csv"], write_rows)
+        atomic_write(progress, write_rows)
         writing[0] = False
         if stop:
             raise StopRequested(stop[0])
-        with open(paths["progress.csv"], "a", newline="") as f:
+        with open(progress, "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
 
             def append_row(row):
@@ -1046,7 +1034,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
                 row = trainer.iterate()
                 writing[0] = True
                 try:
-                    written(paths["progress.csv"], run_dir, saved, append_row, row)
+                    written(progress, append_row, row)
                     whole, whole_steps = trainer.iteration, trainer.env_steps
                     state = trainer.state_dict()
                     done = trainer.env_steps >= cfg.total_steps
@@ -1082,17 +1070,13 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
     return trainer
 
 
-def written(path, run_dir, saved, write, *args):
-    """Run ``write(*args)``; an OSError (a full disk) becomes one line that names the file and says
-    what the run keeps."""
-    try:
-        write(*args)
-    except OSError as e:
-        kept = (f"checkpoint.pt holds iteration {saved}" if saved is not None
-                else "there is no checkpoint yet: --resume starts it again from config.json")
-        raise UserError(f"{e.strerror or e} while writing {path}; nothing already written is "
-                        f"lost: progress.csv keeps its whole rows, {kept}; free space, then "
-                        f"--resume {run_dir}") from None
+def progress_line(row, cfg):
+    def fmt(v):
+        return f"{v:8.1f}" if v != "" else "       -"
+    left = (cfg.total_steps - row["env_steps"]) / max(row["fps"], 1e-9)
+    return (f"it {row['iteration']:4d}  steps {row['env_steps']:8d}  "
+            f"train {fmt(row['train_return'])}  eval {fmt(row['eval_return'])}  "
+            f"kl {row['kl']:.4f}  {row['fps']:6.0f} steps/s  left {max(left, 0) / 60:5.1f} min")
 
 
 def plural(n, word):
@@ -1116,30 +1100,27 @@ def load_policy(path):
 
 def write_video(frames, path, fps):
     """GIF through Pillow (a matplotlib dependency); MP4 through matplotlib's ffmpeg writer.
-    Both through a temporary file: a failed write leaves an older video at ``path`` whole."""
+    Both by atomic_write: a failed write leaves an older video at ``path`` whole."""
     if path.endswith(".gif"):
         from PIL import Image
         images = [Image.fromarray(f).reduce(2) for f in frames]  # half size: a small file
-        atomic_write(path, lambda f: images[0].save(f, format="GIF", save_all=True, loop=0,
-                                                    append_images=images[1:],
-                                                    duration=1000 / fps), "wb")
-        return
+        return atomic_write(path, lambda f: images[0].save(
+            f, format="GIF", save_all=True, loop=0, append_images=images[1:],
+            duration=1000 / fps), "wb")
     import matplotlib.pyplot as plt
     from matplotlib import animation
-    root, ext = os.path.splitext(path)
-    tmp = f"{root}.tmp{ext}"  # ffmpeg reads the format from the name
     fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
-    try:
-        image = fig.figimage(frames[0])
-        with animation.FFMpegWriter(fps=fps).saving(fig, tmp, dpi=100) as writer:
+    image = fig.figimage(frames[0])
+
+    def film(name):  # ffmpeg writes the file itself
+        with animation.FFMpegWriter(fps=fps).saving(fig, name, dpi=100) as writer:
             for frame in frames:
                 image.set_data(frame)
                 writer.grab_frame()
-        os.replace(tmp, path)
+    try:
+        atomic_write(path, film, mode=None)
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def watch(path, episodes=None, video=None, render=False):
@@ -1188,8 +1169,8 @@ def watch(path, episodes=None, video=None, render=False):
     except (RuntimeError, OSError, ImportError, AttributeError, gym.error.Error) as e:
         if not (video or render):  # no display, no EGL/OSMesa, ...: only rendering may fail
             raise
-        missing = isinstance(e, gym.error.DependencyNotInstalled)  # its message says what to do
-        hint = "" if missing else "; headless, try MUJOCO_GL=egl"
+        hint = ("" if isinstance(e, gym.error.DependencyNotInstalled)  # it says what to do
+                else "; headless, try MUJOCO_GL=egl")
         raise UserError(f"rendering failed ({type(e).__name__}: {e}){hint}")
     if frames:
         print("" if sys.stdout.isatty() else f"rendered {len(frames)} frames")
@@ -1222,8 +1203,6 @@ RESUME_FLAGS = {"resume", "total_steps", "quiet"}  # what --resume takes
 START_FLAGS = {"warmup_steps", "warmup_prob", "warmup_retries", "warmup_sigma", "warmup_dt",
                "warmup_x0"}  # [OU] what only part 1 reads
 OU_FLAGS = {"ou_theta", "ou_sigma", "ou_dt", "ou_x0"}  # [OU] read by part 1, part 2 or both
-
-
 HELP_GROUPS = {  # --help's sections, and the Config fields in each
     "TRPO": "defaults env seed total_steps batch_steps hidden log_std_init gamma gae_lambda "
             "max_kl damping cg_iters backtrack_iters backtrack_coef vf_lr vf_epochs "
@@ -1249,12 +1228,10 @@ def build_parser():
         "--ou-explore")
     for f in dataclasses.fields(Config):
         shown = "unset" if f.default is None else f.default
-        flag, help = "--" + f.name.replace("_", "-"), f"{f.metadata['help']} (default: {shown})"
-        if f.type is bool:
-            group_of[f.name].add_argument(flag, action=argparse.BooleanOptionalAction, help=help)
-        else:
-            group_of[f.name].add_argument(flag, type=count if f.type is int else f.type,
-                                          help=help, choices=f.metadata["choices"])
+        kwargs = ({"action": argparse.BooleanOptionalAction} if f.type is bool else
+                  {"type": count if f.type is int else f.type, "choices": f.metadata["choices"]})
+        group_of[f.name].add_argument("--" + f.name.replace("_", "-"), **kwargs,
+                                      help=f"{f.metadata['help']} (default: {shown})")
     run, watching = groups["run and checkpoint"], groups["evaluation and video"]
     run.add_argument("--logdir", help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
     run.add_argument("--overwrite", action="store_true",
