@@ -1587,6 +1587,32 @@ def test_reproduce_refuses_bad_input_in_one_line_before_making_anything(tmp_path
     assert "\n" not in str(e.value) and os.listdir(tmp_path) == []
 
 
+@pytest.mark.parametrize("script, argv, message", [
+    ("benchmarks/throughput.py", ["--steps", "0"], "--steps must be at least 1, got 0"),
+    ("benchmarks/throughput.py", ["--repeats", "0"], "--repeats must be at least 1, got 0"),
+    ("benchmarks/throughput.py", ["--envs", "Walker2d-v5", "Nope-v5"], "unknown env 'Nope-v5'"),
+    ("benchmarks/profile_iteration.py", ["--iterations", "0"], "--iterations must be at least"),
+    ("benchmarks/sb3_trpo.py", ["--seed", "-1"], "--seed must be an integer in [0, 2^32 - 1]"),
+    ("benchmarks/sb3_trpo.py", ["--total-steps", "x"], "argument --total-steps: invalid int"),
+    ("experiments/provenance.py", ["--results", "no/such/dir"], "--results no/such/dir is not a"),
+    ("experiments/choose_defaults.py", ["--resultz", "x"], "unrecognized arguments: --resultz"),
+])
+def test_the_other_scripts_refuse_bad_input_in_one_line(script, argv, message, capsys):
+    """Before any measurement or file: a typo costs a second, not a traceback minutes in."""
+    folder, name = os.path.split(script)
+    sys.path.insert(0, os.path.join(HERE, folder))
+    try:
+        module = __import__(name[:-3])
+    finally:
+        sys.path.pop(0)
+    try:
+        code = module.main(argv)
+        said = capsys.readouterr().err.strip()  # sb3_trpo.py returns its status
+    except SystemExit as e:
+        code, said = e.code, str(e.code)
+    assert code and said.startswith(f"{name}: error: ") and message in said, said
+    assert "\n" not in said
+
 def test_reproduce_run_with_a_declaration_that_disagrees_is_one_line(tmp_path, monkeypatch):
     def disagrees():
         raise ValueError("experiments/confirmation.json: start_p0.25 has other flags")

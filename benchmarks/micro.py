@@ -61,5 +61,7 @@ def main():
 
 
 if __name__ == "__main__":
-    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()  # no options
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.error = lambda message: sys.exit(f"micro.py: error: {message} (see --help)")  # one line
+    p.parse_args()  # no options
     main()

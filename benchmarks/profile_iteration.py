@@ -29,12 +29,16 @@ def timed(table, name, fn):
     return wrapper
 
 
-def main():
+def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="Walker2d-v5")
     p.add_argument("--iterations", type=int, default=5)
     p.add_argument("--ou", action="store_true")
-    args = p.parse_args()
+    p.error = lambda message: sys.exit(  # one line
+        f"profile_iteration.py: error: {message} (see --help)")
+    args = p.parse_args(argv)
+    if args.iterations < 1:
+        p.error(f"--iterations must be at least 1, got {args.iterations}")
     torch.set_num_threads(1)
     cfg = trpo_ou.Config(env=args.env, total_steps=10 ** 9, eval_every=0,
                          ou_start=args.ou, ou_explore=args.ou)

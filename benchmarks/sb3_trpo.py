@@ -205,9 +205,14 @@ def parse_args(argv):
     p.add_argument("--logdir", help="default: results/<env>/sb3_trpo/seed<k>/ in the repository")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run")
     p.add_argument("--quiet", action="store_true", help="no line per evaluation")
+    p.error = lambda message: sys.exit(f"sb3_trpo.py: error: {message} (see --help)")  # one line
     args = p.parse_args(argv)
     if args.total_steps <= 0 or args.eval_every < 0 or args.eval_episodes <= 0:
         raise UserError("--total-steps and --eval-episodes must be > 0, --eval-every >= 0")
+    for name in ("seed", "eval_seed"):  # what numpy and the envs take
+        if not 0 <= getattr(args, name) <= 2 ** 32 - 1:
+            raise UserError(f"--{name.replace('_', '-')} must be an integer in [0, 2^32 - 1], "
+                            f"got {getattr(args, name)}")
     if args.logdir is None:
         args.logdir = os.path.join(ROOT, "results", args.env, VARIANT, f"seed{args.seed}")
     return args
@@ -286,10 +291,11 @@ def main(argv=None):
                             "pip install -r benchmarks/requirements.txt")
         return train(args)
     except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"sb3_trpo.py: error: {e}", file=sys.stderr)
         return 1
     except OSError as e:  # a --logdir that cannot be made or written, a full disk
-        print(f"error: {e.strerror or e}: {e.filename or '(no file named)'}", file=sys.stderr)
+        print(f"sb3_trpo.py: error: {e.strerror or e}: {e.filename or '(no file named)'}",
+              file=sys.stderr)
         return 1
     except KeyboardInterrupt:  # before training started: nothing written worth keeping
         print("interrupted", file=sys.stderr)

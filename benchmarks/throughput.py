@@ -66,19 +66,30 @@ def measure(kind, env_id, steps, batch):
 def run_child(kind, env_id, steps, batch):
     out = subprocess.run([sys.executable, __file__, "--child", kind, env_id, str(steps), str(batch)],
                          capture_output=True, text=True, cwd=ROOT, check=False)
-    if out.returncode != 0:
-        raise RuntimeError(f"{kind} on {env_id} failed:\n{out.stderr[-2000:]}")
+    if out.returncode != 0:  # its last line says why (a missing package, memory, ...)
+        why = (out.stderr.strip().splitlines() or [f"exit status {out.returncode}"])[-1]
+        sys.exit(f"throughput.py: error: {kind} on {env_id} failed: {why}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def main():
+def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--envs", nargs="+", default=["Walker2d-v5", "Humanoid-v5"])
     p.add_argument("--steps", type=int, default=20_480, help="simulator steps per measurement")
     p.add_argument("--batch", type=int, default=2048, help="samples per update (both TRPOs)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
-    args = p.parse_args()
+    p.error = lambda message: sys.exit(f"throughput.py: error: {message} (see --help)")  # one line
+    args = p.parse_args(argv)
+    for name in ("steps", "batch", "repeats"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be at least 1, got {getattr(args, name)}")
+    import gymnasium as gym
+    for env_id in args.envs:  # before the first measurement, not minutes into them
+        try:
+            gym.spec(env_id)
+        except gym.error.Error as e:
+            p.error(f"unknown env {env_id!r} ({e})")
     if args.child:
         kind, env_id, steps, batch = args.child
         print(json.dumps(measure(kind, env_id, int(steps), int(batch))))

@@ -58,5 +58,8 @@ def main():
 
 
 if __name__ == "__main__":
-    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()  # no options
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.error = lambda message: sys.exit(  # one line
+        f"ant_control_cost.py: error: {message} (see --help)")
+    p.parse_args()  # no options
     main()

@@ -129,6 +129,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default=os.path.join(reproduce.ROOT, "results"))
     p.add_argument("--write", action="store_true", help=f"write {reproduce.CONFIRMATION}")
+    p.error = lambda message: sys.exit(  # one line
+        f"choose_confirmation.py: error: {message} (see --help)")
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):
         sys.exit(f"choose_confirmation.py: error: --results {args.results} is not a folder")

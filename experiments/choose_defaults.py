@@ -57,6 +57,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default=os.path.join(reproduce.ROOT, "results"))
     p.add_argument("--write", action="store_true", help="record the choice")
+    p.error = lambda message: sys.exit(  # one line
+        f"choose_defaults.py: error: {message} (see --help)")
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):
         sys.exit(f"choose_defaults.py: error: --results {args.results} is not a folder")

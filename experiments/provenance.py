@@ -73,7 +73,10 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default=str(ROOT / "results"))
     p.add_argument("--write", action="store_true", help="write the code field into config.json")
+    p.error = lambda message: sys.exit(f"provenance.py: error: {message} (see --help)")  # one line
     args = p.parse_args(argv)
+    if not os.path.isdir(args.results):
+        p.error(f"--results {args.results} is not a folder")
     for path in sorted(Path(args.results).glob("**/seed*/config.json")):
         config = json.loads(path.read_text())
         if "code" in config:  # recorded by the run itself, or already backfilled

@@ -40,5 +40,8 @@ def main(resets=200, lengths=(10, 20, 30, 50)):
 
 
 if __name__ == "__main__":
-    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()  # no options
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.error = lambda message: sys.exit(  # one line
+        f"warmup_falls.py: error: {message} (see --help)")
+    p.parse_args()  # no options
     main()
