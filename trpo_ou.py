@@ -887,8 +887,7 @@ def lock_run_dir(run_dir):
         f.close()
         raise RunInUse(f"{run_dir} is in use by process {pid}: a run directory has one "
                        "writer; wait for it to end, or stop it") from None
-    f.seek(0)
-    f.truncate()
+    f.truncate(0)  # in append mode the write goes to the (new) end
     f.write(f"{os.getpid()}\n")
     f.flush()
     return f
@@ -925,7 +924,7 @@ def resume_trainer(run_dir, total_steps=None):
 def open_run(cfg, run_dir, resume, overwrite, total_steps):
     """Lock ``run_dir``, then load the run there to resume it (``total_steps``: a new budget)
     or start a new one (config.json). Returns (trainer, the rows of progress.csv it keeps,
-    checkpoint.pt's iteration or None, the open lock), or closes the lock and raises."""
+    the open lock), or closes the lock and raises."""
     config_path, ckpt_path, progress = (os.path.join(run_dir, name) for name in
                                         ("config.json", "checkpoint.pt", "progress.csv"))
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
@@ -942,20 +941,19 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
                   "again from its config.json")
             resume = overwrite = True
         if resume and not overwrite:
-            trainer, rows = resume_trainer(run_dir, total_steps)
-            return trainer, rows, trainer.iteration, lock
+            return (*resume_trainer(run_dir, total_steps), lock)
         trainer = Trainer(cfg)  # validates the settings before anything is written
         if not resume:
             os.makedirs(run_dir, exist_ok=True)
             lock = lock_run_dir(run_dir)
-        if not overwrite and (os.path.exists(progress) or os.path.exists(ckpt_path)):
-            how = ("--resume it, or pass --overwrite" if os.path.exists(ckpt_path)
+        old = [path for path in (ckpt_path, progress) if os.path.exists(path)]
+        if old and not overwrite:
+            how = ("--resume it, or pass --overwrite" if ckpt_path in old
                    else "it stopped before its first checkpoint: --resume it (it starts again "
                    "from its config.json), or pass --overwrite")
             raise UserError(f"{run_dir} already holds a run: {how}")
-        for path in (ckpt_path, progress):  # --overwrite: none of the old run
-            if os.path.exists(path):
-                os.remove(path)
+        for path in old:  # --overwrite: none of the old run
+            os.remove(path)
         config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
                   "code": code_version()}
         atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
@@ -965,7 +963,7 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
         raise
     print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
           f"steps into {run_dir}")
-    return trainer, [], None, lock
+    return trainer, [], lock
 
 
 class StopRequested(Exception):
@@ -976,14 +974,15 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer.
     ``resume`` continues the run there (to ``total_steps`` if given, else to its budget); a
     run stopped before its first checkpoint starts again from its config.json."""
-    trainer, rows, saved, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
+    trainer, rows, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
     cfg, steps = trainer.cfg, trainer.env_steps
-    if saved is not None and steps >= cfg.total_steps:
+    saved = trainer.iteration  # the iteration that checkpoint.pt holds; 0: none yet
+    if saved and steps >= cfg.total_steps:
         lock.close()
         print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
               f"with --resume {run_dir} --total-steps N")
         return trainer
-    if saved is not None:
+    if saved:
         print(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
               f"{cfg.total_steps - steps:,} left")
     progress, ckpt_path = (os.path.join(run_dir, n) for n in ("progress.csv", "checkpoint.pt"))
@@ -997,7 +996,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         try:
             write(*args)
         except OSError as e:
-            kept = (f"checkpoint.pt holds iteration {saved}" if saved is not None
+            kept = (f"checkpoint.pt holds iteration {saved}" if saved
                     else "there is no checkpoint yet: --resume starts it again from config.json")
             raise UserError(f"{e.strerror or e} while writing {path}; nothing already written "
                             f"is lost: progress.csv keeps its whole rows, {kept}; free space, "
@@ -1054,7 +1053,6 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         writing[0] = True  # a further signal waits: this is the last write
         if snapshot is not None and saved != whole:
             checkpoint(lambda f: f.write(snapshot.getvalue()))
-            saved = whole
         kept = (f"kept {plural(whole, 'whole iteration')}, {whole_steps:,} steps" if whole
                 else "before its first whole iteration")
         print(f"stopped by signal {e.args[0]}, {kept}; "
@@ -1253,18 +1251,17 @@ def build_parser():
 
 def check_flags(given):
     """Refuse, by name, every flag given that does nothing with the others given."""
-    def names(keys, verb):  # "--video only works", "--video, --render only work"
-        flags = ", ".join("--" + k.replace("_", "-") for k in sorted(keys))
-        return f"{flags} {verb[0] if len(keys) == 1 else verb[1]}"
+    def refuse(names, why, verbs=("does", "do")):  # "--video does", "--video, --render do"
+        if names:
+            flags = ", ".join("--" + k.replace("_", "-") for k in sorted(names))
+            raise UserError(f"{flags} {verbs[len(names) > 1]} {why}")
+    keys = given.keys()
     if "eval" in given and "resume" in given:
         raise UserError("--eval and --resume do not go together")
-    if "eval" not in given and given.keys() & EVAL_FLAGS:
-        raise UserError(f"{names(given.keys() & EVAL_FLAGS, ('works', 'work'))} only with --eval")
-    if "eval" in given and given.keys() - EVAL_FLAGS:
-        raise UserError(f"{names(given.keys() - EVAL_FLAGS, ('does', 'do'))} nothing with --eval")
-    if "resume" in given and given.keys() - RESUME_FLAGS:
-        raise UserError(f"{names(given.keys() - RESUME_FLAGS, ('is', 'are'))} not for --resume: "
-                        "a resumed run keeps its settings (only --total-steps extends it)")
+    refuse(keys & EVAL_FLAGS if "eval" not in given else (), "only with --eval", ("works", "work"))
+    refuse(keys - EVAL_FLAGS if "eval" in given else (), "nothing with --eval")
+    refuse(keys - RESUME_FLAGS if "resume" in given else (), "not for --resume: a resumed run "
+           "keeps its settings (only --total-steps extends it)", ("is", "are"))
     if "video" in given and "render" in given:
         raise UserError("--video and --render do not go together")
     if "ou" in given and False in (given.get("ou_start"), given.get("ou_explore")):  # [OU]
@@ -1272,24 +1269,20 @@ def check_flags(given):
                         "--no-ou-explore")
     start = "ou" in given or given.get("ou_start")  # [OU] flags that no part reads
     explore = "ou" in given or given.get("ou_explore")
-    if not start and given.keys() & START_FLAGS:
-        raise UserError(f"{names(given.keys() & START_FLAGS, ('does', 'do'))} nothing "
-                        "without --ou-start (or --ou)")
-    if not explore and "explore_noise" in given:
-        raise UserError("--explore-noise does nothing without --ou-explore (or --ou)")
-    if not (start or explore) and given.keys() & OU_FLAGS:
-        raise UserError(f"{names(given.keys() & OU_FLAGS, ('does', 'do'))} nothing without "
-                        "--ou-start, --ou-explore or --ou")
+    refuse(keys & START_FLAGS if not start else (), "nothing without --ou-start (or --ou)")
+    refuse(keys & {"explore_noise"} if not explore else (),
+           "nothing without --ou-explore (or --ou)")
+    refuse(keys & OU_FLAGS if not (start or explore) else (),
+           "nothing without --ou-start, --ou-explore or --ou")
     read = {"ou_theta"}  # part 1 reads --warmup-X where given, white noise no dt or x0
     if start:
         read |= {f"ou_{k}" for k in ("sigma", "dt", "x0") if f"warmup_{k}" not in given}
     if explore:
         read |= {"ou_sigma"} | ({"ou_dt", "ou_x0"} if given.get("explore_noise") != "white"
                                 else set())
-    if given.keys() & OU_FLAGS - read:
-        raise UserError(f"{names(given.keys() & OU_FLAGS - read, ('does', 'do'))} nothing with "
-                        "the flags given: part 1 reads --warmup-sigma, -dt, -x0 instead where "
-                        "given, and white exploration noise only --ou-sigma and --ou-theta")
+    refuse(keys & OU_FLAGS - read, "nothing with the flags given: part 1 reads --warmup-sigma, "
+           "-dt, -x0 instead where given, and white exploration noise only --ou-sigma and "
+           "--ou-theta")
 
 
 def config_of(given):
