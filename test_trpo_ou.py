@@ -1132,6 +1132,20 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     assert set(again) == set(rows)
     assert again[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
     assert again[("trpo", "1", "confirmation")] == rows[("trpo", "1", "confirmation")]
+    # a new version of the scoring: seed 0 is scored again (git keeps its policy); seed 1,
+    # whose checkpoint is gone, keeps its row in the record but leaves the table
+    monkeypatch.setattr(check, "SCORING", "2")
+    scored.clear()
+    again = check_again()
+    assert sorted(a[0] for a in scored) == [str(results / "trpo" / "policy_seed0.pt"), str(
+        results / "trpo_ou_start" / "seed0" / "checkpoint.pt")]  # what has a policy still
+    assert again[("trpo", "0", "other")]["scoring"] == "2"
+    assert again[("trpo", "1", "confirmation")] == rows[("trpo", "1", "confirmation")]
+    assert "| trpo | confirmation |" not in out.read_text()
+    assert "| trpo | other | 0 |" in out.read_text()
+    monkeypatch.setattr(check, "SCORING", "1")
+    assert check_again() == rows  # back at version 1: every row as the first pass made it
+    assert "| trpo | confirmation | 1 |" in out.read_text()
     # another run in seed1/ (its progress.csv ends on another evaluation): its old row goes
     progress = results / "trpo" / "seed1" / "progress.csv"
     lines = progress.read_text().splitlines()

@@ -14,7 +14,9 @@ and group (the confirmation's runs, experiments/confirmation.json, or the others
 results/start_state_check.csv a row per run. That .csv is the record: a later pass
 rescores only the runs in its --envs and --settings, keeps every other row, and keeps the
 row of a run whose checkpoint is gone (a fresh clone, a later session) as long as the run's
-progress.csv ends on the same evaluation. So a study that lands over several sessions is
+progress.csv ends on the same evaluation. Each row names the version of the scoring that
+made it (SCORING): one of another version is scored again, or, where its checkpoint is
+gone, kept in the .csv but left out of the table. So a study that lands over several sessions is
 scored run by run as each finishes, and its .md and .csv are committed with the runs.
 
 Start-states mode (--start-states): no policy. For each env and each part-1 setting
@@ -186,8 +188,11 @@ def score(path, episodes):
 
 
 SCORE_COLUMNS = ["env", "setting", "seed", "group", "plain_return", "plain_length",
-                 "warmup_return", "warmup_length", "episodes", "final_eval"]
+                 "warmup_return", "warmup_length", "episodes", "final_eval", "scoring"]
 SCORES = SCORE_COLUMNS[4:8]
+# The version of what score() measures. Change it with score(): a row of another version is
+# scored again where its checkpoint is still there, and left out of the table where not.
+SCORING = "1"
 
 
 def final_eval_text(run_dir):
@@ -283,7 +288,10 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                 if row is None or row["final_eval"] != final:  # not scored yet, or rerun
                     if not os.path.exists(ckpt):
                         continue
-                    row = dict(zip(SCORES, map(repr, map(float, score(ckpt, episodes)))))
+                    row = None
+                if (row is None or row["scoring"] != SCORING) and os.path.exists(ckpt):
+                    row = {**dict(zip(SCORES, map(repr, map(float, score(ckpt, episodes))))),
+                           "scoring": SCORING}
                 record.append({**row, "env": env, "setting": setting, "seed": name,
                                "group": group, "episodes": str(episodes), "final_eval": final})
     if not record:
@@ -304,8 +312,13 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
              ("| env | setting | runs | seeds | return from plain resets | from its warm-up "
               "starts | length from plain resets | from its warm-up starts |"),
              "|---|---|---|---:|---:|---:|---:|---:|"]
-    cells = {}
-    for r in record:
+    cells, stale = {}, [r for r in record if r["scoring"] != SCORING]
+    if stale:  # kept in the record, which says what they measured; not mixed into the table
+        print(f"note: {len(stale)} runs were scored by another version of the scoring and "
+              "their checkpoints are gone, so they are left out of the table: "
+              + ", ".join(f"{r['env']} {r['setting']} seed {r['seed']}" for r in stale),
+              file=sys.stderr)
+    for r in (r for r in record if r["scoring"] == SCORING):
         cells.setdefault((r["env"], r["setting"], r["group"]), []).append(r)
     for (env, setting, group), rs in cells.items():
         x = np.array([[float(r[c]) for c in SCORES] for r in rs])
