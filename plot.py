@@ -800,6 +800,7 @@ def replication_block(runs, path=None):
     before: the declaration fixed the seeds, not a stopping rule)."""
     decl = json.loads(Path(path or reproduce.REPLICATION).read_text())
     env, sides, seeds = decl["env"], (decl["baseline"], decl["setting"]), decl["seeds"]
+    runs = [r for r in runs if not r.in_progress]  # a run still going has no final score
     finished = {s: pick(runs, {(env, s): seeds}) for s in sides}
     power = decl["power"]
     declared = (f"Declared: `{decl['setting']}` ({flags_text(decl['setting'])}) against "

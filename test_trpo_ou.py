@@ -1676,6 +1676,9 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
         [run("start_p0.25", k, v) for k, v in enumerate((4500, 4700, 4300))]
     partial = "\n".join(plot.replication_block(base + other[:2], tmp_path / "decl.json"))
     assert "| start_p0.25 | 2 of 3 |" in partial and "Welch 95% CI]" not in partial
+    going = other[:2] + [dataclasses.replace(other[2], in_progress=True)]  # not finished yet
+    partial = "\n".join(plot.replication_block(base + going, tmp_path / "decl.json"))
+    assert "| start_p0.25 | 2 of 3 |" in partial and "Welch 95% CI]" not in partial
     whole = "\n".join(plot.replication_block(base + other, tmp_path / "decl.json"))
     diff, low, high, p = plot.welch([4000, 4200, 3800], [4500, 4700, 4300])
     assert f"| +500 [{low:+.0f}, {high:+.0f}] | {p:.3f} |" in whole and diff == 500
