@@ -337,7 +337,7 @@ def plot_suite(runs, figures, last):
     for (s, name), v in ((side, pooled[side[0]]) for side in SUITE_SIDES if side[0] in pooled):
         ax.plot(taus, [(v > t).mean() for t in taus], color=COLORS[s],
                 label=f"{name}, {len(v)} runs on {len(scores[s])} envs")
-    ax.set(xlabel="final eval / the peer's mean on the same env (tau)",
+    ax.set(xlabel="normalised final eval, 0 random, 1 the peer's mean on the env (tau)",
            ylabel="fraction of runs with a score > tau",
            title="Performance profile (Agarwal et al. 2021)")
     ax.axvline(1.0, color="0.5", linewidth=0.8)
@@ -892,16 +892,27 @@ def ou_answer_block(runs, path=None):
                  [[env, *(by[env, s] for s in decl["settings"])] for env in decl["envs"]])
 
 
-def normalised_scores(runs, settings, last):
-    """{setting: {env: final eval / the peer's mean final eval there}} over the suite's envs
-    where the peer and every one of ``settings`` have finished runs (AGGREGATE_SEEDS)."""
+RANDOM_SCORES = Path(reproduce.ROOT) / "results" / "random_scores.json"
+
+
+def normalised_scores(runs, settings, last, random_path=None):
+    """{setting: {env: (final eval - random) / (the peer's mean final eval there - random)}}
+    over the suite's envs where the peer and every one of ``settings`` have finished runs
+    (AGGREGATE_SEEDS): a uniform-random policy scores 0 and the peer 1, whatever the sign of
+    the env's returns (Agarwal et al.'s min-max; ``random`` from experiments/random_scores.py).
+    An env where the peer is no better than random has no such scale and is left out."""
+    random = json.loads(Path(random_path or RANDOM_SCORES).read_text())["scores"]
     cells = {cell: [k for k in seeds if k in AGGREGATE_SEEDS.get(cell[1], seeds)]
              for cell, seeds in suite_cells().items()}
     by = {(env, s): [final_eval(r, last) for r in pick(runs, {(env, s): cells.get((env, s), [])})]
           for env in reproduce.SUITE for s in (*settings, reproduce.PEER)}
     envs = [env for env in reproduce.SUITE if all(by[env, s] for s in (*settings,
                                                                         reproduce.PEER))]
-    return {s: {env: np.array(by[env, s]) / np.mean(by[env, reproduce.PEER]) for env in envs}
+    for env in [env for env in envs if np.mean(by[env, reproduce.PEER]) <= random[env]]:
+        warn(f"{env}: the peer's mean is no better than random, so it has no normalised scores")
+        envs.remove(env)
+    return {s: {env: (np.array(by[env, s]) - random[env])
+                / (np.mean(by[env, reproduce.PEER]) - random[env]) for env in envs}
             for s in settings}
 
 
@@ -935,7 +946,8 @@ def aggregate_block(runs, last):
     if not rows:
         return ["No env has finished runs of both ours and the peer yet."]
     return table(["defaults", "envs", "runs",
-                  "IQM of final eval / peer mean [95% stratified bootstrap CI]"], rows)
+                  ("IQM of (final eval - random) / (peer mean - random) [95% stratified "
+                  "bootstrap CI]")], rows)
 
 
 def noise_runs(runs, env, ref):

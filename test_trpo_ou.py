@@ -1704,6 +1704,27 @@ def test_the_aggregate_is_the_iqm_of_normalised_scores_with_a_stratified_bootstr
     assert math.isnan(plot.iqm_interval({"a": np.ones(1), "b": np.ones(3)})[1])
 
 
+def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(tmp_path):
+    (tmp_path / "random.json").write_text(json.dumps({"scores": {
+        "Reacher-v5": -43.0, "Swimmer-v5": 0.0, "Hopper-v5": 20.0}}))
+
+    def run(env, setting, seed, final):
+        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+        return plot.Run(env, setting, seed, 1e6, False, steps, np.full(3, float(final)),
+                        steps, np.ones(3))
+    runs = [run("Reacher-v5", reproduce.PEER, k, -5.0) for k in range(3)] + \
+        [run("Reacher-v5", "trpo", k, v) for k, v in enumerate((-3.0, -4.0, -24.0))] + \
+        [run("Swimmer-v5", reproduce.PEER, k, 40.0) for k in range(3)] + \
+        [run("Swimmer-v5", "trpo", k, 80.0) for k in range(3)] + \
+        [run("Hopper-v5", reproduce.PEER, k, 15.0) for k in range(3)] + \
+        [run("Hopper-v5", "trpo", k, 900.0) for k in range(3)]  # the peer below random
+    scores = plot.normalised_scores(runs, ["trpo"], 3, tmp_path / "random.json")["trpo"]
+    # Reacher: better than the peer (-3, -4) scores above 1, worse (-24) below; a plain
+    # division by the peer's -5 would give 0.6, 0.8 and 4.8
+    assert np.allclose(scores["Reacher-v5"], [40 / 38, 39 / 38, 19 / 38])
+    assert np.allclose(scores["Swimmer-v5"], 2.0) and "Hopper-v5" not in scores
+
+
 def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(tmp_path):
     decl = {**json.loads(plot.Path(reproduce.DEFAULTS).read_text()), "envs": ["A-v5", "B-v5"],
             "candidates": {"big": ["--x", "1"], "same": ["--y", "2", "--z", "3"],
