@@ -1725,6 +1725,14 @@ def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(t
     assert np.allclose(scores["Swimmer-v5"], 2.0) and "Hopper-v5" not in scores
 
 
+def test_the_committed_random_scores_cover_the_suite_and_are_what_the_script_makes():
+    import random_scores
+    committed = json.loads(plot.RANDOM_SCORES.read_text())["scores"]
+    assert list(committed) == list(reproduce.SUITE)
+    returns, lengths = random_scores.random_returns("InvertedPendulum-v5")  # 100 short ones
+    assert returns.mean() == committed["InvertedPendulum-v5"] and lengths.max() < 100
+
+
 def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(tmp_path):
     decl = {**json.loads(plot.Path(reproduce.DEFAULTS).read_text()), "envs": ["A-v5", "B-v5"],
             "candidates": {"big": ["--x", "1"], "same": ["--y", "2", "--z", "3"],
