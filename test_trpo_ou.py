@@ -1627,6 +1627,15 @@ def test_the_other_scripts_refuse_bad_input_in_one_line(script, argv, message, c
     assert code and said.startswith(f"{name}: error: ") and message in said, said
     assert "\n" not in said
 
+def test_reproduce_extends_a_run_made_with_a_smaller_budget(tmp_path):
+    run_dir = tmp_path / "Pendulum-v1" / "trpo" / "seed1"
+    trpo_ou.train(tiny_config(seed=1, total_steps=800), str(run_dir), quiet=True)
+    code, said = reproduce.run("Pendulum-v1", "trpo", 1, 1600, str(tmp_path))
+    assert code == 0, said  # resumed to the grid's budget, not left at 800 as "finished"
+    assert reproduce.last_env_steps(str(run_dir)) >= 1600
+    assert json.loads((run_dir / "config.json").read_text())["total_steps"] == 1600
+
+
 def test_reproduce_run_with_a_declaration_that_disagrees_is_one_line(tmp_path, monkeypatch):
     def disagrees():
         raise ValueError("experiments/confirmation.json: start_p0.25 has other flags")

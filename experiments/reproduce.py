@@ -255,14 +255,15 @@ def is_finished(run_dir, total_steps):
 
 def command_of(env, setting, seed, total_steps, run_dir, trpo_flags=()):
     """The command line of one run (resume a stopped trpo_ou.py run, else start afresh with
-    the setting's flags and then ``trpo_flags``)."""
+    the setting's flags and then ``trpo_flags``). A resumed run goes to ``total_steps``, so
+    that one made with a smaller budget (a quick check) is extended, not left short."""
     if setting == PEER:
         return [sys.executable, os.path.join(ROOT, "benchmarks", "sb3_trpo.py"), "--env", env,
                 "--seed", str(seed), "--total-steps", str(total_steps), "--logdir", run_dir,
                 "--overwrite", "--quiet"]  # not resumable: a stopped peer run starts afresh
     script = [sys.executable, os.path.join(ROOT, "trpo_ou.py")]
     if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
-        return [*script, "--resume", run_dir, "--quiet"]
+        return [*script, "--resume", run_dir, "--total-steps", str(total_steps), "--quiet"]
     return [*script, "--env", env, "--seed", str(seed), "--total-steps", str(total_steps),
             "--logdir", run_dir, "--overwrite", "--quiet", "--defaults", defaults_of(setting),
             *flags_of(setting), *trpo_flags]
