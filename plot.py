@@ -1298,6 +1298,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.last < 1:
         p.error("--last must be at least 1")
+    if args.docs and args.last != 3:  # the docs' prose and the declarations say 3
+        p.error("--docs writes the committed tables, whose final eval is the mean of the last "
+                "3 evaluations: --last does not go with it")
     if not Path(args.results).is_dir():
         p.error(f"--results {args.results} is not a folder")
     try:

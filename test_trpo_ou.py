@@ -1906,6 +1906,8 @@ def test_plot_on_a_full_disk_is_one_line_and_keeps_the_old_files(tmp_path, monke
     assert (figures / "fig2_gaussian_noise.png").read_bytes() == b"the old figure"
     with pytest.raises(SystemExit, match=r"^plot.py: error: --results .* is not a folder"):
         plot.main(["--results", str(tmp_path / "none"), "--figures", str(figures)])
+    with pytest.raises(SystemExit, match=r"^plot.py: error: --docs writes the committed"):
+        plot.main(["--docs", "--last", "5"])  # the docs say 3; nothing is written
 
 
 def test_the_defaults_table_says_what_changed_from_v1_and_why():
