@@ -16,7 +16,8 @@ and suite-ou; replication), and writes into ``figures/``:
   confirmation seeds (experiments/confirmation.json); ``confirmation_final_<env>.png``: their
   final returns, a dot per seed, as in the sensitivity figure;
 * ``suite_curves.png``, ``suite_profile.png``: TRPO at v2 and v1 and the peer on the 9 MuJoCo
-  tasks, a panel per task, and the performance profile of peer-normalised final scores;
+  tasks, a panel per task, and the performance profile of their final scores normalised
+  between a random policy (0) and the peer (1);
 * ``suite_ou_final.png``: the final eval per seed of the pre-declared suite comparisons
   (experiments/suite_ou.json), once all of them have finished;
 * ``start_states.png``: speed and falls of the start states, from results/start_states.csv;
@@ -25,7 +26,8 @@ and suite-ou; replication), and writes into ``figures/``:
 * ``results_table.md`` (also printed): per group, every setting found under results/, with
   the final evaluation return (mean, 95% t-interval, median, seeds above 1,000), the area
   under the evaluation curve, the final training return, and the difference from TRPO
-  (Welch interval and p-value; Holm-adjusted for the confirmation's comparisons).
+  (Welch interval and p-value; Holm-adjusted for the confirmation's comparisons, and for
+  the suite's 12 pre-declared ones in their own table).
 
 Statistics are over seeds (3 to 30): Student-t intervals, Welch's t-test (both from
 scipy.stats), Holm's correction; the suite's aggregate is an interquartile mean with a
@@ -874,7 +876,7 @@ def suite_ou_block(runs, path=None):
 
 
 # The seeds the aggregate and the profile take of each, the same number on every env (the
-# suite table shows v1 with every committed run: Walker2d-v5 has 10).
+# suite table shows v1 on its own cells' seeds: Walker2d-v5's paper group has 10).
 AGGREGATE_SEEDS = {"trpo": range(3), "trpo_v2": range(3, 8), reproduce.PEER: range(3)}
 
 
