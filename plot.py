@@ -535,8 +535,10 @@ HEADER = [("| env | setting | flags | seeds | final eval return: mean [95% t-CI]
            "- TRPO [Welch 95% CI] | p (Welch) |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
 
 
-def confirmation_tests(runs, conf, last):
-    """Each comparison of the confirmation file on each env: Welch, then Holm over them all."""
+def confirmation_results(runs, conf, last):
+    """(planned comparisons, tests, Holm p-values) of the confirmation file: a test (env, a,
+    b, seeds of a, seeds of b, a - b, low, high, p) per comparison with finished runs on both
+    sides, Welch's, then Holm over the whole planned family."""
     cells = cells_of(reproduce.confirm())
     finished = [r for r in runs if not r.in_progress]  # a test is on finished runs only
     planned = [(env, a, b) for env in conf["envs"] for a, b in conf.get("comparisons", [])]
@@ -546,9 +548,15 @@ def confirmation_tests(runs, conf, last):
         xb = [final_eval(r, last) for r in pick(finished, {(env, b): cells[(env, b)]})]
         if xa and xb:
             tests.append((env, a, b, len(xa), len(xb), *welch(xb, xa)))
+    return planned, tests, holm([t[-1] for t in tests], family=len(planned))
+
+
+def confirmation_tests(runs, conf, last):
+    """Each comparison of the confirmation file on each env: Welch, then Holm over them all."""
+    cells = cells_of(reproduce.confirm())
+    planned, tests, adjusted = confirmation_results(runs, conf, last)
     if not tests:
         return [f"No confirmation comparison has finished runs yet (of {len(planned)})."]
-    adjusted = holm([t[-1] for t in tests], family=len(planned))
     lines = [("| env | comparison | finished seeds | final eval difference [Welch 95% CI] "
               "| p (Welch) | p (Holm) |"), "|---|---|---|---|---|---|"]
     complete = True
@@ -880,18 +888,66 @@ def suite_ou_block(runs, path=None):
 AGGREGATE_SEEDS = {"trpo": range(3), "trpo_v2": range(3, 8), reproduce.PEER: range(3)}
 
 
-def ou_answer_block(runs, path=None):
+def verdict_of(diff, p, alpha=0.05):
+    return "level" if not p < alpha else "helps" if diff > 0 else "hurts"
+
+
+def v1_answers(runs, last, conf_path=None):
+    """{(env, setting): (verdict, its text)} of the study at the v1 defaults, for the settings
+    of experiments/suite_ou.json: the paper's strategy from the paper group (its one test per
+    env, Welch), the repair from the confirmation (Holm over its family), on finished runs."""
+    finished = [r for r in runs if not r.in_progress]
+    paper = dict(sections()[0][2])
+    answers = {}
+    for env in reproduce.ENVS:
+        base, ou = (pick(finished, {(env, s): paper.get((env, s), [])}) for s in ("trpo",
+                                                                                  "trpo_ou"))
+        if base and ou and len(base) == len(paper[env, "trpo"]) \
+                and len(ou) == len(paper[env, "trpo_ou"]):
+            diff, _, _, p = welch([final_eval(r, last) for r in base],
+                                  [final_eval(r, last) for r in ou])
+            answers[env, "trpo_ou"] = (verdict_of(diff, p), (f"{diff:+.0f}, p {fmt_p(p)} "
+                                                             f"(paper group, {len(ou)} seeds)"))
+    conf = reproduce.load_confirmation(conf_path)
+    if conf:
+        cells = cells_of(reproduce.confirm())
+        planned, tests, adjusted = confirmation_results(runs, conf, last)
+        complete = len(tests) == len(planned) and all(
+            na == len(cells[env, a]) and nb == len(cells[env, b])
+            for env, a, b, na, nb, *_ in tests)
+        for (env, a, b, na, _, diff, _, _, _), p_holm in zip(tests, adjusted):
+            if complete and b == "trpo":
+                answers[env, a] = (verdict_of(diff, p_holm), (f"{diff:+.0f}, Holm p "
+                                   f"{fmt_p(p_holm)} (confirmation, {na} seeds)"))
+    return answers
+
+
+def ou_answer_block(runs, path=None, last=3):
     """The README's answer per env: each declared setting's verdict with its Holm p and the
-    difference, once every run of experiments/suite_ou.json has finished."""
+    difference, once every run of experiments/suite_ou.json has finished; beside it the
+    study's answer at v1 where it has one, and where the two differ."""
     decl, finals, tests = suite_ou_tests(runs, path)
+    v1 = v1_answers(runs, last)
     if tests is None:
         done, planned = sum(map(len, finals.values())), len(finals) * len(decl["seeds"])
         return [f"Not yet: {done} of its {planned} runs have finished (they wait for v2)."]
-    by = {(env, s): f"**{verdict}**: {diff:+.0f}, Holm p {fmt_p(p_holm)}"
+    by = {(env, s): (verdict, f"**{verdict}**: {diff:+.0f}, Holm p {fmt_p(p_holm)}")
           for env, s, diff, _, _, _, p_holm, verdict in tests}
-    return table(["env", *(f"{label(s)} (`{' '.join(flags)}`), at v2, minus TRPO"
-                           for s, flags in decl["settings"].items())],
-                 [[env, *(by[env, s] for s in decl["settings"])] for env in decl["envs"]])
+    settings = decl["settings"]
+    header = ["env", *(f"{label(s)} (`{' '.join(flags)}`), at v2, minus TRPO"
+                       for s, flags in settings.items()),
+              *(f"{label(s)} at v1 (the study)" for s in settings)]
+    rows = [[env, *(by[env, s][1] for s in settings),
+             *(f"**{v1[env, s][0]}**: {v1[env, s][1]}" if (env, s) in v1 else "-"
+               for s in settings)] for env in decl["envs"]]
+    both = [(env, s) for env in decl["envs"] for s in settings if (env, s) in v1]
+    differ = [f"{label(s)} on {env} ({v1[env, s][0]} at v1, {by[env, s][0]} at v2)"
+              for env, s in both if v1[env, s][0] != by[env, s][0]]
+    if not both:
+        return table(header, rows)
+    return table(header, rows) + ["", ("The answer differs between the v1 and v2 defaults for "
+                                       + "; ".join(differ) + ".") if differ else
+                                  "Where the study has an answer at v1, v2 gives the same one."]
 
 
 RANDOM_SCORES = Path(reproduce.ROOT) / "results" / "random_scores.json"

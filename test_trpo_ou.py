@@ -1836,6 +1836,16 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     answer = plot.ou_answer_block(runs, tmp_path / "decl.json")
     hopper = next(r for r in answer if r.startswith("| Hopper-v5 |"))
     assert hopper.startswith("| Hopper-v5 | **hurts**: -2000, Holm p < 0.001 | **level**: +30,")
+    assert hopper.endswith("| - | - |")  # no v1 runs: no answer at v1, and no comparison
+    # The study's answer at v1 beside it: on Walker2d-v5 the paper group (here: level)
+    paper = plot.cells_of(reproduce.paper())
+    v1 = [run("Walker2d-v5", s, k, 4000 + 100 * (k % 3)) for s in ("trpo", "trpo_ou")
+          for k in paper["Walker2d-v5", s]]
+    answer = plot.ou_answer_block(runs + v1, tmp_path / "decl.json")
+    walker = next(r for r in answer if r.startswith("| Walker2d-v5 |"))
+    assert "| **level**: +0, p 1.000 (paper group, 10 seeds) | - |" in walker
+    assert answer[-1] == ("The answer differs between the v1 and v2 defaults for TRPO + OU on "
+                          "Walker2d-v5 (level at v1, hurts at v2).")
     assert "Not yet: 89 of its 90" in plot.ou_answer_block(runs[1:], tmp_path / "decl.json")[0]
     figure = tmp_path / "f.png"
     plot.plot_suite_ou(runs[1:], figure, tmp_path / "decl.json")  # not before all are in
