@@ -111,7 +111,7 @@ class Run:
     setting: str
     seed: int
     last_step: float         # env_steps of the last complete row
-    in_progress: bool        # last_step below the budget of config.json
+    in_progress: bool        # last_step below its budget (config.json) or the study's
     eval_steps: np.ndarray   # rows with an evaluation
     eval_return: np.ndarray
     train_steps: np.ndarray  # rows where a training episode finished
@@ -149,7 +149,7 @@ def read_rows(path):
 
 def load_runs(results):
     """Every run under results/<env>/<setting>/seed<k>/ that has at least one evaluation."""
-    runs, no_eval = [], []
+    runs, no_eval, short = [], [], []
     for path in sorted(Path(results).glob("*/*/seed*/progress.csv")):
         run_dir, name = path.parent, "/".join(path.parent.parts[-3:])
         try:
@@ -162,17 +162,24 @@ def load_runs(results):
         if not has_eval.any():
             no_eval.append(name)
             continue
-        in_progress = False
+        total = None
         try:  # the budget tells a finished run from one still training
             total = json.loads((run_dir / "config.json").read_text())["total_steps"]
-            in_progress = rows[-1, 0] < total
         except (OSError, ValueError, KeyError, TypeError):
-            warn(f"run {name} has no readable config.json: cannot tell if it is finished")
+            warn(f"run {name} has no readable config.json: finished once it reaches the "
+                 f"study's {reproduce.TOTAL_STEPS:,} steps")
+        if total is not None and total < reproduce.TOTAL_STEPS:  # a quick check, say
+            short.append(name)
+        # finished: at its budget and at the study's; a shorter run is no final score of it
+        in_progress = bool(rows[-1, 0] < max(total or 0, reproduce.TOTAL_STEPS))
         runs.append(Run(run_dir.parts[-3], run_dir.parts[-2], seed, rows[-1, 0], in_progress,
                         rows[has_eval, 0], rows[has_eval, 2], rows[has_train, 0],
                         rows[has_train, 1]))
     if no_eval:
         warn(f"{len(no_eval)} runs have no evaluation yet, skipped: {', '.join(no_eval)}")
+    if short:
+        warn(f"{len(short)} runs have a budget below the study's {reproduce.TOTAL_STEPS:,} "
+             f"steps, so they count as unfinished: {', '.join(short)}")
     running = [r.name for r in runs if r.in_progress]
     if running:
         warn(f"{len(running)} runs are in progress (their 'final' values are not final): "

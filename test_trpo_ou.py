@@ -1050,6 +1050,21 @@ def fake_run(results, env, setting, seed, final, total=1_000_000):
     (run / "progress.csv").write_text("\n".join(lines) + "\n")
 
 
+def test_a_run_short_of_the_studys_budget_is_not_finished(tmp_path, capsys):
+    fake_run(tmp_path, "Walker2d-v5", "trpo", 0, 4000)  # 1M steps: finished
+    fake_run(tmp_path, "Walker2d-v5", "trpo", 1, 4000)
+    (tmp_path / "Walker2d-v5" / "trpo" / "seed1" / "config.json").unlink()  # still 1M steps
+    quick = tmp_path / "Walker2d-v5" / "trpo" / "seed2"  # a quick check at its own budget
+    quick.mkdir()
+    (quick / "config.json").write_text(json.dumps({"env": "Walker2d-v5", "total_steps": 4096}))
+    (quick / "progress.csv").write_text("env_steps,train_return,eval_return\n4096,1,9999\n")
+    runs = {r.seed: r.in_progress for r in plot.load_runs(tmp_path)}
+    assert runs == {0: False, 1: False, 2: True}
+    err = capsys.readouterr().err
+    assert "budget below the study's 1,000,000 steps, so they count as unfinished: " \
+        "Walker2d-v5/trpo/seed2" in err and "seed1 has no readable config.json" in err
+
+
 def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
     results, figures = tmp_path / "results", tmp_path / "figures"
     trpo = [3600, 4200, 3900, 4600, 4200]  # mean 4,100, std 370: p about 0.02

@@ -61,6 +61,7 @@ DEFAULTS = os.path.join(ROOT, "experiments", "defaults.json")
 DEFAULTS_CHOICE = os.path.join(ROOT, "experiments", "defaults_choice.json")  # the rule's record
 SUITE_OU = os.path.join(ROOT, "experiments", "suite_ou.json")
 ENVS = ("Walker2d-v5", "Humanoid-v5")
+TOTAL_STEPS = 1_000_000  # every run of the study: agent and warm-up simulator steps
 SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
          "InvertedDoublePendulum-v5", "Reacher-v5")  # the 9 tasks TRPO benchmarks report
 PEER = "sb3_trpo"  # not trpo_ou.py: benchmarks/sb3_trpo.py, sb3-contrib's TRPO
@@ -474,7 +475,7 @@ def main(argv=None):
                    "runs of Walker2d-v5)")
     p.add_argument("--seeds", nargs="+", type=int, help="the seeds to run for each selected "
                    "cell (default: the group's own), new ones included")
-    p.add_argument("--total-steps", type=int, default=1_000_000, help="budget of each run")
+    p.add_argument("--total-steps", type=int, default=TOTAL_STEPS, help="budget of each run")
     p.add_argument("--results", default=os.path.join(ROOT, "results"),
                    help="folder of <env>/<setting>/seed<k>/ (default: results/ in the "
                         "repository); with --scheduler, one that every worker sees")
