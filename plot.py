@@ -165,7 +165,10 @@ def load_runs(results):
         total = None
         try:  # the budget tells a finished run from one still training
             total = json.loads((run_dir / "config.json").read_text())["total_steps"]
+            if isinstance(total, bool) or not isinstance(total, (int, float)):
+                raise TypeError(f"total_steps {total!r}")
         except (OSError, ValueError, KeyError, TypeError):
+            total = None
             warn(f"run {name} has no readable config.json: finished once it reaches the "
                  f"study's {reproduce.TOTAL_STEPS:,} steps")
         if total is not None and total < reproduce.TOTAL_STEPS:  # a quick check, say

@@ -977,6 +977,8 @@ def test_resume_says_what_it_does_and_extends_the_budget(tmp_path):
     assert out.returncode == 0 and "is finished (1,200 of 1,200 steps)" in out.stdout
     out = run_main("--resume", short, "--total-steps", "1e3")
     assert out.returncode != 0 and "already has 1,200 steps" in out.stderr
+    out = run_main("--resume", short, "--total-steps", "1200")  # its own budget: as without
+    assert out.returncode == 0 and "is finished (1,200 of 1,200 steps)" in out.stdout
     out = run_main("--resume", short, "--total-steps", "2_000", "--quiet")
     assert out.returncode == 0 and "1,200 of 2,000 steps done, 800 left" in out.stdout
     assert run_main(*args, "--total-steps", "2000", "--logdir", long).returncode == 0
@@ -1058,8 +1060,11 @@ def test_a_run_short_of_the_studys_budget_is_not_finished(tmp_path, capsys):
     quick.mkdir()
     (quick / "config.json").write_text(json.dumps({"env": "Walker2d-v5", "total_steps": 4096}))
     (quick / "progress.csv").write_text("env_steps,train_return,eval_return\n4096,1,9999\n")
+    fake_run(tmp_path, "Walker2d-v5", "trpo", 3, 4000)
+    (tmp_path / "Walker2d-v5" / "trpo" / "seed3" / "config.json").write_text(
+        json.dumps({"total_steps": "1e6"}))  # not a number: as if there were none
     runs = {r.seed: r.in_progress for r in plot.load_runs(tmp_path)}
-    assert runs == {0: False, 1: False, 2: True}
+    assert runs == {0: False, 1: False, 2: True, 3: False}
     err = capsys.readouterr().err
     assert "budget below the study's 1,000,000 steps, so they count as unfinished: " \
         "Walker2d-v5/trpo/seed2" in err and "seed1 has no readable config.json" in err
@@ -1160,6 +1165,17 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     assert "| trpo | other | 0 |" in out.read_text()
     monkeypatch.setattr(check, "SCORING", "1")
     assert check_again() == rows  # back at version 1: every row as the first pass made it
+    # a record from before the scoring column: its rows are of version 0
+    lines = (tmp_path / "check.csv").read_text().splitlines()
+    (tmp_path / "check.csv").write_text("\n".join(line.rsplit(",", 1)[0] for line in lines))
+    again = check_again()
+    assert again[("trpo", "1", "confirmation")]["scoring"] == "0"  # its checkpoint is gone
+    assert again[("trpo", "0", "other")] == rows[("trpo", "0", "other")]  # scored again
+    assert "| trpo | confirmation |" not in out.read_text()
+    seed1 = results / "trpo" / "seed1" / "checkpoint.pt"
+    os.replace(results / "trpo" / "policy_seed0.pt", seed1)  # its policy is back: scored again
+    assert check_again()[("trpo", "1", "confirmation")]["scoring"] == "1"
+    os.replace(seed1, results / "trpo" / "policy_seed0.pt")
     assert "| trpo | confirmation | 1 |" in out.read_text()
     # another run in seed1/ (its progress.csv ends on another evaluation): its old row goes
     progress = results / "trpo" / "seed1" / "progress.csv"
@@ -1641,6 +1657,7 @@ def test_the_other_scripts_refuse_bad_input_in_one_line(script, argv, message, c
         code, said = e.code, str(e.code)
     assert code and said.startswith(f"{name}: error: ") and message in said, said
     assert "\n" not in said
+
 
 def test_reproduce_extends_a_run_made_with_a_smaller_budget(tmp_path):
     run_dir = tmp_path / "Pendulum-v1" / "trpo" / "seed1"

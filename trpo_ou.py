@@ -907,7 +907,7 @@ def resume_trainer(run_dir, total_steps=None):
         trainer.load_state_dict(ckpt)
     except CHECKPOINT_ERRORS as e:
         raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
-    if total_steps is not None:
+    if total_steps is not None and total_steps != cfg.total_steps:  # its own: nothing to do
         if total_steps <= trainer.env_steps:
             raise UserError(f"{run_dir} already has {trainer.env_steps:,} steps: "
                             "--total-steps must be more")
@@ -1108,9 +1108,9 @@ def write_video(frames, path, fps):
     import matplotlib.pyplot as plt
     from matplotlib import animation
     fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
-    image = fig.figimage(frames[0])
 
     def film(name):  # ffmpeg writes the file itself
+        image = fig.figimage(frames[0])
         with animation.FFMpegWriter(fps=fps).saving(fig, name, dpi=100) as writer:
             for frame in frames:
                 image.set_data(frame)

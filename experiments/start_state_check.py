@@ -206,14 +206,15 @@ def final_eval_text(run_dir):
 def earlier_scores(csv_path):
     """The rows of this check's earlier .csv, by (env, setting, seed): the record that a
     later pass adds to. A .csv that is not such a record (one from before the episodes and
-    final_eval columns, a row that does not parse) is refused, not overwritten."""
+    final_eval columns, a row that does not parse) is refused, not overwritten; one from
+    before the scoring column holds rows of version "0"."""
     try:
         with open(csv_path, newline="") as f:
             reader = csv.DictReader(f)
             rows = list(reader)
     except FileNotFoundError:  # none yet
         return {}
-    lacks = sorted(set(SCORE_COLUMNS) - set(reader.fieldnames or ()))
+    lacks = sorted(set(SCORE_COLUMNS) - {"scoring"} - set(reader.fieldnames or ()))
     if lacks:
         raise trpo_ou.UserError(f"{csv_path} is not a record of this check (it lacks "
                                 f"{', '.join(lacks)}): pass another --out, or move it aside "
@@ -227,7 +228,7 @@ def earlier_scores(csv_path):
         except (ValueError, TypeError, AssertionError):
             raise trpo_ou.UserError(f"{csv_path} line {line} is not a row of this check; mend "
                                     "it or move the file aside") from None
-        record[(r["env"], r["setting"], r["seed"])] = r
+        record[(r["env"], r["setting"], r["seed"])] = {"scoring": "0", **r}  # 0: before versions
     return record
 
 
@@ -313,11 +314,15 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
               "starts | length from plain resets | from its warm-up starts |"),
              "|---|---|---|---:|---:|---:|---:|---:|"]
     cells, stale = {}, [r for r in record if r["scoring"] != SCORING]
-    if stale:  # kept in the record, which says what they measured; not mixed into the table
-        print(f"note: {len(stale)} runs were scored by another version of the scoring and "
-              "their checkpoints are gone, so they are left out of the table: "
-              + ", ".join(f"{r['env']} {r['setting']} seed {r['seed']}" for r in stale),
-              file=sys.stderr)
+    for gone, why in ((True, "their checkpoints are gone"),
+                      (False, ("they are outside this pass's --envs and --settings: a pass "
+                       "over them scores them again"))):
+        rows = [r for r in stale if in_scope(r["env"], r["setting"], r["group"]) == gone]
+        if rows:  # kept in the record, which says what they measured; not in the table
+            print(f"note: {len(rows)} runs were scored by another version of the scoring and "
+                  f"{why}, so they are left out of the table: "
+                  + ", ".join(f"{r['env']} {r['setting']} seed {r['seed']}" for r in rows),
+                  file=sys.stderr)
     for r in (r for r in record if r["scoring"] == SCORING):
         cells.setdefault((r["env"], r["setting"], r["group"]), []).append(r)
     for (env, setting, group), rs in cells.items():
