@@ -1489,12 +1489,19 @@ def alive(pid):
 
 def test_print_commands_into_a_closed_pipe_is_quiet(tmp_path):
     # The v1 groups: about 400 lines, more than the pipe takes before its reader is gone.
+    # The commands (about 40 kB) fit in a default 64 kB pipe: a fast writer could finish
+    # before the reader leaves, and exit 0. A 4 kB pipe makes it write after the reader left.
     v1 = [g for g in reproduce.GROUPS if g not in ("suite", "suite-ou")]
+    read_end, write_end = os.pipe()
+    import fcntl
+    if hasattr(fcntl, "F_SETPIPE_SZ"):  # Linux
+        fcntl.fcntl(write_end, fcntl.F_SETPIPE_SZ, 4096)
     p = subprocess.Popen([sys.executable, REPRODUCE, "--print-commands", "--results",
-                          str(tmp_path), "--groups", *v1], stdout=subprocess.PIPE,
+                          str(tmp_path), "--groups", *v1], stdout=write_end,
                          stderr=subprocess.PIPE, text=True)
-    assert p.stdout.readline().startswith("python experiments/reproduce.py --run ")
-    p.stdout.close()  # what `| head -1` does
+    os.close(write_end)
+    with os.fdopen(read_end) as out:  # closed after one line: what `| head -1` does
+        assert out.readline().startswith("python experiments/reproduce.py --run ")
     err = p.stderr.read()
     p.wait()
     assert "Traceback" not in err and p.returncode == 1, err
