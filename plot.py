@@ -843,6 +843,10 @@ def replication_block(runs, path=None):
                            *((diff, p) if s == decl["setting"] else ("", ""))] for s in sides])
 
 
+def verdict_of(diff, p, alpha=0.05):
+    return "level" if not p < alpha else "helps" if diff > 0 else "hurts"
+
+
 def suite_ou_tests(runs, path=None):
     """The pre-declared comparisons of experiments/suite_ou.json on the finished runs:
     (declaration, {(env, setting): finals}, tests), tests None until every run has finished,
@@ -861,8 +865,7 @@ def suite_ou_tests(runs, path=None):
     adjusted = holm([w[3] for w in welches], family=len(pairs))  # NaN p: counted as 1
     tests = []
     for (env, s), (diff, low, high, p), p_holm in zip(pairs, welches, adjusted):
-        verdict = "level" if not p_holm < decl["alpha"] else "helps" if diff > 0 else "hurts"
-        tests.append((env, s, diff, low, high, p, p_holm, verdict))
+        tests.append((env, s, diff, low, high, p, p_holm, verdict_of(diff, p_holm, decl["alpha"])))
     return decl, finals, tests
 
 
@@ -896,10 +899,6 @@ def suite_ou_block(runs, path=None):
 # The seeds the aggregate and the profile take of each, the same number on every env (the
 # suite table shows v1 on its own cells' seeds: Walker2d-v5's paper group has 10).
 AGGREGATE_SEEDS = {"trpo": range(3), "trpo_v2": range(3, 8), reproduce.PEER: range(3)}
-
-
-def verdict_of(diff, p, alpha=0.05):
-    return "level" if not p < alpha else "helps" if diff > 0 else "hurts"
 
 
 def v1_answers(runs, last, conf_path=None):

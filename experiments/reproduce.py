@@ -214,7 +214,7 @@ def suite_ou():
         decl = json.load(f)
     for name, flags in decl["settings"].items():  # the declaration and SETTINGS must agree
         assert SETTINGS[name] == flags, f"{SUITE_OU}: {name} has flags {flags}"
-    assert decl["defaults"] == "v2" and decl["total_steps"] == 1_000_000, SUITE_OU
+    assert decl["defaults"] == "v2" and decl["total_steps"] == TOTAL_STEPS, SUITE_OU
     return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
                                                                *decl["settings"])
             for k in decl["seeds"]]
