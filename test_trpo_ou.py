@@ -1118,6 +1118,9 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     monkeypatch.setattr(check, "confirm", lambda: [("Pendulum-v1", "trpo", 1)])
     out = tmp_path / "check.md"
     check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
+    assert not out.exists()  # tiny runs, short of the study's budget: not study policies
+    monkeypatch.setattr(check, "TOTAL_STEPS", tiny_config().total_steps)
+    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
     with open(tmp_path / "check.csv", newline="") as f:
         rows = {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
     assert set(rows) == {("trpo", "0", "other"), ("trpo", "1", "confirmation"),

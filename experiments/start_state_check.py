@@ -52,6 +52,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path[:0] = [ROOT, os.path.join(ROOT, "experiments")]
 from reproduce import (
     SETTINGS,
+    TOTAL_STEPS,
     confirm,
     flags_of,
     last_env_steps,
@@ -169,8 +170,11 @@ def start_states(envs, settings, starts, seed, out_dir, command):
 
 # ------------------------------------------------------------------ scoring mode
 def finished(run_dir):
+    """At its own budget and the study's, as plot.py counts a run (a quick check at a
+    smaller budget under results/ is not a study policy)."""
     with open(os.path.join(run_dir, "config.json")) as f:
-        return last_env_steps(run_dir) >= json.load(f)["total_steps"]
+        total = json.load(f)["total_steps"]
+    return last_env_steps(run_dir) >= max(total, TOTAL_STEPS)
 
 
 def score(path, episodes):
