@@ -546,9 +546,10 @@ HEADER = [("| env | setting | flags | seeds | final eval return: mean [95% t-CI]
 
 
 def confirmation_results(runs, conf, last):
-    """(planned comparisons, tests, Holm p-values) of the confirmation file: a test (env, a,
-    b, seeds of a, seeds of b, a - b, low, high, p) per comparison with finished runs on both
-    sides, Welch's, then Holm over the whole planned family."""
+    """(planned comparisons, tests, Holm p-values, complete) of the confirmation file: a test
+    (env, a, b, seeds of a, seeds of b, a - b, low, high, p) per comparison with finished
+    runs on both sides, Welch's, then Holm over the whole planned family; complete once every
+    planned comparison is tested on all of its runs (the confirmation's answer)."""
     cells = cells_of(reproduce.confirm())
     finished = [r for r in runs if not r.in_progress]  # a test is on finished runs only
     planned = [(env, a, b) for env in conf["envs"] for a, b in conf.get("comparisons", [])]
@@ -558,27 +559,27 @@ def confirmation_results(runs, conf, last):
         xb = [final_eval(r, last) for r in pick(finished, {(env, b): cells[(env, b)]})]
         if xa and xb:
             tests.append((env, a, b, len(xa), len(xb), *welch(xb, xa)))
-    return planned, tests, holm([t[-1] for t in tests], family=len(planned))
+    complete = len(tests) == len(planned) and all(
+        na == len(cells[env, a]) and nb == len(cells[env, b]) and not math.isnan(p)
+        for env, a, b, na, nb, *_, p in tests)
+    return planned, tests, holm([t[-1] for t in tests], family=len(planned)), complete
 
 
 def confirmation_tests(runs, conf, last):
     """Each comparison of the confirmation file on each env: Welch, then Holm over them all."""
     cells = cells_of(reproduce.confirm())
-    planned, tests, adjusted = confirmation_results(runs, conf, last)
+    planned, tests, adjusted, complete = confirmation_results(runs, conf, last)
     if not tests:
         return [f"No confirmation comparison has finished runs yet (of {len(planned)})."]
     lines = [("| env | comparison | finished seeds | final eval difference [Welch 95% CI] "
               "| p (Welch) | p (Holm) |"), "|---|---|---|---|---|---|"]
-    complete = True
     for (env, a, b, na, nb, diff, low, high, p), p_holm in zip(tests, adjusted):
         size_a, size_b = len(cells[(env, a)]), len(cells[(env, b)])
-        complete &= na == size_a and nb == size_b
         interval = "" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"
         lines.append(f"| {env} | {label(a)} - {label(b)} | {na} of {size_a} vs {nb} of {size_b} "
                      f"| {diff:+.0f}{interval} | {fmt_p(p)} | {fmt_p(p_holm)} |")
     run = int((~np.isnan([t[-1] for t in tests])).sum())
     all_tested = run == len(planned)
-    complete &= all_tested
     tested = ("all are tested" if all_tested else f"{run} can be tested so far, "
               "and the others count as p = 1 until they can")
     lines += ["", (f"Holm's step-down correction over the {len(planned)} pre-declared "
@@ -919,11 +920,7 @@ def v1_answers(runs, last, conf_path=None):
                                                              f"(paper group, {len(ou)} seeds)"))
     conf = reproduce.load_confirmation(conf_path)
     if conf:
-        cells = cells_of(reproduce.confirm())
-        planned, tests, adjusted = confirmation_results(runs, conf, last)
-        complete = len(tests) == len(planned) and all(
-            na == len(cells[env, a]) and nb == len(cells[env, b])
-            for env, a, b, na, nb, *_ in tests)
+        _, tests, adjusted, complete = confirmation_results(runs, conf, last)
         for (env, a, b, na, _, diff, _, _, _), p_holm in zip(tests, adjusted):
             if complete and b == "trpo":
                 answers[env, a] = (verdict_of(diff, p_holm), (f"{diff:+.0f}, Holm p "
