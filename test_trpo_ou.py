@@ -1426,6 +1426,28 @@ def test_committed_docs_tables_are_what_plot_docs_writes():
     assert not changed, f"stale, run python plot.py --docs: {[str(p) for p in changed]}"
 
 
+def test_every_link_of_the_readme_and_docs_resolves():
+    # A guide whose links lead nowhere misleads: every relative link of README.md and
+    # docs/*.md names a committed file, and every #anchor a heading of its page (GitHub's
+    # slugs: lower case, punctuation dropped, spaces to hyphens).
+    import re
+
+    def slugs(page):
+        heads = re.findall(r"^#+ (.+)$", page.read_text(), re.MULTILINE)
+        return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in heads}
+    broken, root = [], plot.Path(HERE)
+    for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        text = re.sub(r"```.*?```", "", page.read_text(), flags=re.DOTALL)  # no code
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):
+            if re.match(r"[a-z]+:", target):  # https:, mailto:
+                continue
+            path, _, anchor = target.partition("#")
+            dest = (page.parent / path).resolve() if path else page
+            if not dest.exists() or (anchor and anchor not in slugs(dest)):
+                broken.append(f"{page.name}: {target}")
+    assert not broken, broken
+
+
 def test_plot_docs_rewrites_only_the_blocks(tmp_path):
     (tmp_path / "docs").mkdir()
     doc = tmp_path / "docs" / "page.md"
