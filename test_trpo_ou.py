@@ -727,6 +727,9 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--ou-start", "--warmup-sigma", "0.3", "--ou-sigma", "0.5", "--total-steps", "1"],
      "--ou-sigma does nothing with the flags given"),
     (["--log-std-init", "nan"], "--log-std-init must be finite"),
+    (["--batch-steps", "1"], "--batch-steps must be >= 2"),  # one step: advantages all 0
+    (["--logdir", ""], "argument --logdir: an empty path"),  # not the default runs/...
+    (["--eval", " "], "argument --eval: an empty path"),
     (["--no-such-flag"], "unrecognized"),
 ])
 def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
@@ -1280,6 +1283,11 @@ def test_ou_noise_takes_the_command_line_words_for_x0():
     assert OUNoise(3, x0="stationary", rng=0).x.std() > 0
     with pytest.raises(ValueError, match="'zero', 'stationary' or an array"):
         OUNoise(3, x0="zeros")
+
+
+def test_resume_in_a_folder_without_a_run_leaves_it_as_it_was(tmp_path):
+    out = run_main("--resume", tmp_path)
+    assert out.returncode == 1 and "no run in" in out.stderr and os.listdir(tmp_path) == []
 
 
 def test_a_logdir_that_is_a_file_is_named_so(tmp_path):

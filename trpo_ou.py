@@ -81,7 +81,8 @@ class Config:
                         choices=tuple(DEFAULTS))
     env: str = arg("Walker2d-v5", "Gymnasium env id (Box observation and action spaces)")
     seed: int = arg(0, "seed of networks, sampling, OU noise and env resets")
-    total_steps: int = arg(1_000_000, "training budget in simulator steps (agent + warm-up)")
+    total_steps: int = arg(1_000_000, "training budget in simulator steps (agent + warm-up; "
+                           "the last batch is collected whole, so a run may end past it)")
     batch_steps: int = arg(2048, "agent steps collected per TRPO update")
     hidden: str = arg("64,64", "hidden layer sizes of both MLPs (tanh)")
     log_std_init: float = arg(0.0, "initial log-std of the Gaussian policy")
@@ -125,8 +126,9 @@ class Config:
         """Raise UserError naming the first bad setting. The tests are true for good values,
         so that NaN fails them."""
         rules = [  # (settings, test, what a good value is)
-            ("total_steps batch_steps max_kl cg_iters backtrack_iters vf_lr vf_minibatch",
-             lambda v: v > 0, "> 0"),
+            ("total_steps max_kl cg_iters backtrack_iters vf_lr vf_minibatch", lambda v: v > 0,
+             "> 0"),
+            ("batch_steps", lambda v: v >= 2, ">= 2 (advantages are normalised over a batch)"),
             ("obs_clip reward_clip ou_theta ou_dt eval_episodes checkpoint_every",
              lambda v: v > 0, "> 0"),
             ("damping vf_epochs ou_sigma warmup_steps warmup_retries eval_every",
@@ -931,6 +933,8 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
         raise UserError(f"{run_dir} is not a directory")
     if resume and not os.path.isdir(run_dir):
         raise UserError(f"no run directory {run_dir}")
+    if resume and not (os.path.exists(ckpt_path) or os.path.exists(config_path)):
+        raise UserError(f"no run in {run_dir} (no checkpoint.pt, no config.json) to resume")
     lock = lock_run_dir(run_dir) if resume else None
     try:
         if resume and not os.path.exists(ckpt_path) and os.path.exists(config_path):
@@ -1213,6 +1217,12 @@ HELP_GROUPS = {  # --help's sections, and the Config fields in each
 }
 
 
+def path(text):
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path")
+    return text
+
+
 def build_parser():
     # No argparse defaults (SUPPRESS): the namespace holds exactly the flags given, so that
     # main() can refuse those that do not fit together; Config holds the defaults.
@@ -1231,18 +1241,19 @@ def build_parser():
         group_of[f.name].add_argument("--" + f.name.replace("_", "-"), **kwargs,
                                       help=f"{f.metadata['help']} (default: {shown})")
     run, watching = groups["run and checkpoint"], groups["evaluation and video"]
-    run.add_argument("--logdir", help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
+    run.add_argument("--logdir", type=path,
+                     help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
     run.add_argument("--overwrite", action="store_true",
                      help="reuse a run directory that holds a run")
-    run.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR to its "
-                     "budget, or with --total-steps to a new one")
+    run.add_argument("--resume", type=path, metavar="RUN_DIR", help="continue the run in "
+                     "RUN_DIR to its budget, or with --total-steps to a new one")
     run.add_argument("--quiet", action="store_true", help="no progress line per iteration")
-    watching.add_argument("--eval", metavar="PATH",
+    watching.add_argument("--eval", type=path, metavar="PATH",
                           help="score a run directory or checkpoint file")
     watching.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, "
                           "or 1 with --video)")
-    watching.add_argument("--video", metavar="FILE", help="with --eval: film the first "
-                          "episode (.gif, .mp4)")
+    watching.add_argument("--video", type=path, metavar="FILE",
+                          help="with --eval: film the first episode (.gif, .mp4)")
     watching.add_argument("--render", action="store_true",
                           help="with --eval: show it in a window")
     p.error = lambda message: sys.exit(f"trpo_ou.py: error: {message} (see --help)")  # one line
