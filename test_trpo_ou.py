@@ -1663,6 +1663,15 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
     (["--groups", "paper", "--total-steps", "0"], "--total-steps must be at least 1, got 0"),
     (["--groups", "paper", "--settings", "trpo", "nosuch"],
      "--settings nosuch: no such setting in --groups paper; they have trpo, trpo_ou"),
+    # --trpo-flags, checked by trpo_ou.py's own parser once, not in every run of the grid
+    (["--groups", "paper", "--print-commands", "--trpo-flags", "--nope 1"],
+     "--trpo-flags with trpo: unrecognized arguments: --nope 1"),
+    (["--run", "Pendulum-v1", "trpo", "0", "--trpo-flags", "--batch-steps 0"],
+     "--trpo-flags with trpo: --batch-steps must be >= 2"),
+    (["--groups", "paper", "--trpo-flags", "--warmup-prob 0.5"],
+     "--trpo-flags with trpo: --warmup-prob does nothing without --ou-start"),
+    (["--groups", "paper", "--settings", "trpo_ou", "--trpo-flags", "--logdir x"],
+     "--trpo-flags with trpo_ou: --logdir is not a training setting"),
 ])
 def test_reproduce_refuses_bad_input_in_one_line_before_making_anything(tmp_path, argv,
                                                                        message):
@@ -1697,6 +1706,14 @@ def test_the_other_scripts_refuse_bad_input_in_one_line(script, argv, message, c
         code, said = e.code, str(e.code)
     assert code and said.startswith(f"{name}: error: ") and message in said, said
     assert "\n" not in said
+
+
+def test_a_failed_run_of_reproduce_says_so_on_stderr(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(reproduce, "run", lambda *a: (1, "its last line"))
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(["--run", "Pendulum-v1", "trpo", "0", "--results", str(tmp_path)])
+    out = capsys.readouterr()
+    assert e.value.code == 1 and out.err == "its last line\n" and out.out == ""
 
 
 def test_reproduce_extends_a_run_made_with_a_smaller_budget(tmp_path):

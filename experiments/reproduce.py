@@ -42,6 +42,7 @@ Every path calls this script's --run mode, which does one run exactly as the loc
 import argparse
 import csv
 import ctypes
+import dataclasses
 import json
 import os
 import shlex
@@ -285,6 +286,37 @@ def defaults_missing(settings):
             f"rule in {shown(DEFAULTS)}, made once its runs have finished")
 
 
+def trpo_flags_error(settings, trpo_flags, total_steps):
+    """A one-line error if ``trpo_flags`` would make a bad trpo_ou.py run with one of
+    ``settings`` (by trpo_ou.py's own parser and checks, on the line the run would get),
+    else None: a typo fails here once, not in every run of a grid."""
+    if not trpo_flags:
+        return None
+    sys.path.insert(0, ROOT)
+    import trpo_ou  # only here: it brings torch
+
+    def refuse(message):
+        raise trpo_ou.UserError(message)
+    parser = trpo_ou.build_parser()
+    parser.error = refuse
+    settable = {f.name for f in dataclasses.fields(trpo_ou.Config)} | {"ou"}
+    for setting in sorted(set(settings) - {PEER}):  # the peer takes no trpo_ou.py flags
+        try:
+            if {"-h", "--help"} & set(trpo_flags):
+                refuse("--help is not a training setting")
+            given = vars(parser.parse_args(["--total-steps", str(total_steps), "--defaults",
+                                            defaults_of(setting), *flags_of(setting),
+                                            *trpo_flags]))
+            if given.keys() - settable:
+                refuse(", ".join("--" + k.replace("_", "-") for k in sorted(
+                    given.keys() - settable)) + " is not a training setting")
+            trpo_ou.check_flags(given)
+            trpo_ou.config_of(given)
+        except trpo_ou.UserError as e:
+            return f"--trpo-flags with {setting}: {e}"
+    return None
+
+
 def die_with_parent(sig):
     """A preexec_fn that has the child get ``sig`` when its parent dies (Linux's
     PR_SET_PDEATHSIG), or None elsewhere. A grid worker that is killed then leaves no orphan
@@ -520,8 +552,10 @@ def main(argv=None):
             p.error(unknown_env([env]))
         if defaults_missing([setting]):
             sys.exit(f"reproduce.py: error: {defaults_missing([setting])}")
+        if trpo_flags_error([setting], trpo_flags, args.total_steps):
+            p.error(trpo_flags_error([setting], trpo_flags, args.total_steps))
         code, message = run(env, setting, seed, args.total_steps, results, trpo_flags)
-        print(message, flush=True)
+        print(message, file=sys.stderr if code else sys.stdout, flush=True)
         sys.exit(code)
     if args.settings:
         known = {s for name in args.groups for _, s, _ in GROUPS[name]()}
@@ -540,6 +574,8 @@ def main(argv=None):
               "counted as finished; delete a run's directory to redo it", file=sys.stderr)
     if defaults_missing({s for _, s, _ in todo}):
         sys.exit(f"reproduce.py: error: {defaults_missing({s for _, s, _ in todo})}")
+    if trpo_flags_error({s for _, s, _ in todo}, trpo_flags, args.total_steps):
+        p.error(trpo_flags_error({s for _, s, _ in todo}, trpo_flags, args.total_steps))
     if args.print_commands:
         script = shown(os.path.abspath(__file__))
         extra = ["--trpo-flags", args.trpo_flags] if trpo_flags else []
