@@ -1380,12 +1380,14 @@ def draw(args):
             print(f"wrote {path.relative_to(root)}")
         return
     figures = Path(args.figures)
-    figures.mkdir(parents=True, exist_ok=True)
-    plot_noise_figures(figures)  # needs no results
+    if figures.exists() and not figures.is_dir():
+        sys.exit(f"plot.py: error: --figures {figures} is not a folder")
     runs = load_runs(args.results)
-    if not runs:
+    if not runs:  # before any figure is written: figures/ keeps what it has
         sys.exit(f"plot.py: error: no run with evaluations under {args.results}/<env>/<setting>/"
                  "seed<k>/progress.csv; train some first (python experiments/reproduce.py)")
+    figures.mkdir(parents=True, exist_ok=True)
+    plot_noise_figures(figures)  # needs no results
     cells = {key: c for key, _, c, _ in sections()}
     for env in ordered({r.env for r in runs}, PAPER_FIGURES):
         env_runs = [r for r in runs if r.env == env]

@@ -1997,6 +1997,12 @@ def test_plot_on_a_full_disk_is_one_line_and_keeps_the_old_files(tmp_path, monke
     def full_disk(fig, f, **kw):
         f.write(b"half a png")
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    with pytest.raises(SystemExit, match="^plot.py: error: no run with evaluations under"):
+        plot.main(["--results", str(results), "--figures", str(figures)])  # writes nothing
+    assert (figures / "fig2_gaussian_noise.png").read_bytes() == b"the old figure"
+    with pytest.raises(SystemExit, match=r"^plot.py: error: --figures .* is not a folder$"):
+        plot.main(["--results", str(results), "--figures", str(figures / "fig2_gaussian_noise.png")])
+    monkeypatch.setattr(plot, "load_runs", lambda results: ["a run"])  # the figures come first
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", full_disk)
     with pytest.raises(SystemExit) as e:
         plot.main(["--results", str(results), "--figures", str(figures)])
