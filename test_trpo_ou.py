@@ -1440,9 +1440,13 @@ def test_every_link_of_the_readme_and_docs_resolves():
     # slugs: lower case, punctuation dropped, spaces to hyphens).
     import re
 
-    def slugs(page):
-        heads = re.findall(r"^#+ (.+)$", page.read_text(), re.MULTILINE)
-        return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in heads}
+    def slugs(page):  # a repeated heading gets -1, -2, ...; a "# " line of code is none
+        text = re.sub(r"```.*?```", "", page.read_text(), flags=re.DOTALL)
+        seen = {}
+        for head in re.findall(r"^#+ (.+)$", text, re.MULTILINE):
+            slug = re.sub(r"[^\w\- ]", "", head.strip().lower()).replace(" ", "-")
+            seen[slug] = seen.get(slug, -1) + 1
+            yield slug + (f"-{seen[slug]}" if seen[slug] else "")
     broken, root = [], plot.Path(HERE)
     for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
         text = re.sub(r"```.*?```", "", page.read_text(), flags=re.DOTALL)  # no code
@@ -1451,7 +1455,7 @@ def test_every_link_of_the_readme_and_docs_resolves():
                 continue
             path, _, anchor = target.partition("#")
             dest = (page.parent / path).resolve() if path else page
-            if not dest.exists() or (anchor and anchor not in slugs(dest)):
+            if not dest.exists() or (anchor and anchor not in set(slugs(dest))):
                 broken.append(f"{page.name}: {target}")
     assert not broken, broken
 
@@ -1663,15 +1667,21 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
     (["--groups", "paper", "--total-steps", "0"], "--total-steps must be at least 1, got 0"),
     (["--groups", "paper", "--settings", "trpo", "nosuch"],
      "--settings nosuch: no such setting in --groups paper; they have trpo, trpo_ou"),
-    # --trpo-flags, checked by trpo_ou.py's own parser once, not in every run of the grid
+    # a fresh run's line, checked by trpo_ou.py's own parser once, not in every run of a grid
     (["--groups", "paper", "--print-commands", "--trpo-flags", "--nope 1"],
-     "--trpo-flags with trpo: unrecognized arguments: --nope 1"),
+     "--trpo-flags: unrecognized arguments: --nope 1"),
     (["--run", "Pendulum-v1", "trpo", "0", "--trpo-flags", "--batch-steps 0"],
      "--trpo-flags with trpo: --batch-steps must be >= 2"),
-    (["--groups", "paper", "--trpo-flags", "--warmup-prob 0.5"],
+    (["--groups", "paper", "--print-commands", "--trpo-flags", "--warmup-prob 0.5"],
      "--trpo-flags with trpo: --warmup-prob does nothing without --ou-start"),
-    (["--groups", "paper", "--settings", "trpo_ou", "--trpo-flags", "--logdir x"],
-     "--trpo-flags with trpo_ou: --logdir is not a training setting"),
+    (["--groups", "paper", "--print-commands", "--trpo-flags", "--logdir x --video y"],
+     "--trpo-flags: --logdir, --video are not a training setting"),
+    (["--groups", "paper", "--print-commands", "--trpo-flags", "--env Nope-v9"],
+     "--trpo-flags: --env is set for each run by the grid"),
+    (["--groups", "paper", "--print-commands", "--trpo-flags=--hel"],  # argparse's prefix
+     "--trpo-flags: --help is not a training setting"),
+    (["--groups", "paper", "--print-commands", "--total-steps", "1000"],
+     "trpo_ou.py would refuse the runs of trpo: --batch-steps 2,048 is more than"),
 ])
 def test_reproduce_refuses_bad_input_in_one_line_before_making_anything(tmp_path, argv,
                                                                        message):
@@ -1706,6 +1716,19 @@ def test_the_other_scripts_refuse_bad_input_in_one_line(script, argv, message, c
         code, said = e.code, str(e.code)
     assert code and said.startswith(f"{name}: error: ") and message in said, said
     assert "\n" not in said
+
+
+def test_reproduce_checks_only_the_runs_that_would_start_afresh(tmp_path, capsys):
+    argv = ["--groups", "paper", "--envs", "Pendulum-v1", "--settings", "trpo", "--seeds", "0",
+            "--total-steps", "800", "--results", str(tmp_path), "--print-commands"]
+    reproduce.main([*argv, "--trpo-flags", "--batch-steps 400 --quiet --overwrite"])
+    assert capsys.readouterr().out.count("--run Pendulum-v1 trpo 0") == 1  # the repeats pass
+    with pytest.raises(SystemExit, match="--batch-steps 2,048 is more than --total-steps 800"):
+        reproduce.main(argv)  # afresh at the default batch: refused
+    trpo_ou.train(tiny_config(total_steps=400), str(tmp_path / "Pendulum-v1/trpo/seed0"),
+                  quiet=True)
+    reproduce.main(argv)  # a resume takes its own settings: nothing to check
+    assert "--run Pendulum-v1 trpo 0" in capsys.readouterr().out
 
 
 def test_a_failed_run_of_reproduce_says_so_on_stderr(tmp_path, monkeypatch, capsys):

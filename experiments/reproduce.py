@@ -286,11 +286,22 @@ def defaults_missing(settings):
             f"rule in {shown(DEFAULTS)}, made once its runs have finished")
 
 
-def trpo_flags_error(settings, trpo_flags, total_steps):
-    """A one-line error if ``trpo_flags`` would make a bad trpo_ou.py run with one of
-    ``settings`` (by trpo_ou.py's own parser and checks, on the line the run would get),
-    else None: a typo fails here once, not in every run of a grid."""
-    if not trpo_flags:
+def starts_afresh(run_dir, total_steps):
+    """Whether run() would start this run afresh (not skip it, not resume it)."""
+    return not is_finished(run_dir, total_steps) and not os.path.exists(
+        os.path.join(run_dir, "checkpoint.pt"))
+
+
+GRID_FLAGS = {"env", "seed", "total_steps", "defaults"}  # each run's, from its cell and the grid
+
+
+def fresh_run_error(settings, trpo_flags, total_steps):
+    """A one-line error if a run of one of ``settings`` started afresh (the setting's flags,
+    then ``trpo_flags``, at ``total_steps``) would be refused by trpo_ou.py's own parser and
+    checks, else None: a typo, or a budget below a batch, fails here once, not in every run
+    of a grid."""
+    settings = set(settings) - {PEER}  # the peer takes no trpo_ou.py flags
+    if not settings:
         return None
     sys.path.insert(0, ROOT)
     import trpo_ou  # only here: it brings torch
@@ -299,21 +310,28 @@ def trpo_flags_error(settings, trpo_flags, total_steps):
         raise trpo_ou.UserError(message)
     parser = trpo_ou.build_parser()
     parser.error = refuse
-    settable = {f.name for f in dataclasses.fields(trpo_ou.Config)} | {"ou"}
-    for setting in sorted(set(settings) - {PEER}):  # the peer takes no trpo_ou.py flags
+    parser.print_help = lambda file=None: refuse("--help is not a training setting")
+    fields = {f.name for f in dataclasses.fields(trpo_ou.Config)}
+    try:
+        given = parser.parse_args(trpo_flags).__dict__.keys()
+        for names, why in ((given & GRID_FLAGS, "set for each run by the grid"),
+                           (given - fields - {"ou", "quiet", "overwrite"},
+                            "not a training setting")):
+            if names:
+                flags = ", ".join("--" + k.replace("_", "-") for k in sorted(names))
+                refuse(f"{flags} {'are' if len(names) > 1 else 'is'} {why}")
+    except trpo_ou.UserError as e:
+        return f"--trpo-flags: {e}"
+    for setting in sorted(settings):
         try:
-            if {"-h", "--help"} & set(trpo_flags):
-                refuse("--help is not a training setting")
             given = vars(parser.parse_args(["--total-steps", str(total_steps), "--defaults",
                                             defaults_of(setting), *flags_of(setting),
                                             *trpo_flags]))
-            if given.keys() - settable:
-                refuse(", ".join("--" + k.replace("_", "-") for k in sorted(
-                    given.keys() - settable)) + " is not a training setting")
             trpo_ou.check_flags(given)
             trpo_ou.config_of(given)
         except trpo_ou.UserError as e:
-            return f"--trpo-flags with {setting}: {e}"
+            return (f"--trpo-flags with {setting}: {e}" if trpo_flags else
+                    f"trpo_ou.py would refuse the runs of {setting}: {e}")
     return None
 
 
@@ -552,8 +570,9 @@ def main(argv=None):
             p.error(unknown_env([env]))
         if defaults_missing([setting]):
             sys.exit(f"reproduce.py: error: {defaults_missing([setting])}")
-        if trpo_flags_error([setting], trpo_flags, args.total_steps):
-            p.error(trpo_flags_error([setting], trpo_flags, args.total_steps))
+        if starts_afresh(run_dir_of(results, env, setting, seed), args.total_steps) \
+                and fresh_run_error([setting], trpo_flags, args.total_steps):
+            p.error(fresh_run_error([setting], trpo_flags, args.total_steps))
         code, message = run(env, setting, seed, args.total_steps, results, trpo_flags)
         print(message, file=sys.stderr if code else sys.stdout, flush=True)
         sys.exit(code)
@@ -574,8 +593,9 @@ def main(argv=None):
               "counted as finished; delete a run's directory to redo it", file=sys.stderr)
     if defaults_missing({s for _, s, _ in todo}):
         sys.exit(f"reproduce.py: error: {defaults_missing({s for _, s, _ in todo})}")
-    if trpo_flags_error({s for _, s, _ in todo}, trpo_flags, args.total_steps):
-        p.error(trpo_flags_error({s for _, s, _ in todo}, trpo_flags, args.total_steps))
+    fresh = {s for e, s, k in todo if starts_afresh(run_dir_of(results, e, s, k), args.total_steps)}
+    if fresh_run_error(fresh, trpo_flags, args.total_steps):
+        p.error(fresh_run_error(fresh, trpo_flags, args.total_steps))
     if args.print_commands:
         script = shown(os.path.abspath(__file__))
         extra = ["--trpo-flags", args.trpo_flags] if trpo_flags else []

@@ -1,8 +1,8 @@
 """Do the final policies depend on where their episodes start? And what does the warm-up
 (part 1 of the strategy) do to the robot?
 
-Scoring mode (the default): scores the final checkpoint of every finished run under
-results/ (or --results; the confirmation settings of experiments/confirmation.json
+Scoring mode (the default): scores the final checkpoint of every finished run (at its
+budget and the study's 1M steps) under results/ (or --results; the confirmation settings of experiments/confirmation.json
 included, once they have runs; checkpoints are not in git, so a fresh clone scores seed 0
 of each cell alone, from its policy_seed0.pt) twice, with the same deterministic policy
 and the same env seeds: once from plain resets (how trpo_ou evaluates, and how the figures
