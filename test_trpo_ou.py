@@ -2062,6 +2062,10 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
                                                                       capsys):
     import choose_defaults
     monkeypatch.setattr(reproduce, "DEFAULTS_CHOICE", str(tmp_path / "choice.json"))
+    source = tmp_path / "code" / "trpo_ou.py"  # --write makes the choice its defaults
+    source.parent.mkdir()
+    source.write_text(plot.Path(trpo_ou.__file__).read_text())
+    monkeypatch.setattr(choose_defaults, "TRPO_OU", str(source))
     with pytest.raises(SystemExit, match="runs of the rule have not finished"):
         choose_defaults.main(["--results", str(tmp_path), "--write"])  # no runs at all
     assert not (tmp_path / "choice.json").exists()
@@ -2069,18 +2073,34 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
                         lambda results: (0, {"choice": "trpo", "flags": []}))
     choose_defaults.main(["--results", str(tmp_path), "--write"])
     assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo", "flags": []}
-    assert capsys.readouterr().out.endswith(": Config's field defaults {}, DEFAULTS = "
-                                            '{"v1": {}, "v2": {}}, Config.defaults "v2"\n')
-    assert ('defaults {"log_std_init": -0.5, "vf_epochs": 20}, DEFAULTS = {"v1": '
-            '{"log_std_init": 0.0, "vf_epochs": 10}, "v2": {}}') in choose_defaults.switch(
-        ["--log-std-init", "-0.5", "--vf-epochs", "20"])  # what the switch to v2 changes
+    assert capsys.readouterr().out.endswith("its defaults are v2, trpo (the v1 values); v1 "
+                                            "stays as --defaults v1\n")
+    assert 'DEFAULTS = {"v1": {}, "v2": {}}' in source.read_text()
+    with pytest.raises(ValueError, match="already switched"):  # once only
+        choose_defaults.apply([], str(source))
+    source.write_text(plot.Path(trpo_ou.__file__).read_text())  # recorded, not yet made: made
+    choose_defaults.main(["--results", str(tmp_path), "--write"])
+    assert 'DEFAULTS = {"v1": {}, "v2": {}}' in source.read_text()
+    source.write_text(plot.Path(trpo_ou.__file__).read_text())
+    choose_defaults.apply(["--log-std-init", "-0.5", "--vf-epochs", "20"], str(source))
+    spec = importlib.util.spec_from_file_location("switched", source)  # as Python reads it
+    new = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(new)
+    assert new.DEFAULTS == {"v1": {"log_std_init": 0.0, "vf_epochs": 10}, "v2": {}}
+    assert (new.Config().defaults, new.Config().log_std_init) == ("v2", -0.5)
+    assert new.Config().vf_epochs == 20 and new.Config().vf_minibatch == 256
+    assert new.config_of({"defaults": "v1"}).__dict__ == trpo_ou.Config().__dict__
+    changed = set(source.read_text().splitlines()) - set(
+        plot.Path(trpo_ou.__file__).read_text().splitlines())
+    assert len(changed) == 6  # the DEFAULTS line (and its comment), defaults, two fields
     monkeypatch.setattr(choose_defaults, "record", lambda results: (0, {"choice": "other"}))
     with pytest.raises(SystemExit, match="exists: the choice stands"):
         choose_defaults.main(["--results", str(tmp_path), "--write"])
     assert json.loads((tmp_path / "choice.json").read_text()) == {"choice": "trpo", "flags": []}
     with pytest.raises(SystemExit, match="is not a folder"):
         choose_defaults.main(["--results", str(tmp_path / "none")])
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["choice.json"]  # no stray temporary
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["choice.json", "code"]  # no temporary
+    assert [p.name for p in source.parent.iterdir()] == ["trpo_ou.py"]
     (tmp_path / "choice.json").unlink()
 
     def full(path, write, mode="w"):

@@ -1,20 +1,25 @@
 """Apply the pre-declared rule of experiments/defaults.json and record its choice.
 
     python experiments/choose_defaults.py            # the rule on the finished runs; writes nothing
-    python experiments/choose_defaults.py --write    # and records it in experiments/defaults_choice.json
+    python experiments/choose_defaults.py --write    # records it (experiments/defaults_choice.json)
+                                                     # and makes it trpo_ou.py's defaults
 
 The rule's noise is the seed-to-seed std over every committed v1 TRPO run of an env, a set
 that grows as later groups (the replication) land. The record fixes it as it stood at the
 choice, with the runs it came from, so that the choice and the README's table stay what
 they were. --write refuses while a run the rule names is missing or unfinished, and never
-overwrites the record: once committed, the choice stands. Its winner then becomes the v2
-defaults of trpo_ou.py (Config's field defaults, v1's differing values in DEFAULTS["v1"]).
+overwrites the record: once committed, the choice stands. --write then makes the winner the
+v2 defaults of trpo_ou.py (Config's field defaults, v1's differing values in DEFAULTS["v1"]),
+checked by importing the new file before it replaces the old one.
 """
 
 import argparse
+import dataclasses
+import importlib.util
 import json
 import os
 import sys
+from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import reproduce
@@ -41,16 +46,52 @@ def record(results):
     }
 
 
-def switch(flags):
-    """The line saying what trpo_ou.py needs once the choice is recorded: the chosen values as Config's field
+TRPO_OU = os.path.join(reproduce.ROOT, "trpo_ou.py")
+NAMED = 'DEFAULTS = {"v1": {}}'  # trpo_ou.py before v2: the study's set is the only one
+NEWEST = '    defaults: str = arg("v1",'
+
+
+def switched(source, flags):
+    """trpo_ou.py's ``source`` with the chosen ``flags`` as v2: their values as Config's field
     defaults, the v1 values they replace in DEFAULTS["v1"], and "v2" as the newest set."""
     v1 = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(["--defaults", "v1"])))
     chosen = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(
         ["--defaults", "v1", *flags])))
     changes = {k: v for k, v in vars(chosen).items() if getattr(v1, k) != v}
-    old = {k: getattr(v1, k) for k in changes}
-    return (f"next, in trpo_ou.py: Config's field defaults {json.dumps(changes)}, "
-            f'DEFAULTS = {{"v1": {json.dumps(old)}, "v2": {{}}}}, Config.defaults "v2"')
+    lines = source.splitlines(keepends=True)
+    for i, line in enumerate(lines):
+        name = line.split(":")[0].strip()
+        if line.startswith(NAMED):
+            old = {k: getattr(v1, k) for k in changes}
+            lines[i] = ('# v1: the study\'s settings (the paper comparison, ablation, screening); v2: '
+                        "the choice\n# of experiments/defaults.json's rule "
+                        "(experiments/defaults_choice.json)\n"
+                        f'DEFAULTS = {{"v1": {json.dumps(old)}, "v2": {{}}}}\n')
+        elif line.startswith(NEWEST):
+            lines[i] = line.replace('arg("v1",', 'arg("v2",')
+        elif name in changes and line.startswith(f"    {name}: ") and " = arg(" in line:
+            head, rest = line.split(" = arg(", 1)
+            lines[i] = f"{head} = arg({changes[name]!r},{rest.split(',', 1)[1]}"
+    return "".join(lines)
+
+
+def apply(flags, path=None):
+    """Make the chosen ``flags`` the v2 defaults of the trpo_ou.py at ``path``, once: checked
+    by importing the new file before it replaces the old one."""
+    path = path or TRPO_OU
+    source = Path(path).read_text()
+    if NAMED not in source or source.count(NEWEST) != 1:
+        raise ValueError(f"{path} has defaults other than v1 alone: already switched?")
+    new = switched(source, flags)
+    spec = importlib.util.spec_from_loader("trpo_ou_v2", loader=None)
+    module = importlib.util.module_from_spec(spec)
+    exec(compile(new, path, "exec"), module.__dict__)  # noqa: S102 (our own file, checked)
+    parse = module.build_parser().parse_args
+    want = module.config_of(vars(parse(["--defaults", "v1", *flags])))
+    assert dataclasses.replace(want, defaults="v2") == module.Config(), "v2 is not the choice"
+    assert dataclasses.asdict(module.config_of(vars(parse(["--defaults", "v1"])))) == \
+        dataclasses.asdict(trpo_ou.Config()), "v1 would not reproduce"
+    trpo_ou.atomic_write(path, lambda f: f.write(new))
 
 
 def main(argv=None):
@@ -69,16 +110,25 @@ def main(argv=None):
     if missing:
         sys.exit(f"choose_defaults.py: error: {missing} runs of the rule have not finished")
     if os.path.exists(reproduce.DEFAULTS_CHOICE):
-        sys.exit(f"choose_defaults.py: error: {reproduce.shown(reproduce.DEFAULTS_CHOICE)} "
-                 "exists: the choice stands")
-    try:  # whole or not at all
-        trpo_ou.atomic_write(reproduce.DEFAULTS_CHOICE,
-                             lambda f: f.write(json.dumps(rec, indent=1) + "\n"))
-    except OSError as e:
-        sys.exit(f"choose_defaults.py: error: {e.strerror or e} while writing "
-                 f"{reproduce.shown(reproduce.DEFAULTS_CHOICE)}: nothing written")
-    print(f"wrote {reproduce.shown(reproduce.DEFAULTS_CHOICE)}")
-    print(switch(rec["flags"]))
+        if NAMED not in Path(TRPO_OU).read_text():  # recorded and made the defaults
+            sys.exit(f"choose_defaults.py: error: {reproduce.shown(reproduce.DEFAULTS_CHOICE)} "
+                     "exists: the choice stands")
+        rec = json.loads(Path(reproduce.DEFAULTS_CHOICE).read_text())  # recorded, not made yet
+    else:
+        try:  # whole or not at all
+            trpo_ou.atomic_write(reproduce.DEFAULTS_CHOICE,
+                                 lambda f: f.write(json.dumps(rec, indent=1) + "\n"))
+        except OSError as e:
+            sys.exit(f"choose_defaults.py: error: {e.strerror or e} while writing "
+                     f"{reproduce.shown(reproduce.DEFAULTS_CHOICE)}: nothing written")
+        print(f"wrote {reproduce.shown(reproduce.DEFAULTS_CHOICE)}")
+    try:
+        apply(rec["flags"])
+    except (OSError, ValueError) as e:
+        sys.exit(f"choose_defaults.py: error: the choice is recorded, but {e}: trpo_ou.py is "
+                 "as it was (--write again makes the recorded choice its defaults)")
+    print(f"wrote {reproduce.shown(TRPO_OU)}: its defaults are v2, {rec['choice']} "
+          f"({' '.join(rec['flags']) or 'the v1 values'}); v1 stays as --defaults v1")
 
 
 if __name__ == "__main__":
