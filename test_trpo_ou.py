@@ -2058,13 +2058,44 @@ def test_the_defaults_table_says_what_changed_from_v1_and_why():
     assert len(changed) == 3 and changed[1].startswith("| `--vf-epochs` | 20 | 10 |")
 
 
+def study_only(source):
+    """trpo_ou.py's ``source`` as it was before a second set of defaults (v1 alone), so that
+    choose_defaults.apply can be tested on it after the switch as before."""
+    import choose_defaults
+    if "v2" not in trpo_ou.DEFAULTS:
+        return source
+    lines = source.splitlines(keepends=True)
+    i = next(i for i, line in enumerate(lines) if line.startswith("DEFAULTS = "))
+    lines[i - 2:i + 1] = [choose_defaults.NAMED + "  # v1: the study's settings (the paper "
+                          "comparison, ablation, screening)\n"]
+    for i, line in enumerate(lines):
+        name = line.split(":")[0].strip()
+        if line.startswith('    defaults: str = arg("v2",'):
+            lines[i] = line.replace('arg("v2",', 'arg("v1",')
+        elif name in trpo_ou.DEFAULTS["v1"] and line.startswith(f"    {name}: "):
+            head, rest = line.split(" = arg(", 1)
+            lines[i] = f"{head} = arg({trpo_ou.DEFAULTS['v1'][name]!r},{rest.split(',', 1)[1]}"
+    return "".join(lines)
+
+
+def test_the_switch_to_v2_is_what_choose_defaults_makes(tmp_path):
+    record = plot.Path(reproduce.DEFAULTS_CHOICE)
+    if not record.exists():
+        return  # before the choice: nothing switched yet
+    import choose_defaults
+    today = plot.Path(trpo_ou.__file__).read_text()
+    (tmp_path / "trpo_ou.py").write_text(study_only(today))
+    choose_defaults.apply(json.loads(record.read_text())["flags"], str(tmp_path / "trpo_ou.py"))
+    assert (tmp_path / "trpo_ou.py").read_text() == today  # the committed switch, exactly
+
+
 def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, monkeypatch,
                                                                       capsys):
     import choose_defaults
     monkeypatch.setattr(reproduce, "DEFAULTS_CHOICE", str(tmp_path / "choice.json"))
     source = tmp_path / "code" / "trpo_ou.py"  # --write makes the choice its defaults
     source.parent.mkdir()
-    source.write_text(plot.Path(trpo_ou.__file__).read_text())
+    source.write_text(study_only(plot.Path(trpo_ou.__file__).read_text()))
     monkeypatch.setattr(choose_defaults, "TRPO_OU", str(source))
     with pytest.raises(SystemExit, match="runs of the rule have not finished"):
         choose_defaults.main(["--results", str(tmp_path), "--write"])  # no runs at all
@@ -2078,10 +2109,10 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
     assert 'DEFAULTS = {"v1": {}, "v2": {}}' in source.read_text()
     with pytest.raises(ValueError, match="already switched"):  # once only
         choose_defaults.apply([], str(source))
-    source.write_text(plot.Path(trpo_ou.__file__).read_text())  # recorded, not yet made: made
+    source.write_text(study_only(plot.Path(trpo_ou.__file__).read_text()))  # recorded, not made
     choose_defaults.main(["--results", str(tmp_path), "--write"])
     assert 'DEFAULTS = {"v1": {}, "v2": {}}' in source.read_text()
-    source.write_text(plot.Path(trpo_ou.__file__).read_text())
+    source.write_text(study_only(plot.Path(trpo_ou.__file__).read_text()))
     choose_defaults.apply(["--log-std-init", "-0.5", "--vf-epochs", "20"], str(source))
     spec = importlib.util.spec_from_file_location("switched", source)  # as Python reads it
     new = importlib.util.module_from_spec(spec)
@@ -2089,9 +2120,10 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
     assert new.DEFAULTS == {"v1": {"log_std_init": 0.0, "vf_epochs": 10}, "v2": {}}
     assert (new.Config().defaults, new.Config().log_std_init) == ("v2", -0.5)
     assert new.Config().vf_epochs == 20 and new.Config().vf_minibatch == 256
-    assert new.config_of({"defaults": "v1"}).__dict__ == trpo_ou.Config().__dict__
+    v1 = trpo_ou.config_of({"defaults": "v1"})
+    assert new.config_of({"defaults": "v1"}).__dict__ == v1.__dict__
     changed = set(source.read_text().splitlines()) - set(
-        plot.Path(trpo_ou.__file__).read_text().splitlines())
+        study_only(plot.Path(trpo_ou.__file__).read_text()).splitlines())
     assert len(changed) == 6  # the DEFAULTS line (and its comment), defaults, two fields
     monkeypatch.setattr(choose_defaults, "record", lambda results: (0, {"choice": "other"}))
     with pytest.raises(SystemExit, match="exists: the choice stands"):

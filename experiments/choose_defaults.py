@@ -90,7 +90,8 @@ def apply(flags, path=None):
     want = module.config_of(vars(parse(["--defaults", "v1", *flags])))
     assert dataclasses.replace(want, defaults="v2") == module.Config(), "v2 is not the choice"
     assert dataclasses.asdict(module.config_of(vars(parse(["--defaults", "v1"])))) == \
-        dataclasses.asdict(trpo_ou.Config()), "v1 would not reproduce"
+        dataclasses.asdict(trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(
+            ["--defaults", "v1"])))), "v1 would not reproduce"
     trpo_ou.atomic_write(path, lambda f: f.write(new))
 
 
