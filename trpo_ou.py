@@ -72,12 +72,14 @@ def arg(default, help, choices=None):
 
 # Named sets of defaults. Config's field defaults are the newest set; an older set lists
 # the values in which it differs, so that its runs keep reproducing (--defaults v1).
-DEFAULTS = {"v1": {}}  # v1: the study's settings (the paper comparison, ablation, screening)
+# v1: the study's settings (the paper comparison, ablation, screening); v2: the choice
+# of experiments/defaults.json's rule (experiments/defaults_choice.json)
+DEFAULTS = {"v1": {"log_std_init": 0.0}, "v2": {}}
 
 
 @dataclass
 class Config:
-    defaults: str = arg("v1", "named set of defaults that unset settings take",
+    defaults: str = arg("v2", "named set of defaults that unset settings take",
                         choices=tuple(DEFAULTS))
     env: str = arg("Walker2d-v5", "Gymnasium env id (Box observation and action spaces)")
     seed: int = arg(0, "seed of networks, sampling, OU noise and env resets")
@@ -85,7 +87,7 @@ class Config:
                            "the last batch is collected whole, so a run may end past it)")
     batch_steps: int = arg(2048, "agent steps collected per TRPO update")
     hidden: str = arg("64,64", "hidden layer sizes of both MLPs (tanh)")
-    log_std_init: float = arg(0.0, "initial log-std of the Gaussian policy")
+    log_std_init: float = arg(-1.0, "initial log-std of the Gaussian policy")
     gamma: float = arg(0.99, "discount factor")
     gae_lambda: float = arg(0.95, "GAE lambda")
     max_kl: float = arg(0.01, "trust region radius delta: mean KL(old||new) per update")
