@@ -570,9 +570,9 @@ def main(argv=None):
             p.error(unknown_env([env]))
         if defaults_missing([setting]):
             sys.exit(f"reproduce.py: error: {defaults_missing([setting])}")
-        if starts_afresh(run_dir_of(results, env, setting, seed), args.total_steps) \
-                and fresh_run_error([setting], trpo_flags, args.total_steps):
-            p.error(fresh_run_error([setting], trpo_flags, args.total_steps))
+        if starts_afresh(run_dir_of(results, env, setting, seed), args.total_steps) and (
+                error := fresh_run_error([setting], trpo_flags, args.total_steps)):
+            p.error(error)
         code, message = run(env, setting, seed, args.total_steps, results, trpo_flags)
         print(message, file=sys.stderr if code else sys.stdout, flush=True)
         sys.exit(code)
@@ -594,8 +594,8 @@ def main(argv=None):
     if defaults_missing({s for _, s, _ in todo}):
         sys.exit(f"reproduce.py: error: {defaults_missing({s for _, s, _ in todo})}")
     fresh = {s for e, s, k in todo if starts_afresh(run_dir_of(results, e, s, k), args.total_steps)}
-    if fresh_run_error(fresh, trpo_flags, args.total_steps):
-        p.error(fresh_run_error(fresh, trpo_flags, args.total_steps))
+    if error := fresh_run_error(fresh, trpo_flags, args.total_steps):
+        p.error(error)
     if args.print_commands:
         script = shown(os.path.abspath(__file__))
         extra = ["--trpo-flags", args.trpo_flags] if trpo_flags else []
