@@ -1680,6 +1680,10 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
      "--trpo-flags: --env is set for each run by the grid"),
     (["--groups", "paper", "--print-commands", "--trpo-flags=--hel"],  # argparse's prefix
      "--trpo-flags: --help is not a training setting"),
+    (["--groups", "suite-peer", "--print-commands", "--trpo-flags", "--batch-steps 1024"],
+     "--trpo-flags: the runs to start are all the peer's, which takes no trpo_ou.py flags"),
+    (["--run", "Swimmer-v5", "sb3_trpo", "0", "--trpo-flags", "--batch-steps 1024"],
+     "--trpo-flags: the runs to start are all the peer's, which takes no trpo_ou.py flags"),
     (["--groups", "paper", "--print-commands", "--total-steps", "1000"],
      "trpo_ou.py would refuse the runs of trpo: --batch-steps 2,048 is more than"),
 ])

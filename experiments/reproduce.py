@@ -300,6 +300,8 @@ def fresh_run_error(settings, trpo_flags, total_steps):
     then ``trpo_flags``, at ``total_steps``) would be refused by trpo_ou.py's own parser and
     checks, else None: a typo, or a budget below a batch, fails here once, not in every run
     of a grid."""
+    if trpo_flags and set(settings) == {PEER}:  # else they would go nowhere, without a word
+        return "--trpo-flags: the runs to start are all the peer's, which takes no trpo_ou.py flags"
     settings = set(settings) - {PEER}  # the peer takes no trpo_ou.py flags
     if not settings:
         return None
