@@ -936,7 +936,8 @@ def ou_answer_block(runs, path=None, last=3):
     v1 = v1_answers(runs, last)
     if tests is None:
         done, planned = sum(map(len, finals.values())), len(finals) * len(decl["seeds"])
-        return [f"Not yet: {done} of its {planned} runs have finished (they wait for v2)."]
+        return [f"Not yet: {done} of its {planned} runs have finished (the answer comes once all "
+                "have)."]
     by = {(env, s): (verdict, f"**{verdict}**: {diff:+.0f}, Holm p {fmt_p(p_holm)}")
           for env, s, diff, _, _, _, p_holm, verdict in tests}
     settings = decl["settings"]
