@@ -50,6 +50,7 @@ import json
 import math
 import os
 import re
+import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,6 +82,10 @@ SAVE = {"dpi": 120, "metadata": {"Software": None}}  # no version stamp: reruns 
 
 def warn(message):
     print(f"note: {message}", file=sys.stderr)
+
+
+class BadInput(reproduce.DamagedFile):
+    """An input file that does not read as this script expects (one line, naming it)."""
 
 
 def write_file(path, write, mode="w"):
@@ -703,10 +708,29 @@ def plot_strips(runs, path, last, parts, title):
     save(fig, path)
 
 
-def plot_start_states(csv_path, path):
+START_COLUMNS = ("velocity_norm_median", "velocity_norm_q10", "velocity_norm_q90",
+                 "fall_fraction")
+
+
+def read_start_states(csv_path):
+    """The rows of experiments/start_state_check.py --start-states' .csv, each checked; a
+    damaged file is a BadInput (before any figure is written)."""
+    try:
+        with open(csv_path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        for r in rows:
+            r["env"], r["setting"], r["starts"], [float(r[c]) for c in START_COLUMNS]
+    except (ValueError, TypeError, KeyError) as e:  # a short row reads None
+        raise BadInput(f"{csv_path} is damaged ({type(e).__name__}: {e}); make it again with "
+                       "python experiments/start_state_check.py --start-states") from None
+    if not rows:
+        raise BadInput(f"{csv_path} has no rows; make it again with python "
+                       "experiments/start_state_check.py --start-states")
+    return rows
+
+
+def plot_start_states(rows, path):
     """Speed of the start states (median, q10-q90, log scale) and the fall fraction."""
-    with open(csv_path, newline="") as f:
-        rows = list(csv.DictReader(f))
     envs = ordered({r["env"] for r in rows}, PAPER_FIGURES)
     fig, axes = plt.subplots(len(envs), 2, figsize=(11, 0.45 * len(rows) + 1.8 * len(envs)),
                              squeeze=False, gridspec_kw={"width_ratios": [2, 1]})
@@ -762,9 +786,14 @@ def table(header, rows):
 def progress_column(results, run, name):
     """One column of a run's progress.csv as floats (NaN where empty)."""
     path = Path(results) / run.env / run.setting / f"seed{run.seed}" / "progress.csv"
-    with open(path, newline="") as f:
-        return np.array([float(row[name]) if row[name] else math.nan
-                         for row in csv.DictReader(f) if row.get(name) is not None])
+    def value(text):
+        try:
+            return float(text)
+        except ValueError:  # empty, or a damaged cell
+            return math.nan
+    with open(path, newline="", errors="replace") as f:
+        return np.array([value(row[name]) for row in csv.DictReader(f)
+                         if row.get(name) is not None])
 
 
 def finals_text(rs, last):
@@ -819,7 +848,7 @@ def replication_block(runs, path=None):
     """The pre-declared replication (experiments/replication.json): its runs so far, and its
     one Welch test once every run of both sides has finished (no look at the estimates
     before: the declaration fixed the seeds, not a stopping rule)."""
-    decl = json.loads(Path(path or reproduce.REPLICATION).read_text())
+    decl = reproduce.read_json(path or reproduce.REPLICATION)
     env, sides, seeds = decl["env"], (decl["baseline"], decl["setting"]), decl["seeds"]
     runs = [r for r in runs if not r.in_progress]  # a run still going has no final score
     finished = {s: pick(runs, {(env, s): seeds}) for s in sides}
@@ -852,7 +881,7 @@ def suite_ou_tests(runs, path=None):
     """The pre-declared comparisons of experiments/suite_ou.json on the finished runs:
     (declaration, {(env, setting): finals}, tests), tests None until every run has finished,
     else one (env, setting, diff, low, high, p, Holm p, verdict) per comparison."""
-    decl = json.loads(Path(path or reproduce.SUITE_OU).read_text())
+    decl = reproduce.read_json(path or reproduce.SUITE_OU)
     v2, seeds = reproduce.V2, decl["seeds"]
     finished = [r for r in runs if not r.in_progress]
     sides = [decl["baseline"], *decl["settings"]]
@@ -936,8 +965,7 @@ def ou_answer_block(runs, path=None, last=3):
     v1 = v1_answers(runs, last)
     if tests is None:
         done, planned = sum(map(len, finals.values())), len(finals) * len(decl["seeds"])
-        return [f"Not yet: {done} of its {planned} runs have finished (the answer comes once all "
-                "have)."]
+        return [f"Not yet: {done} of its {planned} runs have finished (it waits for all)."]
     by = {(env, s): (verdict, f"**{verdict}**: {diff:+.0f}, Holm p {fmt_p(p_holm)}")
           for env, s, diff, _, _, _, p_holm, verdict in tests}
     settings = decl["settings"]
@@ -966,7 +994,7 @@ def normalised_scores(runs, settings, last, random_path=None):
     (AGGREGATE_SEEDS): a uniform-random policy scores 0 and the peer 1, whatever the sign of
     the env's returns (Agarwal et al.'s min-max; ``random`` from experiments/random_scores.py).
     An env where the peer is no better than random has no such scale and is left out."""
-    random = json.loads(Path(random_path or RANDOM_SCORES).read_text())["scores"]
+    random = reproduce.read_json(random_path or RANDOM_SCORES)["scores"]
     cells = {cell: [k for k in seeds if k in AGGREGATE_SEEDS.get(cell[1], seeds)]
              for cell, seeds in suite_cells().items()}
     by = {(env, s): [final_eval(r, last) for r in pick(runs, {(env, s): cells.get((env, s), [])})]
@@ -1031,7 +1059,7 @@ def defaults_rule(runs, path=None, recorded=None):
     Returns (envs, rows, noise, peer means, choice, runs missing); a row is (setting, flags,
     {env: finals}, eligible, iqm). Candidates that tie on the IQM and on the number of
     settings changed go in the file's order."""
-    decl = json.loads(Path(path or reproduce.DEFAULTS).read_text())
+    decl = reproduce.read_json(path or reproduce.DEFAULTS)
     recorded = recorded if recorded is not None else Path(reproduce.DEFAULTS_CHOICE)
     envs, seeds, last = decl["envs"], decl["seeds"], 3
     finished = [r for r in runs if not r.in_progress]
@@ -1045,7 +1073,7 @@ def defaults_rule(runs, path=None, recorded=None):
     noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan for env in envs
              for v in [np.array([final_eval(r, last) for r in noise_runs(runs, env, ref)])]}
     if Path(recorded).is_file():  # "" for none
-        noise = {env: json.loads(Path(recorded).read_text())["noise"][env]["sd"]
+        noise = {env: reproduce.read_json(recorded)["noise"][env]["sd"]
                  for env in envs}
     missing = sum(len(seeds) - len(v) for s in by for v in by[s].values()) + sum(
         len(decl["peer"]["seeds"]) - len(v) for v in peer.values())
@@ -1249,7 +1277,7 @@ def defaults_table(newest=None, v1=None, name=None):
         newest = {f.name: f.default for f in dataclasses.fields(trpo_ou.Config)}
         v1, name = trpo_ou.DEFAULTS["v1"], trpo_ou.Config.defaults
     v1 = {**newest, **v1}
-    decl = json.loads(Path(reproduce.DEFAULTS).read_text())
+    decl = reproduce.read_json(reproduce.DEFAULTS)
     changes = {k: v for k, v in newest.items() if v1[k] != v}
     chosen = [c for c, flags in decl["candidates"].items()  # the candidate that made them
               if {f[2:].replace("-", "_"): float(v) for f, v in zip(flags[::2], flags[1::2])}
@@ -1280,7 +1308,11 @@ def provenance(results):
     config.json (a run still going is left out, as from every docs block)."""
     cells = {}
     for path in sorted(Path(results).glob("**/seed*/config.json")):
-        config = json.loads(path.read_text())
+        try:
+            config = reproduce.read_json(path)
+            config.get("total_steps")
+        except (ValueError, AttributeError):  # load_runs has said so
+            continue
         if not reproduce.is_finished(str(path.parent), config.get("total_steps", math.inf)):
             continue
         code = config.get("code") or {}
@@ -1368,22 +1400,41 @@ def main(argv=None):
                 "3 evaluations: --last does not go with it")
     if not Path(args.results).is_dir():
         p.error(f"--results {args.results} is not a folder")
+    if not args.figures.strip():
+        p.error("--figures: an empty path")
+    args.results = str(Path(args.results).resolve())  # --docs reads it from the repository root
+    previous = signal.signal(signal.SIGTERM, interrupted)  # as Ctrl-C: no half-written file
     try:
         draw(args)
     except OSError as e:  # a folder that cannot be written, a full disk: the old files stay
         sys.exit(f"plot.py: error: {e.strerror or e}: {e.filename or args.figures}")
+    except reproduce.DamagedFile as e:  # BadInput too
+        sys.exit(f"plot.py: error: {e}")
+    except KeyboardInterrupt:
+        sys.exit("plot.py: interrupted; every file it wrote is whole, the others as they were")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupted(signum, frame):
+    raise KeyboardInterrupt
 
 
 def draw(args):
     if args.docs:
         root = Path(__file__).resolve().parent
+        if not any(not r.in_progress for r in load_runs(args.results)):  # before any write
+            raise BadInput(f"no finished run under {args.results}: --docs would empty every "
+                           "table of README.md and docs/")
         for path in refresh_docs(root, args.results, args.last):
-            print(f"wrote {path.relative_to(root)}")
+            print(f"wrote {os.path.relpath(path, root)}")
         return
     figures = Path(args.figures)
     if figures.exists() and not figures.is_dir():
         sys.exit(f"plot.py: error: --figures {figures} is not a folder")
     runs = load_runs(args.results)
+    starts = Path(args.results) / "start_states.csv"
+    start_rows = read_start_states(starts) if starts.exists() else None
     if not runs:  # before any figure is written: figures/ keeps what it has
         sys.exit(f"plot.py: error: no run with evaluations under {args.results}/<env>/<setting>/"
                  "seed<k>/progress.csv; train some first (python experiments/reproduce.py)")
@@ -1425,9 +1476,8 @@ def draw(args):
         warn("no screening runs yet: sensitivity_<env>.png not drawn")
     plot_suite([r for r in runs if not r.in_progress], figures, args.last)
     plot_suite_ou(runs, figures / "suite_ou_final.png")
-    starts = Path(args.results) / "start_states.csv"
-    if starts.exists():
-        plot_start_states(starts, figures / "start_states.png")
+    if start_rows:
+        plot_start_states(start_rows, figures / "start_states.png")
     else:
         warn(f"{starts} is absent: start_states.png not drawn")
     table = results_tables(runs, args.last)

@@ -2014,6 +2014,40 @@ def test_every_committed_run_is_what_reproduce_py_would_run_today():
     assert checked >= 160  # the runs of every group so far
 
 
+def test_plot_refuses_empty_or_damaged_inputs_before_it_writes(tmp_path, monkeypatch):
+    root, results, figures = tmp_path / "root", tmp_path / "results", tmp_path / "figures"
+    root.mkdir()  # a stand-in for the repository: --docs rewrites its README.md, not ours
+    monkeypatch.setattr(plot, "__file__", str(root / "plot.py"))
+    readme = "Prose.\n<!-- BEGIN replication -->\n| kept |\n<!-- END replication -->\n"
+    (root / "README.md").write_text(readme)
+    results.mkdir()
+    with pytest.raises(SystemExit, match="^plot.py: error: no finished run under .*: --docs "
+                       "would empty every table of README.md and docs/$"):
+        plot.main(["--docs", "--results", str(results)])
+    fake_run(results, "Walker2d-v5", "trpo", 0, 4000)
+    monkeypatch.chdir(tmp_path)  # --results relative to where it runs, not to the repository
+    damaged = tmp_path / "replication.json"
+    damaged.write_text('{"env": "Walker2d-v5", ')
+    monkeypatch.setattr(reproduce, "REPLICATION", str(damaged))
+    with pytest.raises(SystemExit, match=f"^plot.py: error: {damaged} is damaged: "):
+        plot.main(["--docs", "--results", "results"])
+    assert (root / "README.md").read_text() == readme and os.listdir(results) == ["Walker2d-v5"]
+    (results / "start_states.csv").write_text("env,setting,starts\nWalker2d-v5,plain\n")
+    with pytest.raises(SystemExit, match="^plot.py: error: .*start_states.csv is damaged"):
+        plot.main(["--results", "results", "--figures", str(figures)])
+    assert not figures.exists()  # refused before the first figure
+
+
+def test_reproduce_names_a_damaged_declaration_in_one_line(tmp_path, monkeypatch):
+    damaged = tmp_path / "suite_ou.json"
+    damaged.write_bytes(b'{"envs": ["Hopper-v5"\xff')
+    monkeypatch.setattr(reproduce, "SUITE_OU", str(damaged))
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(["--groups", "suite-ou", "--print-commands", "--results", str(tmp_path)])
+    assert str(e.value).startswith(f"reproduce.py: error: {damaged} is damaged: ")
+    assert "\n" not in str(e.value)
+
+
 def test_plot_on_a_full_disk_is_one_line_and_keeps_the_old_files(tmp_path, monkeypatch):
     import matplotlib.figure
     figures, results = tmp_path / "figures", tmp_path / "results"

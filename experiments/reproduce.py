@@ -99,18 +99,29 @@ SCREEN = [s for s in SETTINGS if s.startswith(("start_", "explore_", "rho"))]
 V2 = "_v2"  # suffix of a setting at the v2 defaults, such as trpo_v2
 
 
+class DamagedFile(ValueError):
+    """A declaration (or another JSON file of the project) that does not parse; one line."""
+
+
+def read_json(path):
+    """The JSON of ``path``; one that does not parse is a DamagedFile that names it."""
+    with open(path) as f:
+        try:
+            return json.load(f)
+        except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
+            raise DamagedFile(f"{shown(os.path.abspath(path))} is damaged: {e}") from None
+
+
 def load_candidates():
     """The candidate defaults of experiments/defaults.json: setting name -> flags."""
-    with open(DEFAULTS) as f:
-        return json.load(f)["candidates"]
+    return read_json(DEFAULTS)["candidates"]
 
 
 def load_confirmation(path=None):
     """experiments/confirmation.json (or path) as a dict, or None while it does not exist."""
     path = path or CONFIRMATION
     try:
-        with open(path) as f:
-            conf = json.load(f)
+        conf = read_json(path)
     except FileNotFoundError:
         return None
     for name, flags in conf["settings"].items():
@@ -188,8 +199,7 @@ def suite_peer():
 
 
 def replication():
-    with open(REPLICATION) as f:
-        decl = json.load(f)
+    decl = read_json(REPLICATION)
     for name, flags in decl["flags"].items():  # the declaration and SETTINGS must agree
         assert SETTINGS[name] == flags, f"{REPLICATION}: {name} has flags {flags}"
     return [(decl["env"], s, k) for s in (decl["baseline"], decl["setting"])
@@ -197,8 +207,7 @@ def replication():
 
 
 def defaults():
-    with open(DEFAULTS) as f:
-        decl = json.load(f)
+    decl = read_json(DEFAULTS)
     return [(env, s, k) for env in decl["envs"] for s in decl["candidates"]
             for k in decl["seeds"]]
 
@@ -211,8 +220,7 @@ def suite():
 
 def suite_ou():
     """The declared comparisons (experiments/suite_ou.json) and their TRPO baseline at v2."""
-    with open(SUITE_OU) as f:
-        decl = json.load(f)
+    decl = read_json(SUITE_OU)
     for name, flags in decl["settings"].items():  # the declaration and SETTINGS must agree
         assert SETTINGS[name] == flags, f"{SUITE_OU}: {name} has flags {flags}"
     assert decl["defaults"] == "v2" and decl["total_steps"] == TOTAL_STEPS, SUITE_OU
@@ -231,7 +239,7 @@ GROUPS = {"paper": paper, "ablation": ablation, "screen": screen, "confirm": con
 def last_env_steps(run_dir):
     """env_steps of the last complete row of run_dir/progress.csv, 0 if none."""
     try:
-        with open(os.path.join(run_dir, "progress.csv"), newline="") as f:
+        with open(os.path.join(run_dir, "progress.csv"), newline="", errors="replace") as f:
             rows = [r for r in csv.DictReader(f) if (r.get("env_steps") or "").isdigit()]
         return int(rows[-1]["env_steps"]) if rows else 0
     except OSError:
@@ -517,6 +525,13 @@ EXAMPLES = """examples:
 
 
 def main(argv=None):
+    try:
+        grid(argv)
+    except DamagedFile as e:
+        sys.exit(f"reproduce.py: error: {e}")
+
+
+def grid(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=EXAMPLES,
                                 formatter_class=HelpFormatter)
     p.add_argument("--groups", nargs="+", default=["paper", "ablation"], choices=list(GROUPS),
