@@ -13,6 +13,7 @@ import json
 import math
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -1207,6 +1208,21 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     (tmp_path / "check.csv").unlink()
     with pytest.raises(trpo_ou.UserError, match="check.md has no record beside it"):
         check_again()  # a table alone is not overwritten either
+    new = tmp_path / "new.md"
+    for damaged in (b"", b"\xff\xfe\x00 not a csv"):  # empty (it read a closed file), binary
+        (tmp_path / "new.csv").write_bytes(damaged)
+        with pytest.raises(trpo_ou.UserError, match="new.csv is not a record of this check"):
+            check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(new))
+    (tmp_path / "new.csv").unlink()
+    other = tmp_path / "results" / "InvertedPendulum-v5" / "trpo"  # a Pendulum-v1 policy there
+    shutil.copytree(results / "trpo" / "seed0", other / "seed0")
+    shutil.copy(results / "trpo" / "policy_seed0.pt", other / "policy_seed0.pt")
+    with pytest.raises(trpo_ou.UserError, match="policy_seed0.pt holds a policy for "
+                       "Pendulum-v1, not for InvertedPendulum-v5"):
+        check.score_runs(str(tmp_path / "results"), ["InvertedPendulum-v5"], None, 1, str(new))
+    (other / "seed0" / "config.json").write_text("{")  # damaged: skipped with a note
+    check.score_runs(str(tmp_path / "results"), ["InvertedPendulum-v5"], None, 1, str(new))
+    assert not new.exists()
 
 
 def test_holm_step_down():

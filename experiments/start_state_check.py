@@ -43,6 +43,7 @@ import glob
 import json
 import os
 import shlex
+import signal
 import sys
 
 import numpy as np
@@ -172,16 +173,23 @@ def start_states(envs, settings, starts, seed, out_dir, command):
 def finished(run_dir):
     """At its own budget and the study's, as plot.py counts a run (a quick check at a
     smaller budget under results/ is not a study policy)."""
-    with open(os.path.join(run_dir, "config.json")) as f:
-        total = json.load(f)["total_steps"]
-    return last_env_steps(run_dir) >= max(total, TOTAL_STEPS)
+    try:
+        with open(os.path.join(run_dir, "config.json")) as f:
+            total = json.load(f)["total_steps"]
+        return last_env_steps(run_dir) >= max(total, TOTAL_STEPS)
+    except (OSError, ValueError, KeyError, TypeError) as e:  # damaged: not a policy to score
+        print(f"note: {run_dir} has no readable config.json ({type(e).__name__}): skipped",
+              file=sys.stderr)
+        return False
 
 
-def score(path, episodes):
+def score(path, episodes, env):
     """(mean return, mean length) of a run's final deterministic policy (its checkpoint
     file) from plain resets and from the run's own warm-up start states, on the same env
-    seeds."""
+    seeds. A policy of another env than the run's folder says is refused."""
     cfg, policy, obs_norm = trpo_ou.load_policy(path)
+    if cfg.env != env:
+        raise trpo_ou.UserError(f"{path} holds a policy for {cfg.env}, not for {env}")
     result = []
     warm = cfg if cfg.ou_start else trpo_ou.Config(env=cfg.env)  # without part 1: the default
     for start in (None, trpo_ou.warmup_settings(warm, 0)):
@@ -202,7 +210,7 @@ SCORING = "1"
 def final_eval_text(run_dir):
     """The last evaluation return in run_dir/progress.csv, as written: what tells a run
     from a later run in the same directory."""
-    with open(os.path.join(run_dir, "progress.csv"), newline="") as f:
+    with open(os.path.join(run_dir, "progress.csv"), newline="", errors="replace") as f:
         evals = [r["eval_return"] for r in csv.DictReader(f) if r.get("eval_return")]
     return evals[-1] if evals else ""
 
@@ -215,10 +223,12 @@ def earlier_scores(csv_path):
     try:
         with open(csv_path, newline="") as f:
             reader = csv.DictReader(f)
-            rows = list(reader)
+            rows, columns = list(reader), reader.fieldnames or ()  # read while it is open
     except FileNotFoundError:  # none yet
         return {}
-    lacks = sorted(set(SCORE_COLUMNS) - {"scoring"} - set(reader.fieldnames or ()))
+    except (UnicodeDecodeError, csv.Error):
+        columns = ()
+    lacks = sorted(set(SCORE_COLUMNS) - {"scoring"} - set(columns))
     if lacks:
         raise trpo_ou.UserError(f"{csv_path} is not a record of this check (it lacks "
                                 f"{', '.join(lacks)}): pass another --out, or move it aside "
@@ -295,7 +305,7 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                         continue
                     row = None
                 if (row is None or row["scoring"] != SCORING) and os.path.exists(ckpt):
-                    row = {**dict(zip(SCORES, map(repr, map(float, score(ckpt, episodes))))),
+                    row = {**dict(zip(SCORES, map(repr, map(float, score(ckpt, episodes, env))))),
                            "scoring": SCORING}
                 record.append({**row, "env": env, "setting": setting, "seed": name,
                                "group": group, "episodes": str(episodes), "final_eval": final})
@@ -366,9 +376,23 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0, help="start states: env and OU seed")
     p.add_argument("--out-dir", default=os.path.join(ROOT, "results"),
                    help="start states: folder of start_states.csv and start_states.md")
-    args = p.parse_args(argv)
     p.error = lambda message: sys.exit(f"start_state_check.py: error: {message}")  # one line
+    args = p.parse_args(argv)
     torch.set_num_threads(1)
+    previous = signal.signal(signal.SIGTERM, interrupted)  # as Ctrl-C: no half-written file
+    try:
+        check(p, args, argv)
+    except KeyboardInterrupt:
+        sys.exit("start_state_check.py: interrupted; the tables already there are whole")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupted(signum, frame):
+    raise KeyboardInterrupt
+
+
+def check(p, args, argv):
     if args.start_states:
         unknown = [e for e in args.envs if e not in LAYOUT]
         if unknown:
@@ -394,6 +418,8 @@ def main(argv=None):
         return
     if args.episodes <= 0:
         p.error("--episodes must be positive")
+    if os.path.isdir(args.out):
+        p.error(f"--out {args.out} is a folder: give the table's file (.md)")
     if os.path.splitext(args.out)[1].lower() == ".csv":
         p.error("--out is the table (.md); its per-run .csv is written beside it")
     if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
