@@ -123,4 +123,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
+        sys.exit("throughput.py: interrupted")

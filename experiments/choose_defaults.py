@@ -133,4 +133,9 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except reproduce.DamagedFile as e:  # a declaration that does not parse
+        sys.exit(f"choose_defaults.py: error: {e}")
+    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
+        sys.exit("choose_defaults.py: interrupted")

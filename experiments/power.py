@@ -81,4 +81,9 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except plot.reproduce.DamagedFile as e:  # a declaration that does not parse
+        sys.exit(f"power.py: error: {e}")
+    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
+        sys.exit("power.py: interrupted")
