@@ -1403,7 +1403,7 @@ def main(argv=None):
     if not args.figures.strip():
         p.error("--figures: an empty path")
     args.results = str(Path(args.results).resolve())  # --docs reads it from the repository root
-    previous = signal.signal(signal.SIGTERM, interrupted)  # as Ctrl-C: no half-written file
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C: no half-written file
     try:
         draw(args)
     except OSError as e:  # a folder that cannot be written, a full disk: the old files stay
@@ -1414,10 +1414,6 @@ def main(argv=None):
         sys.exit("plot.py: interrupted; every file it wrote is whole, the others as they were")
     finally:
         signal.signal(signal.SIGTERM, previous)
-
-
-def interrupted(signum, frame):
-    raise KeyboardInterrupt
 
 
 def draw(args):

@@ -892,6 +892,17 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert frames == lengths[0] and f"({frames} frames of a {lengths[0]}-step" in out
     assert "\r" not in out  # not a terminal: no carriage-return counter
+    old, handler = (tmp_path / "clip.gif").read_bytes(), signal.getsignal(signal.SIGTERM)
+
+    def stopped_mid_write(self, f, *args, **kwargs):  # a SIGTERM while the GIF is written
+        f.write(b"GIF89a, half of it")
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("SIGTERM did not stop the write")
+    monkeypatch.setattr(Image.Image, "save", stopped_mid_write)
+    with pytest.raises(SystemExit, match="^trpo_ou.py: interrupted$"):
+        trpo_ou.main(["--eval", str(tmp_path / "run"), "--video", path])
+    assert sorted(os.listdir(tmp_path)) == ["clip.gif", "run"]  # no temporary left
+    assert (tmp_path / "clip.gif").read_bytes() == old and signal.getsignal(signal.SIGTERM) == handler
 
 
 def test_an_mp4_is_written_by_name_through_a_temporary_that_keeps_its_extension(tmp_path,

@@ -1314,8 +1314,12 @@ def main(argv=None):
     torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
     try:
         check_flags(given)
-        if "eval" in given:
-            watch(given["eval"], given.get("episodes"), given.get("video"), "render" in given)
+        if "eval" in given:  # SIGTERM as Ctrl-C: a video being written leaves no temporary
+            previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+            try:
+                watch(given["eval"], given.get("episodes"), given.get("video"), "render" in given)
+            finally:
+                signal.signal(signal.SIGTERM, previous)
         elif "resume" in given:
             train(None, given["resume"], resume=True, quiet="quiet" in given,
                   total_steps=given.get("total_steps"))
