@@ -1403,7 +1403,7 @@ def main(argv=None):
     if not args.figures.strip():
         p.error("--figures: an empty path")
     args.results = str(Path(args.results).resolve())  # --docs reads it from the repository root
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C: no half-written file
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
     try:
         draw(args)
     except OSError as e:  # a folder that cannot be written, a full disk: the old files stay

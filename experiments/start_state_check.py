@@ -379,7 +379,7 @@ def main(argv=None):
     p.error = lambda message: sys.exit(f"start_state_check.py: error: {message}")  # one line
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C: no half-written file
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
     try:
         check(p, args, argv)
     except KeyboardInterrupt:
