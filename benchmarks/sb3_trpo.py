@@ -266,17 +266,25 @@ def train(args):
     atomic_write(os.path.join(args.logdir, "config.json"),  # never a half file
                  lambda f: f.write(json.dumps(config, indent=2) + "\n"))
 
-    with open(progress_path, "w", newline="") as f:
-        writer = csv.DictWriter(f, COLUMNS)
-        writer.writeheader()
-        f.flush()
-        logger = ProgressLogger(writer, f, vec_normalize, eval_env, args, start_time)
-        try:
-            model.learn(args.total_steps, callback=logger)
-        except KeyboardInterrupt:
-            print(f"interrupted at {model.num_timesteps} env steps; the rows so far stay in "
-                  f"{progress_path} (not resumable: rerun with --overwrite)", file=sys.stderr)
-            return 130
+    logger = None
+    try:
+        with open(progress_path, "w", newline="") as f:
+            writer = csv.DictWriter(f, COLUMNS)
+            writer.writeheader()
+            f.flush()
+            logger = ProgressLogger(writer, f, vec_normalize, eval_env, args, start_time)
+            try:
+                model.learn(args.total_steps, callback=logger)
+            except KeyboardInterrupt:
+                print(f"interrupted at {model.num_timesteps} env steps; the rows so far stay "
+                      f"in {progress_path} (not resumable: rerun with --overwrite)",
+                      file=sys.stderr)
+                return 130
+    except OSError as e:  # a full disk: the error names the file; no rowless file is left
+        if (logger is None or logger.iteration == 0) and os.path.exists(progress_path):
+            os.remove(progress_path)
+        e.filename = e.filename or progress_path
+        raise
     if not args.quiet:
         print(f"done: {model.num_timesteps} env steps, {logger.iteration} updates, "
               f"{time.perf_counter() - start_time:.0f} s -> {args.logdir}")
