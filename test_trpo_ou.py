@@ -1015,6 +1015,12 @@ def test_render_without_a_display_is_one_line(tmp_path):
                           str(tmp_path / "run"), "--render"], capture_output=True, text=True,
                          env=env, cwd=HERE, timeout=120, check=False)
     assert out.returncode == 1 and out.stderr.count("\n") == 1 and "needs a display" in out.stderr
+    dead = next(f":{n}" for n in range(99, 200) if not os.path.exists(f"/tmp/.X11-unix/X{n}"))
+    with pytest.MonkeyPatch.context() as m:  # set, but no X server there: GLFW would abort
+        m.setenv("DISPLAY", dead)
+        m.delenv("WAYLAND_DISPLAY", raising=False)
+        out = run_main("--eval", str(tmp_path / "run"), "--render")
+    assert out.returncode == 1 and f"DISPLAY={dead} has no X server" in out.stderr
 
 
 def test_eval_of_a_folder_without_checkpoint_names_the_files_it_holds(tmp_path):

@@ -1142,10 +1142,13 @@ def watch(path, episodes=None, video=None, render=False):
         from matplotlib import animation
         if not animation.writers.is_available("ffmpeg"):
             raise UserError("writing .mp4 needs ffmpeg (apt-get install ffmpeg); or ask for a .gif")
-    if render and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                             or os.environ.get("WAYLAND_DISPLAY")):
-        raise UserError("--render needs a display and none is set (DISPLAY); "
-                        "film it instead with --video FILE.gif")
+    display = os.environ.get("DISPLAY", "")  # a local X display ":N" has a socket to check
+    x_socket = f"/tmp/.X11-unix/X{display[1:].split('.')[0]}" if display.startswith(":") else ""
+    if render and sys.platform.startswith("linux") and not os.environ.get("WAYLAND_DISPLAY") and (
+            not display or x_socket and not os.path.exists(x_socket)):  # else GLFW aborts
+        why = f"DISPLAY={display} has no X server" if display else "none is set (DISPLAY)"
+        raise UserError(f"--render needs a display and {why}; film it instead with --video "
+                        "FILE.gif")
     cfg, policy, obs_norm = load_policy(path)
     if video and not os.environ.get("DISPLAY"):
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering
