@@ -870,6 +870,8 @@ def test_eval_of_a_checkpoint_uses_the_saved_normaliser(tmp_path):
         trpo_ou.watch(str(tmp_path / "run"), episodes=0)  # not the default 10
     with pytest.raises(trpo_ou.UserError, match="its folder does not exist"):  # before filming
         trpo_ou.watch(str(tmp_path / "run"), video=str(tmp_path / "none" / "clip.gif"))
+    with pytest.raises(trpo_ou.UserError, match="its folder is a file"):
+        trpo_ou.watch(str(tmp_path / "run"), video=str(tmp_path / "run" / "config.json" / "c.gif"))
 
 
 def test_video_is_written(tmp_path, monkeypatch, capsys):

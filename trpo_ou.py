@@ -1136,8 +1136,9 @@ def watch(path, episodes=None, video=None, render=False):
         raise UserError(f"--episodes must be in [1, {CAPS['eval_episodes']:,}], got {episodes}")
     if video and not video.endswith((".gif", ".mp4")):
         raise UserError(f"--video must end in .gif or .mp4, got {video}")
-    if video and not os.path.isdir(os.path.dirname(os.path.abspath(video))):
-        raise UserError(f"--video {video}: its folder does not exist")  # before the filming
+    if video and not os.path.isdir(folder := os.path.dirname(os.path.abspath(video))):
+        raise UserError(f"--video {video}: its folder " + ("is a file" if os.path.exists(folder)
+                        else "does not exist"))  # before the filming
     if video and video.endswith(".mp4"):
         from matplotlib import animation
         if not animation.writers.is_available("ffmpeg"):

@@ -223,6 +223,8 @@ def train(args):
         spec = gym.spec(args.env)
     except gym.error.Error as e:
         raise UserError(f"unknown env {args.env!r} ({e})") from None
+    if os.path.exists(args.logdir) and not os.path.isdir(args.logdir):
+        raise UserError(f"--logdir {args.logdir} is a file, not a folder")
     progress_path = os.path.join(args.logdir, "progress.csv")
     if os.path.exists(progress_path) and not args.overwrite:
         raise UserError(f"{progress_path} exists (runs are not resumable); "
