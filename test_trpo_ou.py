@@ -2206,7 +2206,11 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
         choose_defaults.main(["--results", str(tmp_path / "none")])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["choice.json", "code"]  # no temporary
     assert [p.name for p in source.parent.iterdir()] == ["trpo_ou.py"]
-    (tmp_path / "choice.json").unlink()
+    (tmp_path / "choice.json").unlink()  # lost after the switch: a new record is refused
+    with pytest.raises(SystemExit, match="already has v2 defaults, but .*choice.json is missing"):
+        choose_defaults.main(["--results", str(tmp_path), "--write"])
+    assert not (tmp_path / "choice.json").exists()
+    source.write_text(study_only(plot.Path(trpo_ou.__file__).read_text()))  # before the switch
 
     def full(path, write, mode="w"):
         raise OSError(errno.ENOSPC, "No space left on device")

@@ -115,6 +115,10 @@ def main(argv=None):
             sys.exit(f"choose_defaults.py: error: {reproduce.shown(reproduce.DEFAULTS_CHOICE)} "
                      "exists: the choice stands")
         rec = json.loads(Path(reproduce.DEFAULTS_CHOICE).read_text())  # recorded, not made yet
+    elif NAMED not in Path(TRPO_OU).read_text():  # made, and its record lost: restore that one
+        sys.exit(f"choose_defaults.py: error: {reproduce.shown(TRPO_OU)} already has v2 defaults, "
+                 f"but {reproduce.shown(reproduce.DEFAULTS_CHOICE)} is missing: restore it (git "
+                 "checkout); a record made now would rest on other runs")
     else:
         try:  # whole or not at all
             trpo_ou.atomic_write(reproduce.DEFAULTS_CHOICE,
