@@ -1808,6 +1808,9 @@ def test_the_replications_stated_power_is_not_rewritten(tmp_path):
         power.main(["--write"])
     with pytest.raises(SystemExit, match="^power.py: error: --results .* is not a folder$"):
         power.main(["--results", str(tmp_path / "none")])
+    with pytest.raises(SystemExit, match="0 finished trpo runs on Walker2d-v5, 0 finished "
+                       "start_p0.25 runs .* it needs 2 a side$"):  # not scipy's NaN message
+        power.main(["--results", str(tmp_path)])
     assert plot.Path(power.DECLARATION).read_text() == before
 
 

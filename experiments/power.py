@@ -42,6 +42,10 @@ def section(decl, results):
             and r.seed not in decl["seeds"]]  # never the replication's own seeds
     groups = {s: np.array([plot.final_eval(r, decl["last_evals"]) for r in runs
                            if r.setting == s]) for s in (decl["baseline"], decl["setting"])}
+    few = {s: len(v) for s, v in groups.items() if len(v) < 2}
+    if few:  # no std without two runs a side
+        raise ValueError(", ".join(f"{n} finished {s} runs on {decl['env']}" for s, n in
+                                   few.items()) + " off the replication's seeds; it needs 2 a side")
     dof = sum(len(v) - 1 for v in groups.values())
     sd = float(np.sqrt(sum(((v - v.mean()) ** 2).sum() for v in groups.values()) / dof))
     base = float(groups[decl["baseline"]].mean())
@@ -63,8 +67,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
-    with open(DECLARATION) as f:
-        decl = json.load(f)
+    decl = plot.reproduce.read_json(DECLARATION)
     if args.write and "power" in decl:  # stated before the runs: later runs do not move it
         p.error(f"{os.path.relpath(DECLARATION, ROOT)} states its power already; it stands")
     try:
