@@ -1376,9 +1376,15 @@ def refresh_docs(root=".", results="results", last=3, write=True):
     texts[root / results / "PROVENANCE.md"] = provenance(root / results)
     for path, text in texts.items():
         if not path.exists() or path.read_text() != text:
-            changed.append(path)
             if write:
-                write_file(path, lambda f, text=text: f.write(text))
+                try:
+                    write_file(path, lambda f, text=text: f.write(text))
+                except OSError as e:  # a full disk: say which files are new already
+                    done = ", ".join(os.path.relpath(p, root) for p in changed)
+                    e.strerror = (f"{e.strerror or e}" + (f" (rewritten before it: {done}; the "
+                                  "same command writes the rest)" if done else ""))
+                    raise
+            changed.append(path)
     return changed
 
 

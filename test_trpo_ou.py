@@ -1508,6 +1508,25 @@ def test_plot_docs_rewrites_only_the_blocks(tmp_path):
     assert plot.refresh_docs(tmp_path) == []  # deterministic: a second pass changes nothing
 
 
+def test_plot_docs_on_a_full_disk_says_which_files_it_rewrote_before(tmp_path, monkeypatch):
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "results").mkdir()
+    for name in ("a.md", "b.md"):
+        (tmp_path / "docs" / name).write_text("<!-- BEGIN ou_std -->\n<!-- END ou_std -->\n")
+    real = plot.write_file
+
+    def full_at_b(path, write, mode="w"):
+        if path.name == "b.md":
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        real(path, write, mode)
+    monkeypatch.setattr(plot, "write_file", full_at_b)
+    with pytest.raises(OSError) as e:
+        plot.refresh_docs(tmp_path)
+    assert e.value.strerror == (f"{os.strerror(errno.ENOSPC)} (rewritten before it: docs/a.md; "
+                                "the same command writes the rest)")
+    assert "steps after x0" in (tmp_path / "docs" / "a.md").read_text()
+
+
 # ---- distributed grid (issue 21)
 # experiments/reproduce.py on a real Dask cluster on this machine: a scheduler and two
 # one-thread workers, one of them SIGKILLed while it trains; plus reproduce.py's small faults.
