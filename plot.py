@@ -135,7 +135,7 @@ def read_rows(path):
         return float(text) if text else math.nan
 
     rows = []
-    with open(path, newline="") as f:
+    with open(path, newline="", errors="replace") as f:  # a damaged row is dropped below
         reader = csv.reader(f)
         header = next(reader, [])
         col = {name: i for i, name in enumerate(header)}
@@ -1331,9 +1331,10 @@ def provenance(results):
         *table(["cell", "seeds", "code commit"], rows)]) + "\n"
 
 
-def docs_blocks(results, last):
-    """name -> a function giving the block's lines; each reads only committed files."""
-    runs = [r for r in load_runs(results) if not r.in_progress]
+def docs_blocks(results, last, runs=None):
+    """name -> a function giving the block's lines; each reads only committed files.
+    ``runs``: load_runs(results), where the caller has it."""
+    runs = [r for r in (load_runs(results) if runs is None else runs) if not r.in_progress]
     reruns = [r for r in load_runs(Path(results) / "reruns") if not r.in_progress]
     blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
               for key, _, cells, refs in sections()}
@@ -1354,11 +1355,11 @@ def docs_blocks(results, last):
     return blocks
 
 
-def refresh_docs(root=".", results="results", last=3, write=True):
+def refresh_docs(root=".", results="results", last=3, write=True, runs=None):
     """Rewrite every block of README.md and docs/*.md, and results/PROVENANCE.md; return the
     files whose text changed (all of them are left as they were when write is False)."""
     root = Path(root)
-    blocks = docs_blocks(root / results, last)
+    blocks = docs_blocks(root / results, last, runs)
     changed = []
 
     def fill(match):
@@ -1408,7 +1409,7 @@ def main(argv=None):
         p.error(f"--results {args.results} is not a folder")
     if not args.figures.strip():
         p.error("--figures: an empty path")
-    args.results = str(Path(args.results).resolve())  # --docs reads it from the repository root
+    args.results = str(Path(args.results).resolve())  # from here: --docs works from the root
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
     try:
         draw(args)
@@ -1425,10 +1426,11 @@ def main(argv=None):
 def draw(args):
     if args.docs:
         root = Path(__file__).resolve().parent
-        if not any(not r.in_progress for r in load_runs(args.results)):  # before any write
+        runs = load_runs(args.results)
+        if not any(not r.in_progress for r in runs):  # before any write
             raise BadInput(f"no finished run under {args.results}: --docs would empty every "
                            "table of README.md and docs/")
-        for path in refresh_docs(root, args.results, args.last):
+        for path in refresh_docs(root, args.results, args.last, runs=runs):
             print(f"wrote {os.path.relpath(path, root)}")
         return
     figures = Path(args.figures)

@@ -904,7 +904,8 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     with pytest.raises(SystemExit, match="^trpo_ou.py: interrupted$"):
         trpo_ou.main(["--eval", str(tmp_path / "run"), "--video", path])
     assert sorted(os.listdir(tmp_path)) == ["clip.gif", "run"]  # no temporary left
-    assert (tmp_path / "clip.gif").read_bytes() == old and signal.getsignal(signal.SIGTERM) == handler
+    assert (tmp_path / "clip.gif").read_bytes() == old
+    assert signal.getsignal(signal.SIGTERM) == handler
 
 
 def test_an_mp4_is_written_by_name_through_a_temporary_that_keeps_its_extension(tmp_path,
@@ -1017,7 +1018,7 @@ def test_render_without_a_display_is_one_line(tmp_path):
                           str(tmp_path / "run"), "--render"], capture_output=True, text=True,
                          env=env, cwd=HERE, timeout=120, check=False)
     assert out.returncode == 1 and out.stderr.count("\n") == 1 and "needs a display" in out.stderr
-    dead = next(f":{n}" for n in range(99, 200) if not os.path.exists(f"/tmp/.X11-unix/X{n}"))
+    dead = next(f":{n}" for n in range(99, 200) if trpo_ou.x_display_dead(f":{n}"))
     with pytest.MonkeyPatch.context() as m:  # set, but no X server there: GLFW would abort
         m.setenv("DISPLAY", dead)
         m.delenv("WAYLAND_DISPLAY", raising=False)
@@ -2089,6 +2090,12 @@ def test_plot_refuses_empty_or_damaged_inputs_before_it_writes(tmp_path, monkeyp
     with pytest.raises(SystemExit, match=f"^plot.py: error: {damaged} is damaged: "):
         plot.main(["--docs", "--results", "results"])
     assert (root / "README.md").read_text() == readme and os.listdir(results) == ["Walker2d-v5"]
+    monkeypatch.undo()  # the committed replication.json, and back where the tests run
+    monkeypatch.setattr(plot, "__file__", str(root / "plot.py"))
+    monkeypatch.chdir(tmp_path)
+    plot.main(["--docs", "--results", "results"])  # ./results, not the repository's
+    assert "| trpo | 0 of 30 |" in (root / "README.md").read_text()
+    assert (results / "PROVENANCE.md").exists()
     (results / "start_states.csv").write_text("env,setting,starts\nWalker2d-v5,plain\n")
     with pytest.raises(SystemExit, match="^plot.py: error: .*start_states.csv is damaged"):
         plot.main(["--results", "results", "--figures", str(figures)])

@@ -920,7 +920,7 @@ def resume_trainer(run_dir, total_steps=None):
     progress = os.path.join(run_dir, "progress.csv")
     if not os.path.exists(progress):
         return trainer, []
-    with open(progress, newline="") as f:
+    with open(progress, newline="", errors="replace") as f:  # a damaged row is dropped
         return trainer, [r for r in csv.DictReader(f) if None not in r.values() and None not in r
                          and r["iteration"].isdigit() and int(r["iteration"]) <= trainer.iteration]
 
@@ -1127,6 +1127,16 @@ def write_video(frames, path, fps):
         plt.close(fig)
 
 
+def x_display_dead(display):
+    """Whether ``display`` is a local X display (":N") that no X server listens on, by the
+    sockets of /proc/net/unix (abstract ones too); False where that cannot be told."""
+    if not display.startswith(":") or not os.path.exists("/proc/net/unix"):
+        return False
+    with open("/proc/net/unix") as f:
+        name = f"/tmp/.X11-unix/X{display[1:].split('.')[0]}"
+        return not any(line.rstrip().endswith(name) for line in f)
+
+
 def watch(path, episodes=None, video=None, render=False):
     """Score a saved policy (deterministic, plain resets, the run's own evaluation seeds);
     optionally film its first episode to ``video`` or show it on screen. ``episodes``
@@ -1143,15 +1153,14 @@ def watch(path, episodes=None, video=None, render=False):
         from matplotlib import animation
         if not animation.writers.is_available("ffmpeg"):
             raise UserError("writing .mp4 needs ffmpeg (apt-get install ffmpeg); or ask for a .gif")
-    display = os.environ.get("DISPLAY", "")  # a local X display ":N" has a socket to check
-    x_socket = f"/tmp/.X11-unix/X{display[1:].split('.')[0]}" if display.startswith(":") else ""
+    display = os.environ.get("DISPLAY", "")
     if render and sys.platform.startswith("linux") and not os.environ.get("WAYLAND_DISPLAY") and (
-            not display or x_socket and not os.path.exists(x_socket)):  # else GLFW aborts
+            not display or x_display_dead(display)):  # GLFW aborts on a dead one
         why = f"DISPLAY={display} has no X server" if display else "none is set (DISPLAY)"
         raise UserError(f"--render needs a display and {why}; film it instead with --video "
                         "FILE.gif")
     cfg, policy, obs_norm = load_policy(path)
-    if video and not os.environ.get("DISPLAY"):
+    if video and (not display or x_display_dead(display)):
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering
     env = make_env(cfg.env, render_mode="human" if render else "rgb_array" if video else None)
     if (env.observation_space.shape[0], env.action_space.shape[0]) != \
@@ -1339,7 +1348,7 @@ def main(argv=None):
         sys.exit(f"trpo_ou.py: error: {e}")
     except OSError as e:  # a folder that cannot be written, ...
         sys.exit(f"trpo_ou.py: error: {e.strerror or e}: {e.filename or '(no file named)'}")
-    except KeyboardInterrupt:  # before training started: nothing was written yet
+    except KeyboardInterrupt:  # before training started, or in --eval: nothing half written
         sys.exit("trpo_ou.py: interrupted")
 
 

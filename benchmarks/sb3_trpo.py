@@ -128,7 +128,7 @@ class ProgressLogger(BaseCallback):
         self.writer, self.file = writer, file
         self.vec_normalize, self.eval_env, self.args = vec_normalize, eval_env, args
         self.start_time = start_time
-        self.iteration, self.episodes = 0, 0
+        self.iteration, self.episodes, self.written = 0, 0, 0  # written: rows on disk
         self.next_eval = args.eval_every
         self.ep_returns, self.ep_lengths = [], []
 
@@ -172,6 +172,7 @@ class ProgressLogger(BaseCallback):
         row["time_s"] = time.perf_counter() - self.start_time
         self.writer.writerow(row)
         self.file.flush()
+        self.written += 1
         if row["eval_return"] != "" and not self.args.quiet:
             train_text = "-" if row["train_return"] == "" else f"{row['train_return']:.1f}"
             print(f"iter {self.iteration:4d}  steps {self.num_timesteps:8d}  "
@@ -283,7 +284,7 @@ def train(args):
                       file=sys.stderr)
                 return 130
     except OSError as e:  # a full disk: the error names the file; no rowless file is left
-        if (logger is None or logger.iteration == 0) and os.path.exists(progress_path):
+        if (logger is None or logger.written == 0) and os.path.exists(progress_path):
             os.remove(progress_path)
         e.filename = e.filename or progress_path
         raise

@@ -125,5 +125,5 @@ def main(argv=None):
 if __name__ == "__main__":
     try:
         main()
-    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
+    except KeyboardInterrupt:  # Ctrl-C: it writes no file, and its child ends with it
         sys.exit("throughput.py: interrupted")

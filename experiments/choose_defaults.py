@@ -30,7 +30,7 @@ import trpo_ou  # atomic_write
 
 def record(results):
     runs = [r for r in plot.load_runs(results) if not r.in_progress]
-    decl = json.loads(plot.Path(reproduce.DEFAULTS).read_text())
+    decl = reproduce.read_json(reproduce.DEFAULTS)
     envs, rows, noise, peer, choice, missing = plot.defaults_rule(runs, recorded="")  # afresh
     ref = decl["reference"]["setting"]
     return missing, {
@@ -114,7 +114,7 @@ def main(argv=None):
         if NAMED not in Path(TRPO_OU).read_text():  # recorded and made the defaults
             sys.exit(f"choose_defaults.py: error: {reproduce.shown(reproduce.DEFAULTS_CHOICE)} "
                      "exists: the choice stands")
-        rec = json.loads(Path(reproduce.DEFAULTS_CHOICE).read_text())  # recorded, not made yet
+        rec = reproduce.read_json(reproduce.DEFAULTS_CHOICE)  # recorded, not made yet
     elif NAMED not in Path(TRPO_OU).read_text():  # made, and its record lost: restore that one
         sys.exit(f"choose_defaults.py: error: {reproduce.shown(TRPO_OU)} already has v2 defaults, "
                  f"but {reproduce.shown(reproduce.DEFAULTS_CHOICE)} is missing: restore it (git "

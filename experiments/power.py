@@ -44,8 +44,9 @@ def section(decl, results):
                            if r.setting == s]) for s in (decl["baseline"], decl["setting"])}
     few = {s: len(v) for s, v in groups.items() if len(v) < 2}
     if few:  # no std without two runs a side
-        raise ValueError(", ".join(f"{n} finished {s} runs on {decl['env']}" for s, n in
-                                   few.items()) + " off the replication's seeds; it needs 2 a side")
+        raise ValueError(", ".join(trpo_ou.plural(n, f"finished {s} run") + f" on {decl['env']}"
+                                   for s, n in few.items())
+                         + " off the replication's seeds; it needs 2 a side")
     dof = sum(len(v) - 1 for v in groups.values())
     sd = float(np.sqrt(sum(((v - v.mean()) ** 2).sum() for v in groups.values()) / dof))
     base = float(groups[decl["baseline"]].mean())

@@ -54,6 +54,7 @@ sys.path[:0] = [ROOT, os.path.join(ROOT, "experiments")]
 from reproduce import (
     SETTINGS,
     TOTAL_STEPS,
+    DamagedFile,
     confirm,
     flags_of,
     last_env_steps,
@@ -425,7 +426,7 @@ def check(p, args, argv):
     try:
         score_runs(args.results, args.envs, args.settings, args.episodes, args.out,
                    args.only_confirmation)
-    except trpo_ou.UserError as e:
+    except (trpo_ou.UserError, DamagedFile) as e:  # a declaration that does not parse
         p.error(str(e))
     except OSError as e:  # a full disk: the old table and .csv stay whole
         p.error(f"{e.strerror or e}: {e.filename or args.out}")
