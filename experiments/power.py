@@ -12,6 +12,7 @@ distribution with the Welch-Satterthwaite degrees of freedom of equal groups (2n
 import argparse
 import json
 import os
+import signal
 import sys
 
 import numpy as np
@@ -85,6 +86,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
     try:
         main()
     except plot.reproduce.DamagedFile as e:  # a declaration that does not parse

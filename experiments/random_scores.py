@@ -18,6 +18,7 @@ return to results/random_scores.json (and a table, results/random_scores.md):
 import argparse
 import json
 import os
+import signal
 import sys
 
 import numpy as np
@@ -78,6 +79,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
     try:
         main()
     except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
