@@ -1151,6 +1151,8 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
                          ("trpo_ou_start", "0", "other")}
     table = out.read_text()
     assert "| Pendulum-v1 | trpo | confirmation | 1 |" in table
+    one_seed = next(line for line in table.splitlines() if "| trpo | confirmation |" in line)
+    assert "+-" not in one_seed  # one seed has no spread: not "+- 0"
     assert "| Pendulum-v1 | trpo | other | 0 |" in table
     start = rows[("trpo_ou_start", "0", "other")]  # its own warm-up moves its starts
     assert start["plain_return"] != start["warmup_return"]

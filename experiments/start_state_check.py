@@ -342,7 +342,8 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
         cells.setdefault((r["env"], r["setting"], r["group"]), []).append(r)
     for (env, setting, group), rs in cells.items():
         x = np.array([[float(r[c]) for c in SCORES] for r in rs])
-        means = [f"{x[:, i].mean():.0f} +- {x[:, i].std():.0f}" for i in (0, 2, 1, 3)]
+        means = [f"{x[:, i].mean():.0f}" + (f" +- {x[:, i].std():.0f}" if len(rs) > 1 else "")
+                 for i in (0, 2, 1, 3)]  # one seed has no spread to show
         lines.append(f"| {env} | {setting} | {group} | {seeds_text(int(r['seed']) for r in rs)} "
                      "| " + " | ".join(means) + " |")
         print(lines[-1], flush=True)
