@@ -216,7 +216,7 @@ def welch(a, b):
     Welch's t-test (scipy.stats.ttest_ind, equal_var=False); NaN where undefined (fewer than
     2 seeds, or no spread at all)."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    diff = b.mean() - a.mean()
+    diff = b.mean() - a.mean() if len(a) and len(b) else math.nan  # no warning on none
     if len(a) < 2 or len(b) < 2 or a.var() + b.var() == 0:
         return diff, math.nan, math.nan, math.nan
     test = stats.ttest_ind(b, a, equal_var=False)
@@ -485,6 +485,8 @@ def pick(runs, cells):
 
 # --------------------------------------------------------------------------- tables
 def fmt_ci(values):
+    if len(values) == 0:
+        return "no runs"
     mean, low, high = t_interval(values)
     return f"{mean:.0f}" if math.isnan(low) else f"{mean:.0f} [{low:.0f}, {high:.0f}]"
 
@@ -1152,7 +1154,8 @@ def marks_block(runs, reruns):
     40k steps of the mark, then the mean over seeds), confirmation seeds 0-4."""
     def at(rs, mark):
         near = [r.eval_return[np.abs(r.eval_steps - mark) <= 40_000] for r in rs]
-        return f"{np.mean([v.mean() for v in near if len(v)]):.0f}"
+        means = [v.mean() for v in near if len(v)]
+        return f"{np.mean(means):.0f}" if means else "no runs"
     env = "Humanoid-v5"
     groups = [("TRPO, committed (seeds 0-4)", pick(runs, {(env, "trpo"): range(5)})),
               ("TRPO, rerun (seeds 0-8)", pick(reruns, {(env, "trpo"): range(9)}))]
