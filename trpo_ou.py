@@ -1154,13 +1154,14 @@ def watch(path, episodes=None, video=None, render=False):
         if not animation.writers.is_available("ffmpeg"):
             raise UserError("writing .mp4 needs ffmpeg (apt-get install ffmpeg); or ask for a .gif")
     display = os.environ.get("DISPLAY", "")
-    if render and sys.platform.startswith("linux") and not os.environ.get("WAYLAND_DISPLAY") and (
-            not display or x_display_dead(display)):  # GLFW aborts on a dead one
+    no_x = not display or x_display_dead(display)  # GLFW aborts on a dead one
+    if render and sys.platform.startswith("linux") and not os.environ.get("WAYLAND_DISPLAY") \
+            and no_x:
         why = f"DISPLAY={display} has no X server" if display else "none is set (DISPLAY)"
         raise UserError(f"--render needs a display and {why}; film it instead with --video "
                         "FILE.gif")
     cfg, policy, obs_norm = load_policy(path)
-    if video and (not display or x_display_dead(display)):
+    if video and no_x:
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering
     env = make_env(cfg.env, render_mode="human" if render else "rgb_array" if video else None)
     if (env.observation_space.shape[0], env.action_space.shape[0]) != \
