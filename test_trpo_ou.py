@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-import types
 
 import gymnasium as gym
 import numpy as np
@@ -40,7 +39,7 @@ torch.set_num_threads(1)
 
 def tiny_config(**kw):
     base = {"env": "Pendulum-v1", "total_steps": 2000, "batch_steps": 400, "hidden": "16,16",
-            "vf_epochs": 2, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 2}
+            "vf_epochs": 2, "eval_every": 1000, "eval_episodes": 1}
     return trpo_ou.Config(**{**base, **kw})
 
 
@@ -624,7 +623,7 @@ def test_sigterm_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
                              "Pendulum-v1", "--total-steps", "1000000", "--batch-steps", "200",
-                             "--checkpoint-every", "1000", "--logdir", str(run), "--quiet"],
+                             "--logdir", str(run), "--quiet"],
                             stderr=subprocess.PIPE, text=True, cwd=HERE)
     deadline = time.time() + 60
     while time.time() < deadline and (not (run / "progress.csv").exists()
@@ -663,15 +662,15 @@ def test_kill_9_leaves_a_resumable_run(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
                              "Pendulum-v1", "--total-steps", "6000", "--batch-steps", "200",
-                             "--checkpoint-every", "2", "--logdir", str(run), "--quiet"], cwd=HERE)
+                             "--logdir", str(run), "--quiet"], cwd=HERE)
     deadline = time.time() + 60
     while time.time() < deadline and (not (run / "progress.csv").exists()
                                       or len(read_rows(run / "progress.csv")) < 5):
         time.sleep(0.05)
-    proc.kill()  # SIGKILL: no handler runs; the OS drops its run-directory lock with it
+    proc.kill()  # SIGKILL: no handler runs
     proc.wait(timeout=30)
-    assert (run / "run.lock").read_text().strip() == str(proc.pid)  # the dead owner's
-    assert run_main("--resume", run, "--quiet").returncode == 0  # free to write again
+    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]
+    assert run_main("--resume", run, "--quiet").returncode == 0
     rows = read_rows(run / "progress.csv")
     assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
 
@@ -706,7 +705,7 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--total-steps", "1e5.5"], "not a whole number"),
     (["--env", "Walker2d-v3"], "use Walker2d-v5"),
     (["--video", "x.gif"], "--video works only with --eval"),
-    (["--episodes", "3", "--render"], "--episodes, --render work only with --eval"),
+    (["--episodes", "3", "--video", "x.gif"], "--episodes, --video work only with --eval"),
     (["--eval", "x", "--env", "Hopper-v5"], "--env does nothing with --eval"),
     (["--resume", "x", "--env", "Walker2d-v5"], "--env is not for --resume"),
     (["--resume", "x", "--eval", "y"], "do not go together"),
@@ -718,15 +717,7 @@ def test_a_checkpoint_of_another_env_is_refused(tmp_path):
     (["--ou", "--warmup-sigma", "nan"], "--warmup-sigma must be"),
     (["--ou", "--ou-dt", "inf", "--total-steps", "1"], "--ou-dt must be finite"),
     (["--ou-start", "--warmup-dt", "inf", "--total-steps", "1"], "--warmup-dt must be finite"),
-    (["--warmup-prob", "0.5", "--total-steps", "1"], "--warmup-prob does nothing without"),
-    (["--ou-explore", "--warmup-steps", "3", "--total-steps", "1"], "--warmup-steps does nothing"),
-    (["--ou-start", "--explore-noise", "white", "--total-steps", "1"], "--explore-noise does"),
-    (["--ou-sigma", "0.5", "--ou-x0", "stationary", "--total-steps", "1"], "--ou-x0 do nothing"),
     (["--ou", "--no-ou-explore", "--total-steps", "1"], "does not go with --no-ou-start"),
-    (["--ou-explore", "--explore-noise", "white", "--ou-dt", "0.1", "--total-steps", "1"],
-     "--ou-dt does nothing with the flags given"),
-    (["--ou-start", "--warmup-sigma", "0.3", "--ou-sigma", "0.5", "--total-steps", "1"],
-     "--ou-sigma does nothing with the flags given"),
     (["--log-std-init", "nan"], "--log-std-init must be finite"),
     (["--batch-steps", "1"], "--batch-steps must be >= 2"),  # one step: advantages all 0
     (["--logdir", ""], "argument --logdir: an empty path"),  # not the default runs/...
@@ -767,16 +758,15 @@ def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
     finally:
         trpo_ou.Trainer.iterate = original
     assert not os.path.exists(os.path.join(run, "checkpoint.pt"))  # no stale run to resume
-    out = run_main("--resume", run, "--quiet")  # the new run (seed 2), from its config.json
-    assert out.returncode == 0 and "starting it again from its config.json" in out.stdout
-    assert torch.load(os.path.join(run, "checkpoint.pt"), weights_only=False)["config"]["seed"] == 2
+    out = run_main("--resume", run, "--quiet")
+    assert out.returncode == 1 and "stopped in its first iteration" in out.stderr
     # A run killed mid-row: the torn last line is dropped and recomputed.
     whole = str(tmp_path / "whole")
-    trpo_ou.train(tiny_config(checkpoint_every=1), whole, quiet=True)
+    trpo_ou.train(tiny_config(), whole, quiet=True)
     expected = read_rows(os.path.join(whole, "progress.csv"))
     ckpt = torch.load(os.path.join(whole, "checkpoint.pt"), weights_only=False)
     cut = str(tmp_path / "cut")
-    trpo_ou.train(tiny_config(checkpoint_every=1, total_steps=1200), cut, quiet=True)
+    trpo_ou.train(tiny_config(total_steps=1200), cut, quiet=True)
     with open(os.path.join(cut, "progress.csv"), "a") as f:
         f.write("4,1600,0,8,-1200.5,20")  # half a row, no newline
     ckpt = torch.load(os.path.join(cut, "checkpoint.pt"), weights_only=False)
@@ -908,42 +898,12 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     assert signal.getsignal(signal.SIGTERM) == handler
 
 
-def test_an_mp4_is_written_by_name_through_a_temporary_that_keeps_its_extension(tmp_path,
-                                                                                monkeypatch):
-    from matplotlib import animation
-    names = []
-
-    class FakeFFMpeg:  # stands in for ffmpeg (not needed on this machine): writes by name
-        def __init__(self, fps):
-            pass
-
-        @contextlib.contextmanager
-        def saving(self, fig, name, dpi):
-            names.append(name)
-            with open(name, "wb") as f:
-                yield types.SimpleNamespace(grab_frame=lambda: f.write(b"frame"))
-            if len(names) == 2:  # the second video: ffmpeg fails after writing part of it
-                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), name)
-    monkeypatch.setattr(animation, "FFMpegWriter", FakeFFMpeg)
-    path, frames = tmp_path / "clip.mp4", [np.zeros((20, 30, 3), np.uint8)] * 3
-    trpo_ou.write_video(frames, str(path), 25)
-    assert path.read_bytes() == b"frame" * 3 and names[0].endswith(".mp4")  # format by name
-    with pytest.raises(OSError) as failed:
-        trpo_ou.write_video(frames[:1], str(path), 25)
-    assert failed.value.filename == str(path)  # the error names the video, not the temporary
-    assert path.read_bytes() == b"frame" * 3 and os.listdir(tmp_path) == ["clip.mp4"]
-
-
 def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     run = tmp_path / "run"
     trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)
     before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json")}
 
-    real_save = torch.save
-
     def full_disk(obj, f):
-        if isinstance(f, io.BytesIO):  # the in-memory snapshot: no disk involved
-            return real_save(obj, f)
         f.write(b"half a checkpoint")
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(f.name))
     monkeypatch.setattr(torch, "save", full_disk)
@@ -953,10 +913,9 @@ def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     assert "checkpoint.pt holds iteration 2" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
     assert (run / "checkpoint.pt").read_bytes() == before["checkpoint.pt"]  # the last good one
-    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv",
-                                       "run.lock"]  # no .tmp
-    # Rows 3-4 were written before the checkpoint at row 4 failed; a resume redoes them.
-    assert len(read_rows(run / "progress.csv")) == 4
+    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]  # no .tmp
+    # Row 3 was written before its checkpoint failed; a resume redoes it.
+    assert len(read_rows(run / "progress.csv")) == 3
 
 
 def test_step_counts_accept_scientific_and_underscored_forms():
@@ -971,17 +930,6 @@ def test_help_shows_each_default_once():
     # One per setting, plus --logdir and --episodes.
     assert text.count("(default: ") == len(dataclasses.fields(trpo_ou.Config)) + 2
     assert "(default: 1000000)" in text and "(default: runs/ENV_VARIANT_seedSEED_TIME)" in text
-
-
-def test_the_run_lock_is_let_go_when_train_returns_or_refuses(tmp_path):
-    run = str(tmp_path / "run")
-    trpo_ou.train(tiny_config(total_steps=800), run, quiet=True)
-    with pytest.raises(trpo_ou.UserError, match="already holds a run") as refused:
-        trpo_ou.train(tiny_config(total_steps=800), run, quiet=True)
-    trpo_ou.lock_run_dir(run).close()  # no RunInUse: the refused start let go of it
-    assert refused.tb is not None  # (its traceback, which holds open_run's frame, lives on)
-    trpo_ou.train(None, run, resume=True, quiet=True)  # finished: it says so and returns
-    trpo_ou.lock_run_dir(run).close()
 
 
 def test_resume_says_what_it_does_and_extends_the_budget(tmp_path):
@@ -1011,27 +959,12 @@ def test_resume_says_what_it_does_and_extends_the_budget(tmp_path):
     assert json.loads((tmp_path / "short" / "config.json").read_text())["total_steps"] == 2000
 
 
-def test_render_without_a_display_is_one_line(tmp_path):
-    trpo_ou.train(tiny_config(total_steps=400), str(tmp_path / "run"), quiet=True)
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    out = subprocess.run([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--eval",
-                          str(tmp_path / "run"), "--render"], capture_output=True, text=True,
-                         env=env, cwd=HERE, timeout=120, check=False)
-    assert out.returncode == 1 and out.stderr.count("\n") == 1 and "needs a display" in out.stderr
-    dead = next(f":{n}" for n in range(99, 200) if trpo_ou.x_display_dead(f":{n}"))
-    with pytest.MonkeyPatch.context() as m:  # set, but no X server there: GLFW would abort
-        m.setenv("DISPLAY", dead)
-        m.delenv("WAYLAND_DISPLAY", raising=False)
-        out = run_main("--eval", str(tmp_path / "run"), "--render")
-    assert out.returncode == 1 and f"DISPLAY={dead} has no X server" in out.stderr
-
-
-def test_eval_of_a_folder_without_checkpoint_names_the_files_it_holds(tmp_path):
+def test_eval_of_a_folder_without_checkpoint_is_one_line(tmp_path):
     trpo_ou.train(tiny_config(total_steps=400), str(tmp_path / "run"), quiet=True)
     os.makedirs(tmp_path / "cell")
     os.replace(tmp_path / "run" / "checkpoint.pt", tmp_path / "cell" / "policy_seed0.pt")
     out = run_main("--eval", str(tmp_path / "cell"))
-    assert out.returncode != 0 and "it holds policy_seed0.pt: pass that file" in out.stderr
+    assert out.returncode == 1 and "no checkpoint at" in out.stderr and out.stderr.count("\n") == 1
     out = run_main("--eval", str(tmp_path / "cell" / "policy_seed0.pt"), "--episodes", "1")
     assert out.returncode == 0 and "Pendulum-v1: 1 episode, return" in out.stdout
 
@@ -1295,10 +1228,6 @@ def test_combined_setting_gives_each_part_its_own_ou_settings():
     (["--seed", "-1"], "--seed must be an integer in [0, 2^32 - 1], got -1"),
     (["--seed", "99999999999999999999999"], "got 99999999999999999999999"),
     (["--eval-seed", "-5"], "--eval-seed must be an integer in [0, 2^32 - 1]"),
-    (["--ou-explore", "--ou-sigma", "0"], "no noise: these settings amount to plain TRPO"),
-    (["--ou", "--ou-sigma", "0"], "amount to --ou-start alone"),
-    (["--ou-start", "--warmup-steps", "0"], "no warm-up: these settings amount to plain TRPO"),
-    (["--ou", "--warmup-prob", "0"], "amount to --ou-explore alone"),
     (["--batch-steps", "100000000", "--total-steps", "1000"], "at most 10,000,000"),
     (["--batch-steps", "5000", "--total-steps", "1000"], "more than --total-steps 1,000"),
     (["--cg-iters", "100000"], "--cg-iters must be at most 1,000"),
@@ -1325,7 +1254,7 @@ def test_ou_noise_takes_the_command_line_words_for_x0():
 
 def test_resume_in_a_folder_without_a_run_leaves_it_as_it_was(tmp_path):
     out = run_main("--resume", tmp_path)
-    assert out.returncode == 1 and "no run in" in out.stderr and os.listdir(tmp_path) == []
+    assert out.returncode == 1 and "no checkpoint.pt in" in out.stderr and os.listdir(tmp_path) == []
 
 
 def test_a_logdir_that_is_a_file_is_named_so(tmp_path):
@@ -1334,7 +1263,8 @@ def test_a_logdir_that_is_a_file_is_named_so(tmp_path):
     assert out.returncode == 1 and "file is not a directory" in out.stderr
 
 
-def test_a_run_stopped_before_its_first_checkpoint_resumes_from_its_config(tmp_path, monkeypatch):
+def test_a_run_stopped_in_its_first_iteration_starts_again_with_overwrite(tmp_path,
+                                                                          monkeypatch):
     cfg = tiny_config(total_steps=1200)
     trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
     original = trpo_ou.Trainer.iterate
@@ -1345,33 +1275,35 @@ def test_a_run_stopped_before_its_first_checkpoint_resumes_from_its_config(tmp_p
     with pytest.raises(KeyboardInterrupt):
         trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True)
     monkeypatch.setattr(trpo_ou.Trainer, "iterate", original)
-    assert sorted(os.listdir(tmp_path / "cut")) == ["config.json", "progress.csv", "run.lock"]
+    assert sorted(os.listdir(tmp_path / "cut")) == ["config.json", "progress.csv"]
     again = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "cut")
-    assert again.returncode == 1 and "stopped before its first checkpoint: --resume it" in \
+    assert again.returncode == 1 and "stopped in its first iteration; pass --overwrite" in \
         again.stderr
-    resumed = run_main("--resume", tmp_path / "cut", "--quiet")
-    assert resumed.returncode == 0 and "starting it again from its config.json" in resumed.stdout
+    resumed = run_main("--resume", tmp_path / "cut")
+    assert resumed.returncode == 1 and "start it again with its flags and --overwrite" in \
+        resumed.stderr
+    trpo_ou.train(cfg, str(tmp_path / "cut"), overwrite=True, quiet=True)
     assert read_rows(tmp_path / "cut" / "progress.csv") == \
         read_rows(tmp_path / "whole" / "progress.csv")
 
 
-def test_the_first_iteration_is_checkpointed(tmp_path, monkeypatch):
+def test_every_iteration_is_checkpointed(tmp_path, monkeypatch):
     original = trpo_ou.Trainer.iterate
 
-    def killed_in_second(self):
-        if self.iteration == 1:
+    def killed_in_third(self):
+        if self.iteration == 2:
             raise KeyboardInterrupt
         return original(self)
-    monkeypatch.setattr(trpo_ou.Trainer, "iterate", killed_in_second)
+    monkeypatch.setattr(trpo_ou.Trainer, "iterate", killed_in_third)
     with pytest.raises(KeyboardInterrupt):
-        trpo_ou.train(tiny_config(checkpoint_every=10), str(tmp_path / "run"), quiet=True)
-    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["counters"][0] == 1
+        trpo_ou.train(tiny_config(), str(tmp_path / "run"), quiet=True)
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["counters"][0] == 2
 
 
 def test_a_stop_in_the_middle_of_an_iteration_keeps_the_last_whole_one(tmp_path, monkeypatch):
     """The signal lands after a batch was collected (the env has moved on): the run must
-    keep the state after the previous iteration, from memory, as no checkpoint holds it."""
-    cfg = tiny_config(total_steps=2400, checkpoint_every=100, ou_explore=True)
+    keep the state after the previous iteration, not the one the env is in."""
+    cfg = tiny_config(total_steps=2400, ou_explore=True)
     trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
     original, calls = trpo_ou.Sampler.collect, []
 
@@ -1407,27 +1339,8 @@ def test_a_stop_signal_ends_a_huge_batch_at_once(tmp_path):
     _, err = proc.communicate(timeout=30)
     assert time.time() - sent < 5  # about a second, on a loaded machine
     assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err
-    assert "before its first whole iteration" in err
+    assert "there is no checkpoint yet" in err
     assert not (run / "checkpoint.pt").exists() and (run / "config.json").exists()
-
-
-def test_a_run_directory_has_one_writer(tmp_path):
-    """flock conflicts between two opens of the file, in one process as in two: the lock
-    held here stands for a live training process (test_kill_9_... shows that a SIGKILLed
-    one leaves no stale lock)."""
-    run = tmp_path / "run"
-    trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)
-    before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json", "progress.csv")}
-    with trpo_ou.lock_run_dir(str(run)):
-        for args in (["--resume", run, "--total-steps", 800],
-                     ["--env", "Pendulum-v1", "--total-steps", 400, "--batch-steps", 200,
-                      "--logdir", run, "--overwrite"]):
-            out = run_main(*args)
-            assert out.returncode == 75, out.stderr
-            assert f"is in use by process {os.getpid()}" in out.stderr
-            assert len(out.stderr.strip().splitlines()) == 1
-        assert {p: (run / p).read_bytes() for p in before} == before  # nothing touched
-    assert run_main("--resume", run, "--total-steps", 800, "--quiet").returncode == 0
 
 
 def test_evaluate_scores_the_mean_action_from_plain_resets(tmp_path):
@@ -1452,15 +1365,6 @@ def test_evaluate_scores_the_mean_action_from_plain_resets(tmp_path):
     returns, _ = trpo_ou.evaluate(trainer.eval_env, trainer.policy, trainer.obs_norm, 3,
                                   trainer.cfg.eval_seed)
     np.testing.assert_allclose(returns, expected, rtol=1e-12)
-
-
-def test_help_is_grouped_and_every_setting_is_in_one_group():
-    names = [n for group in trpo_ou.HELP_GROUPS.values() for n in group.split()]
-    assert sorted(names) == sorted(f.name for f in dataclasses.fields(trpo_ou.Config))
-    out = run_main("--help").stdout
-    positions = [out.index(f"\n{title}:") for title in trpo_ou.HELP_GROUPS]
-    assert positions == sorted(positions)
-    assert out.index("\n  --max-kl") < positions[1] < out.index("\n  --ou-sigma") < positions[2]
 
 
 # ---- docs, provenance, statistics (issue 20)
@@ -1538,8 +1442,8 @@ import importlib.util  # this section's own imports, kept with it
 import reproduce  # experiments/ is on sys.path above
 
 REPRODUCE = os.path.join(HERE, "experiments", "reproduce.py")
-TINY_FLAGS = ("--batch-steps 100 --hidden 16,16 --vf-epochs 2 --eval-every 0 --eval-episodes 1 "
-              "--checkpoint-every 1")  # 20 iterations of 2,000 steps, a checkpoint after each
+TINY_FLAGS = "--batch-steps 100 --hidden 16,16 --vf-epochs 2 --eval-every 0 --eval-episodes 1"
+# 20 iterations of 2,000 steps
 
 
 def children_of():
@@ -1619,6 +1523,41 @@ def test_a_task_on_a_worker_that_cannot_see_the_results_fails_in_one_line(tmp_pa
     assert "\n" not in str(e.value)
     with pytest.raises(RuntimeError, match="has no repository at"):
         reproduce.dask_task(str(tmp_path), str(tmp_path), ".reproduce-token", [])
+
+
+def test_a_run_directory_has_one_writer(tmp_path):
+    """flock conflicts between two opens of the file, in one process as in two: the lock
+    held here stands for a live run of another grid."""
+    results, run = tmp_path / "results", tmp_path / "results" / "Pendulum-v1" / "trpo" / "seed0"
+    grid = [REPRODUCE, "--run", "Pendulum-v1", "trpo", "0", "--results", str(results),
+            "--trpo-flags", TINY_FLAGS]
+    assert subprocess.run([sys.executable, *grid, "--total-steps", "400"], cwd=HERE,
+                          capture_output=True, check=False).returncode == 0
+    before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json", "progress.csv")}
+    lock, _ = reproduce.lock_run_dir(str(run))
+    with lock:
+        lock.truncate(0)
+        lock.write("12345\n")
+        lock.flush()
+        out = subprocess.run([sys.executable, *grid, "--total-steps", "800"], cwd=HERE,
+                             capture_output=True, text=True, check=False)
+        assert out.returncode == 75 and "is in use by process 12345" in out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1
+        assert {p: (run / p).read_bytes() for p in before} == before  # nothing touched
+    assert reproduce.run("Pendulum-v1", "trpo", 0, 800, str(results),
+                         TINY_FLAGS.split())[0] == 0  # free again
+    assert reproduce.last_env_steps(str(run)) == 800
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="reads /proc (Linux)")
+def test_the_run_holds_the_lock_of_its_directory(tmp_path, monkeypatch):
+    # The run's own process holds the lock too: were it only the grid's, a killed grid task
+    # would free the directory while its orphan still writes there.
+    holds = ("import os, sys; sys.exit(0 if any(os.path.realpath(f'/proc/self/fd/{n}')"
+             ".endswith('run.lock') for n in os.listdir('/proc/self/fd')) else 3)")
+    monkeypatch.setattr(reproduce, "command_of", lambda *args: [sys.executable, "-c", holds])
+    code, message = reproduce.run("Pendulum-v1", "trpo", 1, 400, str(tmp_path))
+    assert code == 0, message
 
 
 def test_a_task_waits_while_its_run_is_in_use(tmp_path, monkeypatch):
@@ -1729,8 +1668,8 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
      "--trpo-flags: unrecognized arguments: --nope 1"),
     (["--run", "Pendulum-v1", "trpo", "0", "--trpo-flags", "--batch-steps 0"],
      "--trpo-flags with trpo: --batch-steps must be >= 2"),
-    (["--groups", "paper", "--print-commands", "--trpo-flags", "--warmup-prob 0.5"],
-     "--trpo-flags with trpo: --warmup-prob does nothing without --ou-start"),
+    (["--groups", "paper", "--print-commands", "--trpo-flags", "--ou --no-ou-start"],
+     "--trpo-flags with trpo: --ou turns both parts on"),
     (["--groups", "paper", "--print-commands", "--trpo-flags", "--logdir x --video y"],
      "--trpo-flags: --logdir, --video are not a training setting"),
     (["--groups", "paper", "--print-commands", "--trpo-flags", "--env Nope-v9"],

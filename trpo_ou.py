@@ -31,9 +31,7 @@ import copy
 import csv
 import dataclasses
 import functools
-import glob
 import importlib.metadata
-import io
 import itertools
 import json
 import math
@@ -46,11 +44,6 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from typing import NamedTuple
-
-try:
-    import fcntl  # the run-directory lock
-except ImportError:  # Windows
-    fcntl = None
 
 import gymnasium as gym
 import numpy as np
@@ -122,7 +115,6 @@ class Config:
     eval_every: int = arg(25_000, "evaluate every this many simulator steps (0: only at the end)")
     eval_episodes: int = arg(5, "deterministic evaluation episodes")
     eval_seed: int = arg(1_000_000, "env seed of the first evaluation episode (then +1, ...)")
-    checkpoint_every: int = arg(10, "checkpoint every this many iterations (and at the end)")
 
     def validate(self):
         """Raise UserError naming the first bad setting. The tests are true for good values,
@@ -131,7 +123,7 @@ class Config:
             ("total_steps max_kl cg_iters backtrack_iters vf_lr vf_minibatch", lambda v: v > 0,
              "> 0"),
             ("batch_steps", lambda v: v >= 2, ">= 2 (advantages are normalised over a batch)"),
-            ("obs_clip reward_clip ou_theta ou_dt eval_episodes checkpoint_every",
+            ("obs_clip reward_clip ou_theta ou_dt eval_episodes",
              lambda v: v > 0, "> 0"),
             ("damping vf_epochs ou_sigma warmup_steps warmup_retries eval_every",
              lambda v: v >= 0, ">= 0"),
@@ -154,7 +146,7 @@ class Config:
                 if not ok(getattr(self, name)):
                     raise UserError(f"--{name.replace('_', '-')} must be {good}, "
                                     f"got {getattr(self, name)!r}")
-        check_bounds(self)  # seeds, caps, budget, parts switched off: in the plumbing
+        check_bounds(self)  # seeds, caps, budget: in the plumbing
 
     @property
     def hidden_sizes(self):
@@ -699,28 +691,18 @@ class Trainer:
 # watching, CLI.
 # =====================================================================================
 
-# -------------------------------------------------- what one iteration may take
-# Bounds that keep one iteration finite (Config.validate; the memory bound is in Trainer).
-SEED_MAX = 2 ** 32 - 1
+# ------------------------- what one iteration may take (Config.validate and Trainer ask)
 CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
         "vf_epochs": 1_000, "eval_episodes": 10_000, "warmup_steps": 10_000,
         "warmup_retries": 1_000}
-SWITCHED_OFF = [  # [OU] (part, a setting of it that switches it off at 0, why)
-    ("ou_explore", "ou_sigma", "--ou-sigma 0 gives part 2 (exploration) no noise"),
-    ("ou_start", "warmup_steps", "--warmup-steps 0 gives part 1 (start states) no warm-up"),
-    ("ou_start", "warmup_prob", "--warmup-prob 0 gives part 1 (start states) no warm-up")]
-PLAIN = {"trpo": "plain TRPO (no OU flag)", "trpo_ou_start": "--ou-start alone (the rest as given)",
-         "trpo_ou_explore": "--ou-explore alone (the rest as given)"}
 
 
 def check_bounds(cfg):
-    """Refuse, as UserError, seeds outside what numpy and torch take, settings that make one
-    iteration unbounded, a batch above the budget, and [OU] settings that switch a part of
-    the strategy off while the run carries its name."""
-    for name in ("seed", "eval_seed"):
-        if not 0 <= getattr(cfg, name) <= SEED_MAX:
-            raise UserError(f"--{name.replace('_', '-')} must be an integer in "
-                            f"[0, 2^32 - 1], got {getattr(cfg, name)}")
+    """Refuse seeds that numpy or torch cannot take, settings that make one iteration
+    unbounded, and a batch above the budget."""
+    if bad := next((n for n in ("seed", "eval_seed") if not 0 <= getattr(cfg, n) < 2 ** 32), 0):
+        raise UserError(f"--{bad.replace('_', '-')} must be an integer in [0, 2^32 - 1], got "
+                        f"{getattr(cfg, bad)}")
     for name, cap in CAPS.items():  # beyond these one iteration takes hours or forever
         if getattr(cfg, name) > cap:
             raise UserError(f"--{name.replace('_', '-')} must be at most {cap:,}, got "
@@ -728,24 +710,19 @@ def check_bounds(cfg):
     if cfg.batch_steps > cfg.total_steps:
         raise UserError(f"--batch-steps {cfg.batch_steps:,} is more than --total-steps "
                         f"{cfg.total_steps:,}: the first batch alone would pass the budget")
-    for part, name, why in SWITCHED_OFF:  # [OU] it would train something else under its name
-        if getattr(cfg, part) and getattr(cfg, name) == 0:
-            same = dataclasses.replace(cfg, **{part: False}).variant
-            raise UserError(f"{why}: these settings amount to {PLAIN[same]}; give that instead")
 
 
 def check_memory(cfg, obs_dim, act_dim):
-    """Refuse settings whose one iteration would need more than half of this machine's
-    memory. A rough upper bound: per batch row the float64 batch, its normalised float32
-    copies and the activations kept for double backprop; per parameter about 40 bytes."""
+    """Refuse a batch whose iteration needs over half of this machine's memory, by a rough
+    bound: per row the float64 batch, its float32 copies and the activations kept for double
+    backprop; per parameter about 40 bytes, twice (policy and value net)."""
     try:
         total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (AttributeError, ValueError, OSError):  # not a POSIX system: no check
         return
-    hidden = cfg.hidden_sizes
-    per_row = 8 * (2 * obs_dim + act_dim + 5) + 16 * obs_dim + 4 * 8 * sum(hidden)
-    params = sum((a + 1) * b for a, b in itertools.pairwise([obs_dim, *hidden, act_dim + 1]))
-    need = cfg.batch_steps * per_row + 40 * 2 * params
+    h = cfg.hidden_sizes
+    need = (cfg.batch_steps * (8 * (2 * obs_dim + act_dim + 5) + 16 * obs_dim + 32 * sum(h))
+            + 80 * sum((a + 1) * b for a, b in itertools.pairwise([obs_dim, *h, act_dim + 1])))
     if need > total / 2:
         raise UserError(f"--batch-steps {cfg.batch_steps:,} with --hidden {cfg.hidden} needs "
                         f"about {need / 2 ** 30:.1f} GiB for one iteration on {cfg.env}, more "
@@ -764,10 +741,9 @@ def get_env_state(env):
     RNG, the simulator state and the wrappers' counters. For MuJoCo it is the whole MjData,
     derived quantities included (Humanoid's reward reads body positions before stepping)."""
     base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
-    warmup = find_wrapper(env, OUStartStates)
     state = {"np_random": base.np_random.bit_generator.state,
              "elapsed": limit._elapsed_steps if limit else None,
-             "warmup": warmup.state_dict() if warmup else None}
+             "warmup": w.state_dict() if (w := find_wrapper(env, OUStartStates)) else None}
     if hasattr(base, "model") and hasattr(base, "data"):
         state["mujoco"] = copy.copy(base.data)
     elif hasattr(base, "state"):  # classic control
@@ -795,18 +771,12 @@ CHECKPOINT_ERRORS = (OSError, EOFError, RuntimeError, KeyError, TypeError, Value
 
 
 def atomic_write(path, write, mode="w"):
-    """write(f) into a temporary file, then rename it over ``path``: a crash never leaves a
-    half file, and a failed write (a full disk) leaves ``path`` as it was and no temporary.
-    Its OSError names ``path``. With ``mode`` None, write(name) writes the temporary itself;
-    its name keeps ``path``'s extension (ffmpeg reads the format from it)."""
-    root, ext = os.path.splitext(path)
-    tmp = f"{path}.tmp" if mode else f"{root}.tmp{ext}"
+    """write(f) into a temporary, renamed over ``path``: a crash never leaves a half file, a
+    failed write (a full disk) leaves ``path`` as it was, and its OSError names ``path``."""
+    tmp = f"{path}.tmp"
     try:
-        if mode is None:
-            write(tmp)
-        else:
-            with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
-                write(f)
+        with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
+            write(f)
         os.replace(tmp, path)
     except OSError as e:
         if e.filename in (None, tmp):
@@ -817,19 +787,21 @@ def atomic_write(path, write, mode="w"):
             os.remove(tmp)
 
 
+def saved_config(saved):
+    """The Config of a saved dict (config.json, a checkpoint's): a file older than the named
+    sets of defaults ran at v1; a setting since dropped (checkpoint_every) is left out."""
+    names = {f.name for f in dataclasses.fields(Config)}
+    return Config(**{"defaults": "v1", **{k: v for k, v in saved.items() if k in names}})
+
+
 def load_checkpoint(path):
     """The checkpoint dict of a checkpoint file or run directory, and its Config."""
-    if os.path.isdir(path):
-        held = sorted(os.path.basename(p) for p in glob.glob(os.path.join(path, "*.pt")))
-        if "checkpoint.pt" not in held and held:
-            raise UserError(f"no checkpoint.pt in {path}; it holds {', '.join(held)}: pass "
-                            + ("that file" if len(held) == 1 else "one of those files"))
-        path = os.path.join(path, "checkpoint.pt")
+    path = os.path.join(path, "checkpoint.pt") if os.path.isdir(path) else path
     if not os.path.isfile(path):
         raise UserError(f"no checkpoint at {path}")
     try:
         ckpt = torch.load(path, weights_only=False)  # our own file: it holds numpy RNG states
-        cfg = Config(**{"defaults": "v1", **ckpt["config"]})  # older files: all v1
+        cfg = saved_config(ckpt["config"])
         ckpt["policy"], ckpt["obs_norm"], ckpt["counters"]  # present?
     except CHECKPOINT_ERRORS as e:
         raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: {e}")
@@ -841,9 +813,7 @@ def read_config(run_dir):
     try:
         with open(os.path.join(run_dir, "config.json")) as f:
             config = json.load(f)
-        names = {f.name for f in dataclasses.fields(Config)}
-        cfg = Config(**{"defaults": "v1", **{k: v for k, v in config.items() if k in names}})
-        cfg.validate()  # older files name no set of defaults: all theirs are v1
+        (cfg := saved_config(config)).validate()
     except (OSError, ValueError, TypeError, AttributeError) as e:
         raise UserError(f"{run_dir} has no readable config.json ({type(e).__name__}: {e})")
     return config, cfg
@@ -860,8 +830,7 @@ def versions():
 
 
 def code_version():
-    """The git commit of this file's checkout and whether its tracked files were unchanged;
-    None for both where that cannot be known (no git, not a checkout)."""
+    """The git commit of this file's checkout, and whether its tracked files are unchanged."""
     def git(*args):
         return subprocess.run(["git", "-C", os.path.dirname(os.path.abspath(__file__)), *args],
                               capture_output=True, text=True, timeout=10, check=True).stdout
@@ -872,35 +841,9 @@ def code_version():
         return {"commit": None, "clean": None}
 
 
-class RunInUse(UserError):
-    """The run directory is locked by another live process (exit status 75, EX_TEMPFAIL)."""
-
-
-def lock_run_dir(run_dir):
-    """Make ``run_dir`` this process's alone: an exclusive flock on run_dir/run.lock, which
-    holds the owner's PID. The OS drops the lock when the process ends, kill -9 included,
-    so no lock is ever stale. Returns the open file; keep it open for the run's life."""
-    f = open(os.path.join(run_dir, "run.lock"), "a+")  # noqa: SIM115 (open: the lock's life)
-    if fcntl is None:  # no flock (Windows): one writer is the user's care
-        return f
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.seek(0)
-        pid = f.read().strip() or "unknown"
-        f.close()
-        raise RunInUse(f"{run_dir} is in use by process {pid}: a run directory has one "
-                       "writer; wait for it to end, or stop it") from None
-    f.truncate(0)  # in append mode the write goes to the (new) end
-    f.write(f"{os.getpid()}\n")
-    f.flush()
-    return f
-
-
 def resume_trainer(run_dir, total_steps=None):
-    """The Trainer of the run in ``run_dir`` and the rows of progress.csv it keeps (up to its
-    checkpoint; partial or later rows are dropped). ``total_steps`` gives the run a new
-    budget (to extend a finished run)."""
+    """The Trainer of the run in ``run_dir`` and the rows of progress.csv up to its checkpoint
+    (a partial row is dropped). ``total_steps`` gives it a new budget (to extend it)."""
     ckpt, cfg = load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
     config, _ = read_config(run_dir)
     if config.get("env") != cfg.env:
@@ -926,50 +869,35 @@ def resume_trainer(run_dir, total_steps=None):
 
 
 def open_run(cfg, run_dir, resume, overwrite, total_steps):
-    """Lock ``run_dir``, then load the run there to resume it (``total_steps``: a new budget)
-    or start a new one (config.json). Returns (trainer, the rows of progress.csv it keeps,
-    the open lock), or closes the lock and raises."""
+    """Load the run in ``run_dir`` to resume it (``total_steps``: a new budget), or start a
+    new one there (config.json). Returns (trainer, the rows of progress.csv it keeps)."""
     config_path, ckpt_path, progress = (os.path.join(run_dir, name) for name in
                                         ("config.json", "checkpoint.pt", "progress.csv"))
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
         raise UserError(f"{run_dir} is not a directory")
     if resume and not os.path.isdir(run_dir):
         raise UserError(f"no run directory {run_dir}")
-    if resume and not (os.path.exists(ckpt_path) or os.path.exists(config_path)):
-        raise UserError(f"no run in {run_dir} (no checkpoint.pt, no config.json) to resume")
-    lock = lock_run_dir(run_dir) if resume else None
-    try:
-        if resume and not os.path.exists(ckpt_path) and os.path.exists(config_path):
-            _, cfg = read_config(run_dir)
-            if total_steps is not None:
-                cfg.total_steps = total_steps
-            print(f"{run_dir} has no checkpoint (it stopped before its first one): starting it "
-                  "again from its config.json")
-            resume = overwrite = True
-        if resume and not overwrite:
-            return (*resume_trainer(run_dir, total_steps), lock)
-        trainer = Trainer(cfg)  # validates the settings before anything is written
-        if not resume:
-            os.makedirs(run_dir, exist_ok=True)
-            lock = lock_run_dir(run_dir)
-        old = [path for path in (ckpt_path, progress) if os.path.exists(path)]
-        if old and not overwrite:
-            how = ("--resume it, or pass --overwrite" if ckpt_path in old
-                   else "it stopped before its first checkpoint: --resume it (it starts again "
-                   "from its config.json), or pass --overwrite")
-            raise UserError(f"{run_dir} already holds a run: {how}")
-        for path in old:  # --overwrite: none of the old run
-            os.remove(path)
-        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
-                  "code": code_version()}
-        atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
-    except BaseException:
-        if lock is not None:
-            lock.close()
-        raise
+    if resume:
+        if not os.path.exists(ckpt_path):
+            raise UserError(f"no checkpoint.pt in {run_dir} to resume" + (
+                ": it stopped in its first iteration; start it again with its flags and "
+                "--overwrite" if os.path.exists(config_path) else ""))
+        return resume_trainer(run_dir, total_steps)
+    trainer = Trainer(cfg)  # validates the settings before anything is written
+    os.makedirs(run_dir, exist_ok=True)
+    old = [path for path in (ckpt_path, progress) if os.path.exists(path)]
+    if old and not overwrite:
+        raise UserError(f"{run_dir} already holds a run: " + (
+            "--resume it, or pass --overwrite" if ckpt_path in old else
+            "it stopped in its first iteration; pass --overwrite to start it again"))
+    for path in old:  # --overwrite: none of the old run
+        os.remove(path)
+    config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
+              "code": code_version()}
+    atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
     print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
           f"steps into {run_dir}")
-    return trainer, [], lock
+    return trainer, []
 
 
 class StopRequested(Exception):
@@ -977,14 +905,11 @@ class StopRequested(Exception):
 
 
 def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
-    """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt). Returns the Trainer.
-    ``resume`` continues the run there (to ``total_steps`` if given, else to its budget); a
-    run stopped before its first checkpoint starts again from its config.json."""
-    trainer, rows, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
-    cfg, steps = trainer.cfg, trainer.env_steps
-    saved = trainer.iteration  # the iteration that checkpoint.pt holds; 0: none yet
+    """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt after each iteration);
+    or with ``resume`` continue the run there, to ``total_steps`` if given. The Trainer."""
+    trainer, rows = open_run(cfg, run_dir, resume, overwrite, total_steps)
+    cfg, steps, saved = trainer.cfg, trainer.env_steps, trainer.iteration  # saved: checkpointed
     if saved and steps >= cfg.total_steps:
-        lock.close()
         print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
               f"with --resume {run_dir} --total-steps N")
         return trainer
@@ -993,81 +918,41 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
               f"{cfg.total_steps - steps:,} left")
     progress, ckpt_path = (os.path.join(run_dir, n) for n in ("progress.csv", "checkpoint.pt"))
 
-    def write_rows(f):  # the kept rows only: those after the checkpoint are made again
-        writer = csv.DictWriter(f, COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-
-    def written(path, write, *args):  # a full disk: one line that says what the run keeps
-        try:
-            write(*args)
-        except OSError as e:
-            kept = (f"checkpoint.pt holds iteration {saved}" if saved
-                    else "there is no checkpoint yet: --resume starts it again from config.json")
-            raise UserError(f"{e.strerror or e} while writing {path}; nothing already written "
-                            f"is lost: progress.csv keeps its whole rows, {kept}; free space, "
-                            f"then --resume {run_dir}") from None
-
-    def checkpoint(write_state):
-        written(ckpt_path, atomic_write, ckpt_path, write_state, "wb")
-
-    # A stop signal ends the run at once, wherever it is, except while files are written:
-    # then it waits for the write to end. The run keeps its last whole iteration, from the
-    # checkpoint or, when that is older, from the in-memory snapshot of the state after it.
-    stop, writing = [], [False]
+    # A stop signal ends the run at once, wherever it is (a second one then does nothing):
+    # checkpoint.pt holds the last whole iteration, and a resume drops the rows after it.
+    previous, stop = {}, []
 
     def on_signal(signum, frame):
-        stop.append(signum)
-        if not writing[0]:
+        if not stop:
+            stop.append(signum)
             raise StopRequested(signum)
-    whole, whole_steps, snapshot, previous = saved, steps, None, {}
     try:
         previous.update((s, signal.signal(s, on_signal)) for s in (signal.SIGINT, signal.SIGTERM))
-        writing[0] = True  # a signal waits for the kept rows to be written
-        atomic_write(progress, write_rows)
-        writing[0] = False
-        if stop:
-            raise StopRequested(stop[0])
+        atomic_write(progress, lambda f: csv.DictWriter(f, COLUMNS).writerows(  # the header,
+            [dict(zip(COLUMNS, COLUMNS)), *rows]))  # then the kept rows: the rest is redone
         with open(progress, "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
-
-            def append_row(row):
-                writer.writerow(row)
-                f.flush()
             # at least one iteration: a first warm-up (part 1) can exceed a tiny budget
             while trainer.env_steps < cfg.total_steps or trainer.iteration == 0:
                 row = trainer.iterate()
-                writing[0] = True
-                try:
-                    written(progress, append_row, row)
-                    whole, whole_steps = trainer.iteration, trainer.env_steps
-                    state = trainer.state_dict()
-                    done = trainer.env_steps >= cfg.total_steps
-                    if done or whole == 1 or whole % cfg.checkpoint_every == 0:
-                        checkpoint(functools.partial(torch.save, state))
-                        saved, snapshot = whole, None
-                    else:
-                        snapshot = io.BytesIO()
-                        torch.save(state, snapshot)
-                finally:
-                    writing[0] = False
+                writer.writerow(row)
+                f.flush()  # the row is on disk before the checkpoint that holds it
+                atomic_write(ckpt_path, functools.partial(torch.save, trainer.state_dict()), "wb")
+                saved = trainer.iteration
                 if not quiet:
                     print(progress_line(row, cfg), flush=True)
-                if stop and not done:
-                    raise StopRequested(stop[0])
-    except StopRequested as e:
-        writing[0] = True  # a further signal waits: this is the last write
-        if snapshot is not None and saved != whole:
-            checkpoint(lambda f: f.write(snapshot.getvalue()))
-        kept = (f"kept {plural(whole, 'whole iteration')}, {whole_steps:,} steps" if whole
-                else "before its first whole iteration")
-        print(f"stopped by signal {e.args[0]}, {kept}; "
-              f"continue with: python trpo_ou.py --resume {run_dir}", file=sys.stderr)
+    except (StopRequested, OSError) as e:  # a signal, or a full disk (no other I/O is here)
+        how = (f"checkpoint.pt holds iteration {saved}; continue with: python trpo_ou.py "
+               f"--resume {run_dir}" if saved else "there is no checkpoint yet; start it "
+               "again with --overwrite")
+        if isinstance(e, OSError):
+            raise UserError(f"{e.strerror or e} while writing {e.filename or progress}; "
+                            f"nothing already written is lost: free space; {how}") from None
+        print(f"stopped by signal {e.args[0]}; {how}", file=sys.stderr)
         raise SystemExit(128 + e.args[0])
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-        lock.close()
     print(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f} "
           f"({plural(cfg.eval_episodes, 'episode')}), {trainer.time_s / 60:.1f} min of training;"
           f" watch it: python trpo_ou.py --eval {run_dir}")
@@ -1089,7 +974,7 @@ def plural(n, word):
 
 # ------------------------------------------------------------------- watch a policy
 def load_policy(path):
-    """(config, policy, obs_norm) saved in a checkpoint file or run directory."""
+    """(config, policy, obs_norm) of a checkpoint file or run directory."""
     ckpt, cfg = load_checkpoint(path)
     try:
         obs_dim, act_dim = len(ckpt["obs_norm"]["mean"]), len(ckpt["policy"]["log_std"])
@@ -1102,68 +987,21 @@ def load_policy(path):
     return cfg, policy, obs_norm
 
 
-def write_video(frames, path, fps):
-    """GIF through Pillow (a matplotlib dependency); MP4 through matplotlib's ffmpeg writer.
-    Both by atomic_write: a failed write leaves an older video at ``path`` whole."""
-    if path.endswith(".gif"):
-        from PIL import Image
-        images = [Image.fromarray(f).reduce(2) for f in frames]  # half size: a small file
-        return atomic_write(path, lambda f: images[0].save(
-            f, format="GIF", save_all=True, loop=0, append_images=images[1:],
-            duration=1000 / fps), "wb")
-    import matplotlib.pyplot as plt
-    from matplotlib import animation
-    fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
-
-    def film(name):  # ffmpeg writes the file itself
-        image = fig.figimage(frames[0])
-        with animation.FFMpegWriter(fps=fps).saving(fig, name, dpi=100) as writer:
-            for frame in frames:
-                image.set_data(frame)
-                writer.grab_frame()
-    try:
-        atomic_write(path, film, mode=None)
-    finally:
-        plt.close(fig)
-
-
-def x_display_dead(display):
-    """Whether ``display`` is a local X display (":N") that no X server listens on, by the
-    sockets of /proc/net/unix (abstract ones too); False where that cannot be told."""
-    if not display.startswith(":") or not os.path.exists("/proc/net/unix"):
-        return False
-    with open("/proc/net/unix") as f:
-        name = f"/tmp/.X11-unix/X{display[1:].split('.')[0]}"
-        return not any(line.rstrip().endswith(name) for line in f)
-
-
-def watch(path, episodes=None, video=None, render=False):
-    """Score a saved policy (deterministic, plain resets, the run's own evaluation seeds);
-    optionally film its first episode to ``video`` or show it on screen. ``episodes``
-    defaults to 10, or to 1 with a video (only the first episode is filmed)."""
+def watch(path, episodes=None, video=None):
+    """Score a saved policy as the run evaluated it; film its first episode into the GIF
+    ``video`` if given. ``episodes``: 10, or 1 with a video (only the first is filmed)."""
     episodes = (1 if video else 10) if episodes is None else episodes
     if not 0 < episodes <= CAPS["eval_episodes"]:
         raise UserError(f"--episodes must be in [1, {CAPS['eval_episodes']:,}], got {episodes}")
-    if video and not video.endswith((".gif", ".mp4")):
-        raise UserError(f"--video must end in .gif or .mp4, got {video}")
+    if video and not video.endswith(".gif"):
+        raise UserError(f"--video must end in .gif, got {video}")
     if video and not os.path.isdir(folder := os.path.dirname(os.path.abspath(video))):
         raise UserError(f"--video {video}: its folder " + ("is a file" if os.path.exists(folder)
                         else "does not exist"))  # before the filming
-    if video and video.endswith(".mp4"):
-        from matplotlib import animation
-        if not animation.writers.is_available("ffmpeg"):
-            raise UserError("writing .mp4 needs ffmpeg (apt-get install ffmpeg); or ask for a .gif")
-    display = os.environ.get("DISPLAY", "")
-    no_x = not display or x_display_dead(display)  # GLFW aborts on a dead one
-    if render and sys.platform.startswith("linux") and not os.environ.get("WAYLAND_DISPLAY") \
-            and no_x:
-        why = f"DISPLAY={display} has no X server" if display else "none is set (DISPLAY)"
-        raise UserError(f"--render needs a display and {why}; film it instead with --video "
-                        "FILE.gif")
     cfg, policy, obs_norm = load_policy(path)
-    if video and no_x:
-        os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering
-    env = make_env(cfg.env, render_mode="human" if render else "rgb_array" if video else None)
+    if video and sys.platform.startswith("linux"):
+        os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen: no display needed
+    env = make_env(cfg.env, render_mode="rgb_array" if video else None)
     if (env.observation_space.shape[0], env.action_space.shape[0]) != \
             (len(obs_norm.mean), len(policy.log_std)):
         raise UserError(f"checkpoint {path} does not fit the spaces of {cfg.env}")
@@ -1173,30 +1011,27 @@ def watch(path, episodes=None, video=None, render=False):
         track = mujoco.mj_name2id(env.unwrapped.model, mujoco.mjtObj.mjOBJ_CAMERA, "track")
         renderer.camera_id = track if track != -1 else renderer.camera_id
     fps = env.metadata.get("render_fps", 30)
-    every = max(1, round(fps / 25)) if video and video.endswith(".gif") else 1  # GIF: 25/s
-    frames = []
+    every, frames = max(1, round(fps / 25)), []  # at most 25 frames/s: a small file
 
     def film(episode, t):  # render only the frames the file keeps (rendering is slow)
         if episode == 0 and t % every == 0:
             frames.append(env.render())
-            if sys.stdout.isatty():  # a counter in place; in a log, one line at the end
-                print(f"\rrendering frame {len(frames)}", end="", flush=True)
     try:
         returns, lengths = evaluate(env, policy, obs_norm, episodes, cfg.eval_seed,
                                     film if video else None)
-    except (RuntimeError, OSError, ImportError, AttributeError, gym.error.Error) as e:
-        if not (video or render):  # no display, no EGL/OSMesa, ...: only rendering may fail
+    except Exception as e:  # no EGL, no OSMesa, ...: with a video, rendering may fail
+        if not video:
             raise
-        hint = ("" if isinstance(e, gym.error.DependencyNotInstalled)  # it says what to do
-                else "; headless, try MUJOCO_GL=egl")
-        raise UserError(f"rendering failed ({type(e).__name__}: {e}){hint}")
-    if frames:
-        print("" if sys.stdout.isatty() else f"rendered {len(frames)} frames")
+        raise UserError(f"rendering failed ({type(e).__name__}: {e}); try MUJOCO_GL=osmesa, "
+                        "or glfw with a display") from None
     print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
           f"{returns.std():.1f} (min {returns.min():.1f}, max {returns.max():.1f}), length "
           f"{lengths.mean():.0f} (min {lengths.min()}, max {lengths.max()})")
-    if video:
-        write_video(frames, video, fps / every)
+    if video:  # by Pillow (a matplotlib dependency), at half size; a failed write keeps
+        from PIL import Image  # an older file whole
+        images = [Image.fromarray(f).reduce(2) for f in frames]
+        atomic_write(video, lambda f: images[0].save(f, format="GIF", save_all=True, loop=0,
+                     append_images=images[1:], duration=1000 * every / fps), "wb")
         print(f"wrote {video} ({len(frames)} frames of a {lengths[0]}-step episode)")
     env.close()
     return returns, lengths
@@ -1216,21 +1051,8 @@ def count(text):
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
 
 
-EVAL_FLAGS = {"eval", "episodes", "video", "render"}  # what --eval takes
+EVAL_FLAGS = {"eval", "episodes", "video"}  # what --eval takes
 RESUME_FLAGS = {"resume", "total_steps", "quiet"}  # what --resume takes
-START_FLAGS = {"warmup_steps", "warmup_prob", "warmup_retries", "warmup_sigma", "warmup_dt",
-               "warmup_x0"}  # [OU] what only part 1 reads
-OU_FLAGS = {"ou_theta", "ou_sigma", "ou_dt", "ou_x0"}  # [OU] read by part 1, part 2 or both
-HELP_GROUPS = {  # --help's sections, and the Config fields in each
-    "TRPO": "defaults env seed total_steps batch_steps hidden log_std_init gamma gae_lambda "
-            "max_kl damping cg_iters backtrack_iters backtrack_coef vf_lr vf_epochs "
-            "vf_minibatch norm_obs norm_reward obs_clip reward_clip",
-    "the OU strategy (the paper)": "ou_start ou_explore ou_theta ou_sigma ou_dt warmup_steps",
-    "the study's own settings (ours, not in the paper)": "ou_x0 explore_noise warmup_sigma "
-            "warmup_dt warmup_x0 warmup_prob warmup_retries policy_noise_rho",
-    "run and checkpoint": "checkpoint_every",
-    "evaluation and video": "eval_every eval_episodes eval_seed",
-}
 
 
 def path(text):
@@ -1240,45 +1062,37 @@ def path(text):
 
 
 def build_parser():
-    # No argparse defaults (SUPPRESS): the namespace holds exactly the flags given, so that
-    # main() can refuse those that do not fit together; Config holds the defaults.
+    # No argparse defaults: the namespace holds exactly the flags given (Config the rest).
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 argument_default=argparse.SUPPRESS)
-    groups = {title: p.add_argument_group(title) for title in HELP_GROUPS}
-    group_of = {name: groups[title] for title, names in HELP_GROUPS.items()
-                for name in names.split()}
-    groups["the OU strategy (the paper)"].add_argument(
-        "--ou", action="store_true", help="[OU] the paper's strategy: both --ou-start and "
-        "--ou-explore")
+    p.add_argument("--ou", action="store_true", help="[OU] the paper's strategy: both "
+                   "--ou-start and --ou-explore")
     for f in dataclasses.fields(Config):
         shown = "unset" if f.default is None else f.default
         kwargs = ({"action": argparse.BooleanOptionalAction} if f.type is bool else
                   {"type": count if f.type is int else f.type, "choices": f.metadata["choices"]})
-        group_of[f.name].add_argument("--" + f.name.replace("_", "-"), **kwargs,
-                                      help=f"{f.metadata['help']} (default: {shown})")
-    run, watching = groups["run and checkpoint"], groups["evaluation and video"]
-    run.add_argument("--logdir", type=path,
-                     help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
-    run.add_argument("--overwrite", action="store_true",
-                     help="reuse a run directory that holds a run")
-    run.add_argument("--resume", type=path, metavar="RUN_DIR", help="continue the run in "
-                     "RUN_DIR to its budget, or with --total-steps to a new one")
-    run.add_argument("--quiet", action="store_true", help="no progress line per iteration")
-    watching.add_argument("--eval", type=path, metavar="PATH",
-                          help="score a run directory or checkpoint file")
-    watching.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, "
-                          "or 1 with --video)")
-    watching.add_argument("--video", type=path, metavar="FILE",
-                          help="with --eval: film the first episode (.gif, .mp4)")
-    watching.add_argument("--render", action="store_true",
-                          help="with --eval: show it in a window")
+        p.add_argument("--" + f.name.replace("_", "-"), **kwargs,
+                       help=f"{f.metadata['help']} (default: {shown})")
+    p.add_argument("--logdir", type=path,
+                   help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
+    p.add_argument("--overwrite", action="store_true", help="reuse a run directory that holds "
+                   "a run")
+    p.add_argument("--resume", type=path, metavar="RUN_DIR", help="continue the run in RUN_DIR "
+                   "to its budget, or with --total-steps to a new one")
+    p.add_argument("--quiet", action="store_true", help="no progress line per iteration")
+    p.add_argument("--eval", type=path, metavar="PATH", help="score a run directory or "
+                   "checkpoint file")
+    p.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, or 1 "
+                   "with --video)")
+    p.add_argument("--video", type=path, metavar="FILE.gif",
+                   help="with --eval: film the first episode")
     p.error = lambda message: sys.exit(f"trpo_ou.py: error: {message} (see --help)")  # one line
     return p
 
 
 def check_flags(given):
-    """Refuse, by name, every flag given that does nothing with the others given."""
-    def refuse(names, why, verbs=("does", "do")):  # "--video does", "--video, --render do"
+    """Refuse, by name, the flags given that do nothing with --eval or --resume."""
+    def refuse(names, why, verbs=("does", "do")):  # "--video does", "--episodes, --video do"
         if names:
             flags = ", ".join("--" + k.replace("_", "-") for k in sorted(names))
             raise UserError(f"{flags} {verbs[len(names) > 1]} {why}")
@@ -1289,27 +1103,9 @@ def check_flags(given):
     refuse(keys - EVAL_FLAGS if "eval" in given else (), "nothing with --eval")
     refuse(keys - RESUME_FLAGS if "resume" in given else (), "not for --resume: a resumed run "
            "keeps its settings (only --total-steps extends it)", ("is", "are"))
-    if "video" in given and "render" in given:
-        raise UserError("--video and --render do not go together")
     if "ou" in given and False in (given.get("ou_start"), given.get("ou_explore")):  # [OU]
         raise UserError("--ou turns both parts on: it does not go with --no-ou-start or "
                         "--no-ou-explore")
-    start = "ou" in given or given.get("ou_start")  # [OU] flags that no part reads
-    explore = "ou" in given or given.get("ou_explore")
-    refuse(keys & START_FLAGS if not start else (), "nothing without --ou-start (or --ou)")
-    refuse(keys & {"explore_noise"} if not explore else (),
-           "nothing without --ou-explore (or --ou)")
-    refuse(keys & OU_FLAGS if not (start or explore) else (),
-           "nothing without --ou-start, --ou-explore or --ou")
-    read = {"ou_theta"}  # part 1 reads --warmup-X where given, white noise no dt or x0
-    if start:
-        read |= {f"ou_{k}" for k in ("sigma", "dt", "x0") if f"warmup_{k}" not in given}
-    if explore:
-        read |= {"ou_sigma"} | ({"ou_dt", "ou_x0"} if given.get("explore_noise") != "white"
-                                else set())
-    refuse(keys & OU_FLAGS - read, "nothing with the flags given: part 1 reads --warmup-sigma, "
-           "-dt, -x0 instead where given, and white exploration noise only --ou-sigma and "
-           "--ou-theta")
 
 
 def config_of(given):
@@ -1326,14 +1122,12 @@ def config_of(given):
 def main(argv=None):
     given = vars(build_parser().parse_args(argv))
     torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
+    # SIGTERM as Ctrl-C (train() has handlers of its own): one line, and no temporary left
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         check_flags(given)
-        if "eval" in given:  # SIGTERM as Ctrl-C: a video being written leaves no temporary
-            previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
-            try:
-                watch(given["eval"], given.get("episodes"), given.get("video"), "render" in given)
-            finally:
-                signal.signal(signal.SIGTERM, previous)
+        if "eval" in given:
+            watch(given["eval"], given.get("episodes"), given.get("video"))
         elif "resume" in given:
             train(None, given["resume"], resume=True, quiet="quiet" in given,
                   total_steps=given.get("total_steps"))
@@ -1342,15 +1136,14 @@ def main(argv=None):
             run_dir = given.get("logdir") or os.path.join(
                 "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
             train(cfg, run_dir, overwrite="overwrite" in given, quiet="quiet" in given)
-    except RunInUse as e:
-        print(f"trpo_ou.py: error: {e}", file=sys.stderr)
-        sys.exit(75)  # EX_TEMPFAIL: a grid engine may try again later
     except UserError as e:
         sys.exit(f"trpo_ou.py: error: {e}")
     except OSError as e:  # a folder that cannot be written, ...
         sys.exit(f"trpo_ou.py: error: {e.strerror or e}: {e.filename or '(no file named)'}")
     except KeyboardInterrupt:  # before training started, or in --eval: nothing half written
         sys.exit("trpo_ou.py: interrupted")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

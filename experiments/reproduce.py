@@ -55,6 +55,11 @@ import time
 import uuid
 from concurrent.futures import CancelledError, ThreadPoolExecutor
 
+try:
+    import fcntl  # the run-directory lock
+except ImportError:  # Windows: one writer per run directory is then the user's care
+    fcntl = None
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIRMATION = os.path.join(ROOT, "experiments", "confirmation.json")
 REPLICATION = os.path.join(ROOT, "experiments", "replication.json")
@@ -371,23 +376,56 @@ def last_line(path):
         return ""
 
 
+EX_TEMPFAIL = 75  # --run's exit status when another process holds the run directory
+
+
+def lock_run_dir(run_dir):
+    """(an open file that holds an exclusive flock on run_dir/run.lock, None), or (None, the
+    PID in that file) while another process holds it. The run's process gets the same open
+    file (pass_fds), so the lock lasts while either lives: the orphan of a killed grid task
+    keeps its run until it has stopped. The OS drops it with the last of them, kill -9
+    included, so a lock is never stale."""
+    f = open(os.path.join(run_dir, "run.lock"), "a+")  # noqa: SIM115 (open: the lock's life)
+    if fcntl is None:
+        return f, None
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        owner = f.read().strip() or "unknown"
+        f.close()
+        return None, owner
+    return f, None
+
+
 def run(env, setting, seed, total_steps, results, trpo_flags=()):
-    """Do one run unless it is finished; stdout and stderr go to the run's stdout.log.
+    """Do one run unless it is finished, or another process has its directory (exit status
+    EX_TEMPFAIL); stdout and stderr go to the run's stdout.log.
 
     Returns (exit code, a line saying what happened)."""
     run_dir = run_dir_of(results, env, setting, seed)
     if is_finished(run_dir, total_steps):
         return 0, f"{run_dir}: done, skipped"
-    cmd = command_of(env, setting, seed, total_steps, run_dir, trpo_flags)
     os.makedirs(run_dir, exist_ok=True)
-    log_path = os.path.join(run_dir, "stdout.log")
-    with open(log_path, "a") as log:
-        # SIGTERM: trpo_ou.py stops after its iteration and keeps a checkpoint.
-        code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
-                               preexec_fn=die_with_parent(signal.SIGTERM))
-    if code == 0 and seed == 0 and setting != PEER:  # one small final policy per cell in git
-        shutil.copy(os.path.join(run_dir, "checkpoint.pt"),
-                    os.path.join(os.path.dirname(run_dir), "policy_seed0.pt"))
+    lock, owner = lock_run_dir(run_dir)
+    if lock is None:
+        return EX_TEMPFAIL, (f"{run_dir} is in use by process {owner}: a run directory has "
+                             "one writer; wait for it to end, or stop it")
+    with lock:
+        if is_finished(run_dir, total_steps):  # by the process that held it a moment ago
+            return 0, f"{run_dir}: done, skipped"
+        cmd = command_of(env, setting, seed, total_steps, run_dir, trpo_flags)
+        log_path = os.path.join(run_dir, "stdout.log")
+        with open(log_path, "a") as log, subprocess.Popen(
+                cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, pass_fds=[lock.fileno()],
+                preexec_fn=die_with_parent(signal.SIGTERM)) as proc:  # noqa: PLW1509 (prctl only)
+            lock.truncate(0)  # the PID that holds the run ("a+": the write goes to the end)
+            lock.write(f"{proc.pid}\n")
+            lock.flush()
+            code = proc.wait()  # SIGTERM: trpo_ou.py stops at once; its checkpoint is whole
+        if code == 0 and seed == 0 and setting != PEER:  # one small final policy per cell in git
+            shutil.copy(os.path.join(run_dir, "checkpoint.pt"),
+                        os.path.join(os.path.dirname(run_dir), "policy_seed0.pt"))
     return code, f"{run_dir}: exit {code}" + (f" ({last_line(log_path)})" if code else "")
 
 
@@ -403,7 +441,6 @@ def summary(outcomes):
 
 
 # --------------------------------------------------------------------------- Dask
-EX_TEMPFAIL = 75  # trpo_ou.py's exit status when another process holds the run directory
 LOCK_WAIT_S = 300  # how long a task waits for that process (an orphan stopping) to end
 
 
@@ -553,7 +590,7 @@ def grid(argv):
                    "(a shared filesystem), and one thread per core (docs/distributed.md)")
     p.add_argument("--trpo-flags", metavar="FLAGS", help="more trpo_ou.py flags "
                    "for each run started afresh, as one string (for quick checks, such as "
-                   "'--batch-steps 200 --checkpoint-every 1'; not the study's runs)")
+                   "'--batch-steps 200 --eval-every 0'; not the study's runs)")
     p.add_argument("--print-commands", action="store_true",
                    help="print one shell command per run still to do, run nothing")
     p.add_argument("--run", nargs=3, metavar=("ENV", "SETTING", "SEED"),
