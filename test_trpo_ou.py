@@ -1700,6 +1700,7 @@ def test_reproduce_refuses_bad_input_in_one_line_before_making_anything(tmp_path
     ("benchmarks/sb3_trpo.py", ["--total-steps", "x"], "argument --total-steps: invalid int"),
     ("experiments/provenance.py", ["--results", "no/such/dir"], "--results no/such/dir is not a"),
     ("experiments/choose_defaults.py", ["--resultz", "x"], "unrecognized arguments: --resultz"),
+    ("experiments/start_state_check.py", ["--envs", "Foo-v0"], "unknown env Foo-v0: "),
 ])
 def test_the_other_scripts_refuse_bad_input_in_one_line(script, argv, message, capsys):
     """Before any measurement or file: a typo costs a second, not a traceback minutes in."""

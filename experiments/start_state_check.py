@@ -60,6 +60,7 @@ from reproduce import (
     last_env_steps,
     load_confirmation,
     seeds_text,
+    unknown_env,
 )
 
 import trpo_ou
@@ -391,6 +392,8 @@ def main(argv=None):
 
 
 def check(p, args, argv):
+    if unknown_env(args.envs):  # a typo would otherwise score nothing and exit 0
+        p.error(unknown_env(args.envs))
     if args.start_states:
         unknown = [e for e in args.envs if e not in LAYOUT]
         if unknown:
