@@ -602,21 +602,47 @@ def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(tmp_path, monk
     cfg = tiny_config(env=env_id, ou_start=True, ou_explore=True, total_steps=3000,
                       policy_noise_rho=0.5)  # its noise state crosses the checkpoint too
     trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
-    original = trpo_ou.Trainer.iterate
+    original, checkpoints = trpo_ou.atomic_write, []
 
-    def crash_after_five(self):  # like kill -9 after row 5 is written, checkpoint at 4
-        if self.iteration == 5:
+    def crash_before_fifth_checkpoint(path, *args):  # like kill -9 after row 5 is written
+        if path.endswith("checkpoint.pt"):
+            checkpoints.append(path)
+        if len(checkpoints) == 5:
             raise KeyboardInterrupt
-        return original(self)
-    monkeypatch.setattr(trpo_ou.Trainer, "iterate", crash_after_five)
+        return original(path, *args)
+    monkeypatch.setattr(trpo_ou, "atomic_write", crash_before_fifth_checkpoint)
     with pytest.raises(KeyboardInterrupt):
         trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True)
-    assert len(read_rows(tmp_path / "cut" / "progress.csv")) == 5
-    monkeypatch.setattr(trpo_ou.Trainer, "iterate", original)
+    assert len(read_rows(tmp_path / "cut" / "progress.csv")) == 5  # row 5, checkpoint at 4
+    monkeypatch.setattr(trpo_ou, "atomic_write", original)
     trpo_ou.train(None, str(tmp_path / "cut"), resume=True, quiet=True)
     whole = read_rows(tmp_path / "whole" / "progress.csv")
     assert len(whole) > 5
     assert read_rows(tmp_path / "cut" / "progress.csv") == whole
+
+
+def test_a_run_of_the_older_code_resumes_and_evaluates(tmp_path):
+    # Before every iteration was checkpointed, files held checkpoint_every (10) and
+    # progress.csv could hold rows after the checkpoint: every committed policy_seed0.pt does.
+    whole, cut = str(tmp_path / "whole"), str(tmp_path / "cut")
+    trpo_ou.train(tiny_config(), whole, quiet=True)
+    trpo_ou.train(tiny_config(total_steps=1200), cut, quiet=True)
+    later = read_rows(os.path.join(whole, "progress.csv"), drop=set())[3]  # row 4
+    with open(os.path.join(cut, "progress.csv"), "a", newline="") as f:
+        csv.DictWriter(f, trpo_ou.COLUMNS).writerow(later)
+    ckpt = torch.load(os.path.join(cut, "checkpoint.pt"), weights_only=False)
+    ckpt["config"].update(checkpoint_every=10, total_steps=2000)
+    torch.save(ckpt, os.path.join(cut, "checkpoint.pt"))
+    with open(os.path.join(cut, "config.json")) as f:
+        config = json.load(f)
+    config.update(checkpoint_every=10, total_steps=2000)
+    with open(os.path.join(cut, "config.json"), "w") as f:
+        json.dump(config, f)
+    out = run_main("--eval", cut, "--episodes", "1")
+    assert out.returncode == 0 and "Pendulum-v1: 1 episode" in out.stdout, out.stderr
+    assert run_main("--resume", cut, "--quiet").returncode == 0
+    assert read_rows(os.path.join(cut, "progress.csv")) == read_rows(
+        os.path.join(whole, "progress.csv"))
 
 
 def test_sigterm_saves_a_checkpoint_and_the_run_resumes(tmp_path):
@@ -667,10 +693,10 @@ def test_kill_9_leaves_a_resumable_run(tmp_path):
     while time.time() < deadline and (not (run / "progress.csv").exists()
                                       or len(read_rows(run / "progress.csv")) < 5):
         time.sleep(0.05)
-    proc.kill()  # SIGKILL: no handler runs
+    proc.kill()  # SIGKILL: no handler runs; it may leave checkpoint.pt.tmp, never half a .pt
     proc.wait(timeout=30)
-    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]
     assert run_main("--resume", run, "--quiet").returncode == 0
+    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]
     rows = read_rows(run / "progress.csv")
     assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
 
@@ -910,7 +936,7 @@ def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     out = run_main("--resume", run, "--total-steps", 800)
     assert out.returncode == 1 and "No space left on device while writing" in out.stderr
     assert f"{run / 'checkpoint.pt'}; nothing already written is lost" in out.stderr
-    assert "checkpoint.pt holds iteration 2" in out.stderr
+    assert "checkpoint.pt holds its last whole iteration; continue with" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
     assert (run / "checkpoint.pt").read_bytes() == before["checkpoint.pt"]  # the last good one
     assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]  # no .tmp
@@ -1534,14 +1560,10 @@ def test_a_run_directory_has_one_writer(tmp_path):
     assert subprocess.run([sys.executable, *grid, "--total-steps", "400"], cwd=HERE,
                           capture_output=True, check=False).returncode == 0
     before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json", "progress.csv")}
-    lock, _ = reproduce.lock_run_dir(str(run))
-    with lock:
-        lock.truncate(0)
-        lock.write("12345\n")
-        lock.flush()
+    with reproduce.lock_run_dir(str(run)):  # which names this process
         out = subprocess.run([sys.executable, *grid, "--total-steps", "800"], cwd=HERE,
                              capture_output=True, text=True, check=False)
-        assert out.returncode == 75 and "is in use by process 12345" in out.stderr
+        assert out.returncode == 75 and f"is in use by process {os.getpid()}:" in out.stderr
         assert len(out.stderr.strip().splitlines()) == 1
         assert {p: (run / p).read_bytes() for p in before} == before  # nothing touched
     assert reproduce.run("Pendulum-v1", "trpo", 0, 800, str(results),
@@ -1553,16 +1575,39 @@ def test_a_run_directory_has_one_writer(tmp_path):
 def test_the_run_holds_the_lock_of_its_directory(tmp_path, monkeypatch):
     # The run's own process holds the lock too: were it only the grid's, a killed grid task
     # would free the directory while its orphan still writes there.
-    holds = ("import os, sys; sys.exit(0 if any(os.path.realpath(f'/proc/self/fd/{n}')"
-             ".endswith('run.lock') for n in os.listdir('/proc/self/fd')) else 3)")
-    monkeypatch.setattr(reproduce, "command_of", lambda *args: [sys.executable, "-c", holds])
+    holds = ("import os, sys, time\n"
+             "fds = [os.path.realpath(f'/proc/self/fd/{n}') for n in os.listdir('/proc/self/fd')]\n"
+             "if not any(fd.endswith('run.lock') for fd in fds): sys.exit(3)\n"
+             "for _ in range(200):  # the grid names this process once it has started\n"
+             "    with open(os.path.join(sys.argv[1], 'run.lock')) as f:\n"
+             "        if f.read().strip() == str(os.getpid()): sys.exit(0)\n"
+             "    time.sleep(0.05)\n"
+             "sys.exit(4)\n")
+    monkeypatch.setattr(reproduce, "command_of", lambda env, setting, seed, steps, run_dir,
+                        flags: [sys.executable, "-c", holds, run_dir])
     code, message = reproduce.run("Pendulum-v1", "trpo", 1, 400, str(tmp_path))
     assert code == 0, message
 
 
+def test_a_run_finished_while_its_lock_was_awaited_is_skipped(tmp_path, monkeypatch):
+    answers = iter([False, True])  # not finished when asked first, finished under the lock
+    monkeypatch.setattr(reproduce, "is_finished", lambda *args: next(answers))
+    monkeypatch.setattr(reproduce, "command_of", lambda *args: pytest.fail("started again"))
+    assert reproduce.run("Pendulum-v1", "trpo", 0, 400, str(tmp_path))[0] == 0
+
+
+@pytest.mark.skipif(reproduce.fcntl is None, reason="no flock here (Windows)")
+def test_a_run_directory_without_flock_is_one_line(tmp_path, monkeypatch):
+    def no_flock(f, how):
+        raise OSError(errno.ENOSYS, os.strerror(errno.ENOSYS))
+    monkeypatch.setattr(reproduce.fcntl, "flock", no_flock)
+    code, message = reproduce.run("Pendulum-v1", "trpo", 0, 400, str(tmp_path))
+    assert code == 1 and "cannot take its run.lock: Function not implemented" in message
+
+
 def test_a_task_waits_while_its_run_is_in_use(tmp_path, monkeypatch):
-    # A stand-in reproduce.py that exits 75 (the run directory in use, as trpo_ou.py says
-    # while an orphan holds it) but on its third try.
+    # A stand-in reproduce.py that exits 75 (the run directory in use, as reproduce.py --run
+    # says while an orphan holds it) but on its third try.
     (tmp_path / "experiments").mkdir()
     (tmp_path / "experiments" / "reproduce.py").write_text(
         "import os, sys\n"

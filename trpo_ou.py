@@ -27,6 +27,7 @@ TRPO step, GAE, critic, rollout, training loop); the second half, after the line
 """
 
 import argparse
+import contextlib
 import copy
 import csv
 import dataclasses
@@ -737,9 +738,8 @@ def find_wrapper(env, kind):
 
 
 def get_env_state(env):
-    """What it takes to continue the current episode bit for bit after a restart: the env's
-    RNG, the simulator state and the wrappers' counters. For MuJoCo it is the whole MjData,
-    derived quantities included (Humanoid's reward reads body positions before stepping)."""
+    """What continues the current episode bit for bit after a restart: the env's RNG, the
+    wrappers' counters and, for MuJoCo, the whole MjData (derived quantities too)."""
     base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
     state = {"np_random": base.np_random.bit_generator.state,
              "elapsed": limit._elapsed_steps if limit else None,
@@ -821,10 +821,8 @@ def read_config(run_dir):
 
 def versions():
     def version(name):
-        try:
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):  # else None
             return importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            return None
     return {"python": sys.version.split()[0],
             **{name: version(name) for name in ("torch", "gymnasium", "mujoco", "numpy")}}
 
@@ -860,10 +858,7 @@ def resume_trainer(run_dir, total_steps=None):
                             "--total-steps must be more")
         cfg.total_steps = config["total_steps"] = total_steps  # the checkpoint gets it too
         atomic_write(os.path.join(run_dir, "config.json"), lambda f: json.dump(config, f, indent=2))
-    progress = os.path.join(run_dir, "progress.csv")
-    if not os.path.exists(progress):
-        return trainer, []
-    with open(progress, newline="", errors="replace") as f:  # a damaged row is dropped
+    with open(os.path.join(run_dir, "progress.csv"), newline="", errors="replace") as f:
         return trainer, [r for r in csv.DictReader(f) if None not in r.values() and None not in r
                          and r["iteration"].isdigit() and int(r["iteration"]) <= trainer.iteration]
 
@@ -918,6 +913,18 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
               f"{cfg.total_steps - steps:,} left")
     progress, ckpt_path = (os.path.join(run_dir, n) for n in ("progress.csv", "checkpoint.pt"))
 
+    def kept():  # what a stopped run keeps, and how to go on
+        return (f"checkpoint.pt holds its last whole iteration; continue with: python "
+                f"trpo_ou.py --resume {run_dir}" if os.path.exists(ckpt_path) else
+                "there is no checkpoint yet; start it again with --overwrite")
+
+    def written(write, *args):  # a failed write (a full disk): one line, and what is kept
+        try:
+            write(*args)
+        except OSError as e:
+            raise UserError(f"{e.strerror or e} while writing {e.filename or progress}; nothing "
+                            f"already written is lost: free space; {kept()}") from None
+
     # A stop signal ends the run at once, wherever it is (a second one then does nothing):
     # checkpoint.pt holds the last whole iteration, and a resume drops the rows after it.
     previous, stop = {}, []
@@ -928,27 +935,20 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
             raise StopRequested(signum)
     try:
         previous.update((s, signal.signal(s, on_signal)) for s in (signal.SIGINT, signal.SIGTERM))
-        atomic_write(progress, lambda f: csv.DictWriter(f, COLUMNS).writerows(  # the header,
-            [dict(zip(COLUMNS, COLUMNS)), *rows]))  # then the kept rows: the rest is redone
+        written(atomic_write, progress, lambda f: csv.DictWriter(f, COLUMNS).writerows(
+            [dict(zip(COLUMNS, COLUMNS)), *rows]))  # the header, the kept rows: the rest is redone
         with open(progress, "a", newline="") as f:
             writer = csv.DictWriter(f, COLUMNS)
             # at least one iteration: a first warm-up (part 1) can exceed a tiny budget
             while trainer.env_steps < cfg.total_steps or trainer.iteration == 0:
                 row = trainer.iterate()
-                writer.writerow(row)
-                f.flush()  # the row is on disk before the checkpoint that holds it
-                atomic_write(ckpt_path, functools.partial(torch.save, trainer.state_dict()), "wb")
-                saved = trainer.iteration
+                written(lambda r: (writer.writerow(r), f.flush()), row)  # before its checkpoint
+                written(atomic_write, ckpt_path, functools.partial(torch.save,
+                                                                   trainer.state_dict()), "wb")
                 if not quiet:
                     print(progress_line(row, cfg), flush=True)
-    except (StopRequested, OSError) as e:  # a signal, or a full disk (no other I/O is here)
-        how = (f"checkpoint.pt holds iteration {saved}; continue with: python trpo_ou.py "
-               f"--resume {run_dir}" if saved else "there is no checkpoint yet; start it "
-               "again with --overwrite")
-        if isinstance(e, OSError):
-            raise UserError(f"{e.strerror or e} while writing {e.filename or progress}; "
-                            f"nothing already written is lost: free space; {how}") from None
-        print(f"stopped by signal {e.args[0]}; {how}", file=sys.stderr)
+    except StopRequested as e:
+        print(f"stopped by signal {e.args[0]}; {kept()}", file=sys.stderr)
         raise SystemExit(128 + e.args[0])
     finally:
         for s, handler in previous.items():
@@ -1019,11 +1019,11 @@ def watch(path, episodes=None, video=None):
     try:
         returns, lengths = evaluate(env, policy, obs_norm, episodes, cfg.eval_seed,
                                     film if video else None)
-    except Exception as e:  # no EGL, no OSMesa, ...: with a video, rendering may fail
+    except Exception as e:  # no EGL, no OSMesa, no pygame ...: with a video, rendering may fail
         if not video:
             raise
-        raise UserError(f"rendering failed ({type(e).__name__}: {e}); try MUJOCO_GL=osmesa, "
-                        "or glfw with a display") from None
+        hint = "" if isinstance(e, gym.error.DependencyNotInstalled) else "; try MUJOCO_GL=osmesa"
+        raise UserError(f"rendering failed ({type(e).__name__}: {e}){hint}") from None
     print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
           f"{returns.std():.1f} (min {returns.min():.1f}, max {returns.max():.1f}), length "
           f"{lengths.mean():.0f} (min {lengths.min()}, max {lengths.max()})")

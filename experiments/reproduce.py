@@ -40,6 +40,7 @@ Every path calls this script's --run mode, which does one run exactly as the loc
 """
 
 import argparse
+import contextlib
 import csv
 import ctypes
 import dataclasses
@@ -379,23 +380,38 @@ def last_line(path):
 EX_TEMPFAIL = 75  # --run's exit status when another process holds the run directory
 
 
+class RunInUse(Exception):
+    """Another process holds the run directory; args[0] is the PID its run.lock names."""
+
+
+def note_owner(lock, pid):
+    """Name ``pid`` in run.lock, best effort (a full disk leaves it as it was): the PID only
+    names the holder in a refusal."""
+    with contextlib.suppress(OSError):
+        os.ftruncate(lock.fileno(), 0)
+        os.write(lock.fileno(), f"{pid}\n".encode())  # "a+" appends: to the new end, 0
+
+
 def lock_run_dir(run_dir):
-    """(an open file that holds an exclusive flock on run_dir/run.lock, None), or (None, the
-    PID in that file) while another process holds it. The run's process gets the same open
+    """An open file that holds an exclusive flock on run_dir/run.lock, which names this
+    process; RunInUse while another process holds it. The run's process gets the same open
     file (pass_fds), so the lock lasts while either lives: the orphan of a killed grid task
     keeps its run until it has stopped. The OS drops it with the last of them, kill -9
     included, so a lock is never stale."""
     f = open(os.path.join(run_dir, "run.lock"), "a+")  # noqa: SIM115 (open: the lock's life)
-    if fcntl is None:
-        return f, None
     try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        if fcntl is not None:  # else (Windows) one writer is the user's care
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         f.seek(0)
         owner = f.read().strip() or "unknown"
         f.close()
-        return None, owner
-    return f, None
+        raise RunInUse(owner) from None
+    except OSError:  # a filesystem without flock (Lustre without -o flock), ...
+        f.close()
+        raise
+    note_owner(f, os.getpid())
+    return f
 
 
 def run(env, setting, seed, total_steps, results, trpo_flags=()):
@@ -406,22 +422,24 @@ def run(env, setting, seed, total_steps, results, trpo_flags=()):
     run_dir = run_dir_of(results, env, setting, seed)
     if is_finished(run_dir, total_steps):
         return 0, f"{run_dir}: done, skipped"
-    os.makedirs(run_dir, exist_ok=True)
-    lock, owner = lock_run_dir(run_dir)
-    if lock is None:
-        return EX_TEMPFAIL, (f"{run_dir} is in use by process {owner}: a run directory has "
-                             "one writer; wait for it to end, or stop it")
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+        lock = lock_run_dir(run_dir)
+    except RunInUse as e:
+        return EX_TEMPFAIL, (f"{run_dir} is in use by process {e.args[0]}: a run directory "
+                             "has one writer; wait for it to end, or stop it")
+    except OSError as e:
+        return 1, f"{run_dir}: cannot take its run.lock: {e.strerror or e}"
     with lock:
         if is_finished(run_dir, total_steps):  # by the process that held it a moment ago
             return 0, f"{run_dir}: done, skipped"
         cmd = command_of(env, setting, seed, total_steps, run_dir, trpo_flags)
         log_path = os.path.join(run_dir, "stdout.log")
         with open(log_path, "a") as log, subprocess.Popen(
-                cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, pass_fds=[lock.fileno()],
+                cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+                pass_fds=[lock.fileno()] if fcntl else [],  # Windows has no pass_fds
                 preexec_fn=die_with_parent(signal.SIGTERM)) as proc:  # noqa: PLW1509 (prctl only)
-            lock.truncate(0)  # the PID that holds the run ("a+": the write goes to the end)
-            lock.write(f"{proc.pid}\n")
-            lock.flush()
+            note_owner(lock, proc.pid)  # the process that writes the run
             code = proc.wait()  # SIGTERM: trpo_ou.py stops at once; its checkpoint is whole
         if code == 0 and seed == 0 and setting != PEER:  # one small final policy per cell in git
             shutil.copy(os.path.join(run_dir, "checkpoint.pt"),
