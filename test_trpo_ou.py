@@ -1551,21 +1551,21 @@ def test_a_task_on_a_worker_that_cannot_see_the_results_fails_in_one_line(tmp_pa
         reproduce.dask_task(str(tmp_path), str(tmp_path), ".reproduce-token", [])
 
 
-def test_a_run_directory_has_one_writer(tmp_path):
+def test_a_run_directory_has_one_writer(tmp_path, capsys):
     """flock conflicts between two opens of the file, in one process as in two: the lock
     held here stands for a live run of another grid."""
     results, run = tmp_path / "results", tmp_path / "results" / "Pendulum-v1" / "trpo" / "seed0"
-    grid = [REPRODUCE, "--run", "Pendulum-v1", "trpo", "0", "--results", str(results),
-            "--trpo-flags", TINY_FLAGS]
-    assert subprocess.run([sys.executable, *grid, "--total-steps", "400"], cwd=HERE,
-                          capture_output=True, check=False).returncode == 0
+    grid = ["--run", "Pendulum-v1", "trpo", "0", "--results", str(results), "--trpo-flags",
+            TINY_FLAGS]
+    assert reproduce.run("Pendulum-v1", "trpo", 0, 400, str(results), TINY_FLAGS.split())[0] == 0
     before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json", "progress.csv")}
-    with reproduce.lock_run_dir(str(run)):  # which names this process
-        out = subprocess.run([sys.executable, *grid, "--total-steps", "800"], cwd=HERE,
-                             capture_output=True, text=True, check=False)
-        assert out.returncode == 75 and f"is in use by process {os.getpid()}:" in out.stderr
-        assert len(out.stderr.strip().splitlines()) == 1
-        assert {p: (run / p).read_bytes() for p in before} == before  # nothing touched
+    capsys.readouterr()
+    with reproduce.lock_run_dir(str(run)), pytest.raises(SystemExit) as refused:  # names us
+        reproduce.main([*grid, "--total-steps", "800"])
+    err = capsys.readouterr().err
+    assert refused.value.code == 75 and f"is in use by process {os.getpid()}:" in err
+    assert len(err.strip().splitlines()) == 1
+    assert {p: (run / p).read_bytes() for p in before} == before  # nothing touched
     assert reproduce.run("Pendulum-v1", "trpo", 0, 800, str(results),
                          TINY_FLAGS.split())[0] == 0  # free again
     assert reproduce.last_env_steps(str(run)) == 800
