@@ -1350,6 +1350,21 @@ def test_a_stop_in_the_middle_of_an_iteration_keeps_the_last_whole_one(tmp_path,
         read_rows(tmp_path / "whole" / "progress.csv")
 
 
+def test_a_second_stop_signal_does_not_break_the_first_stop(tmp_path, monkeypatch):
+    def signalled(self, *args):
+        os.kill(os.getpid(), signal.SIGTERM)
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", signalled)
+
+    def impatient_print(*args, **kwargs):  # a second SIGTERM while the stop is reported
+        if kwargs.get("file") is sys.stderr:
+            os.kill(os.getpid(), signal.SIGTERM)
+        print(*args, **kwargs)
+    monkeypatch.setattr(trpo_ou, "print", impatient_print, raising=False)
+    with pytest.raises(SystemExit) as stopped:
+        trpo_ou.train(tiny_config(), str(tmp_path / "run"), quiet=True)
+    assert stopped.value.code == 128 + signal.SIGTERM
+
+
 def test_a_stop_signal_ends_a_huge_batch_at_once(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
