@@ -870,9 +870,9 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
                                         ("config.json", "checkpoint.pt", "progress.csv"))
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
         raise UserError(f"{run_dir} is not a directory")
-    if resume and not os.path.isdir(run_dir):
-        raise UserError(f"no run directory {run_dir}")
     if resume:
+        if not os.path.isdir(run_dir):
+            raise UserError(f"no run directory {run_dir}")
         if not os.path.exists(ckpt_path):
             raise UserError(f"no checkpoint.pt in {run_dir} to resume" + (
                 ": it stopped in its first iteration; start it again with its flags and "

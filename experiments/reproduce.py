@@ -400,7 +400,7 @@ def lock_run_dir(run_dir):
     included, so a lock is never stale."""
     f = open(os.path.join(run_dir, "run.lock"), "a+")  # noqa: SIM115 (open: the lock's life)
     try:
-        if fcntl is not None:  # else (Windows) one writer is the user's care
+        if fcntl is not None:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         f.seek(0)
