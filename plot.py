@@ -829,15 +829,18 @@ def suite_block(runs, last):
     for env in reproduce.SUITE:
         side = {s: pick(runs, {(env, s): cells.get((env, s), [])}) for s, _ in SUITE_SIDES}
         v2, v1, peer = (side[s] for s, _ in SUITE_SIDES)
-        diff, p = fmt_diff(*([final_eval(r, last) for r in rs] for rs in (peer, v2))) \
-            if v2 and peer else ("", "")
+        def against(other):  # v2 minus another side: Welch interval and p, once both ran
+            return fmt_diff(*([final_eval(r, last) for r in rs] for rs in (other, v2))) \
+                if v2 and other else ("", "")
         ci_and_n = [0, 2]  # v1 and the peer: no median column
         rows.append([env, *finals_text(v2, last), *(finals_text(v1, last)[i] for i in ci_and_n),
-                     *(finals_text(peer, last)[i] for i in ci_and_n), diff, p,
+                     *against(v1), *(finals_text(peer, last)[i] for i in ci_and_n),
+                     *against(peer),
                      " / ".join(best_mean_eval(rs) or "-" for rs in side.values()),
                      TIANSHOU[env], BASELINES.get(env, "")])
     return table(["env", "ours (v2): final eval [95% t-CI]", "median", "seeds",
                   "ours (v1): final eval [95% t-CI]", "seeds",
+                  "v2 - v1 [Welch 95% CI]", "p (Welch, unadjusted)",
                   "peer sb3-contrib: final eval [95% t-CI]", "seeds",
                   "v2 - peer [Welch 95% CI]", "p (Welch, unadjusted)",
                   "max of the seed-mean eval curve: v2 / v1 / peer",

@@ -2039,7 +2039,7 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     assert not np.allclose([t[6] for t in tests], plot.holm(p), equal_nan=True)
 
 
-def test_the_suite_table_compares_v2_with_the_peer():
+def test_the_suite_table_compares_v2_with_v1_and_the_peer():
     def run(env, setting, seed, final):
         steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
         return plot.Run(env, setting, seed, 1e6, False, steps, np.full(3, float(final)),
@@ -2051,6 +2051,13 @@ def test_the_suite_table_compares_v2_with_the_peer():
     assert f"| +50 [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} |" in row and diff == 50
     assert "| 102 [100, 104] | 102 | 5 | not run yet | 0 |" in row
     assert "| 102 / - / 52 |" in row  # Tianshou's metric: v2 / v1 / peer
+    # v2 against v1 on an env with both (v1's runs: seeds 0-2, the suite-v1 group's)
+    hopper = [run("Hopper-v5", "trpo_v2", k, 3000 + 10 * k) for k in range(3, 8)] + \
+        [run("Hopper-v5", "trpo", k, 2000 + 100 * k) for k in range(3)]
+    row = next(line for line in plot.suite_block(hopper, 3) if line.startswith("| Hopper-v5"))
+    diff, low, high, p = plot.welch([2000, 2100, 2200], [3030, 3040, 3050, 3060, 3070])
+    assert (f"| 2100 [1852, 2348] | 3 | +950 [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} "
+            "| not run yet | 0 |  |  |") in row and diff == 950
     aggregate = "\n".join(plot.aggregate_block(runs, 3))
     assert "| v2 | Swimmer-v5 | 5 |" in aggregate and "| v1 |" not in aggregate
 
