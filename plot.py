@@ -829,7 +829,7 @@ def suite_block(runs, last):
     for env in reproduce.SUITE:
         side = {s: pick(runs, {(env, s): cells.get((env, s), [])}) for s, _ in SUITE_SIDES}
         v2, v1, peer = (side[s] for s, _ in SUITE_SIDES)
-        def against(other):  # v2 minus another side: Welch interval and p, once both ran
+        def against(other, v2=v2):  # v2 minus another side: Welch interval and p, once both ran
             return fmt_diff(*([final_eval(r, last) for r in rs] for rs in (other, v2))) \
                 if v2 and other else ("", "")
         ci_and_n = [0, 2]  # v1 and the peer: no median column

@@ -1751,6 +1751,30 @@ def test_reproduce_refuses_bad_input_in_one_line_before_making_anything(tmp_path
     assert "\n" not in str(e.value) and os.listdir(tmp_path) == []
 
 
+def test_a_results_folder_that_cannot_be_written_is_one_line_before_any_run(tmp_path,
+                                                                            monkeypatch):
+    # Once for the grid, not once per run: its 60 runs would each fail on their run.lock.
+    (tmp_path / "afile").write_text("")
+    monkeypatch.setattr(reproduce, "run", lambda *a: pytest.fail("a run was started"))
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(["--groups", "paper", "--envs", "Pendulum-v1", "--seeds", "0", "1",
+                        "--results", str(tmp_path / "afile" / "results")])
+    assert str(e.value).startswith("reproduce.py: error: --results: cannot write in ")
+    assert "Not a directory" in str(e.value) and "\n" not in str(e.value)
+    # A folder that is there but takes no file (a read-only mount, as root sees it too):
+    # the check makes a file, so it is refused, and it leaves nothing behind.
+    import start_state_check as check
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+    monkeypatch.setattr(reproduce.tempfile, "TemporaryFile", read_only)
+    monkeypatch.setattr(check, "score_runs", lambda *a: pytest.fail("scored before the check"))
+    with pytest.raises(SystemExit) as e:
+        check.main(["--out", str(tmp_path / "check.md"), "--results", str(tmp_path)])
+    assert str(e.value) == (f"start_state_check.py: error: --out {tmp_path / 'check.md'}: "
+                            f"cannot write in {tmp_path}: Read-only file system")
+    assert sorted(os.listdir(tmp_path)) == ["afile"]
+
+
 @pytest.mark.parametrize("script, argv, message", [
     ("benchmarks/throughput.py", ["--steps", "0"], "--steps must be at least 1, got 0"),
     ("benchmarks/throughput.py", ["--repeats", "0"], "--repeats must be at least 1, got 0"),

@@ -52,6 +52,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 from concurrent.futures import CancelledError, ThreadPoolExecutor
@@ -526,6 +527,20 @@ def run_on_dask(address, todo, total_steps, results, trpo_flags):
 
 
 # --------------------------------------------------------------------------- CLI
+def cannot_write(folder, create=False):
+    """Why nothing can be written in folder (made first if create), as one line; None if a
+    file can be: checked by making one, which leaves nothing behind (permission bits alone
+    say nothing of a read-only mount or of root)."""
+    try:
+        if create:
+            os.makedirs(folder, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        return f"cannot write in {shown(folder)}: {e.strerror or e}"
+    return None
+
+
 def unknown_env(envs):
     """A line naming the first of ``envs`` that Gymnasium does not know, else None: checked
     before any run directory is made."""
@@ -681,6 +696,8 @@ def grid(argv):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
             sys.exit(1)
         return
+    if todo and not args.scheduler and (error := cannot_write(results, create=True)):
+        p.error(f"--results: {error}")  # not once per run (workers may see another mount)
     print(f"{len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to do", flush=True)
     try:
         if args.scheduler:

@@ -55,6 +55,7 @@ from reproduce import (
     SETTINGS,
     TOTAL_STEPS,
     DamagedFile,
+    cannot_write,
     confirm,
     flags_of,
     last_env_steps,
@@ -425,6 +426,8 @@ def check(p, args, argv):
         p.error("--out is the table (.md); its per-run .csv is written beside it")
     if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
         p.error(f"--out {args.out}: its folder does not exist")
+    if error := cannot_write(os.path.dirname(os.path.abspath(args.out))):
+        p.error(f"--out {args.out}: {error}")  # before the scoring, not after it
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
     try:
