@@ -829,13 +829,13 @@ def suite_block(runs, last):
     for env in reproduce.SUITE:
         side = {s: pick(runs, {(env, s): cells.get((env, s), [])}) for s, _ in SUITE_SIDES}
         v2, v1, peer = (side[s] for s, _ in SUITE_SIDES)
-        def against(other, v2=v2):  # v2 minus another side: Welch interval and p, once both ran
-            return fmt_diff(*([final_eval(r, last) for r in rs] for rs in (other, v2))) \
-                if v2 and other else ("", "")
+        finals = {s: [final_eval(r, last) for r in rs] for s, rs in side.items()}
+        minus = {s: fmt_diff(finals[s], finals["trpo_v2"]) if finals[s] and v2 else ("", "")
+                 for s in side if s != "trpo_v2"}  # v2 minus each other side, once both ran
         ci_and_n = [0, 2]  # v1 and the peer: no median column
         rows.append([env, *finals_text(v2, last), *(finals_text(v1, last)[i] for i in ci_and_n),
-                     *against(v1), *(finals_text(peer, last)[i] for i in ci_and_n),
-                     *against(peer),
+                     *minus["trpo"], *(finals_text(peer, last)[i] for i in ci_and_n),
+                     *minus[reproduce.PEER],
                      " / ".join(best_mean_eval(rs) or "-" for rs in side.values()),
                      TIANSHOU[env], BASELINES.get(env, "")])
     return table(["env", "ours (v2): final eval [95% t-CI]", "median", "seeds",
