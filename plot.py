@@ -20,6 +20,8 @@ and suite-ou; replication), and writes into ``figures/``:
   between a random policy (0) and the peer (1);
 * ``suite_ou_final.png``: the final eval per seed of the pre-declared suite comparisons
   (experiments/suite_ou.json), once all of them have finished;
+* ``replication_Walker2d-v5.png``: the final eval per seed of the pre-declared replication
+  (experiments/replication.json), once all its runs have finished;
 * ``start_states.png``: speed and falls of the start states, from results/start_states.csv;
 * ``fig2_gaussian_noise.png``, ``fig3_ou_noise.png``: Figures 2 and 3, a body pushed by white
   Gaussian noise barely moves, one pushed by OU noise of the same std travels far;
@@ -398,6 +400,23 @@ def plot_suite_ou(runs, path, decl_path=None):
                  "seed), mean and 95% t-interval")
     fig.tight_layout()
     save(fig, path)
+
+
+def plot_replication(runs, path, decl_path=None):
+    """The pre-declared replication's final eval per seed, once all its runs are in (as its
+    table: nothing shown before)."""
+    decl = reproduce.read_json(decl_path or reproduce.REPLICATION)
+    sides = (decl["baseline"], decl["setting"])
+    cells = {(decl["env"], s): decl["seeds"] for s in sides}
+    done = pick([r for r in runs if not r.in_progress], cells)
+    if len(done) < len(sides) * len(decl["seeds"]):
+        warn(f"not every run of experiments/replication.json has finished: {path.name} not "
+             "drawn")
+        return
+    plot_strips(done, path, decl["last_evals"], [("baseline", [sides[0]]),
+                                                 ("declared setting", [sides[1]])],
+                f"{decl['env']}: the pre-declared replication, seeds "
+                f"{reproduce.seeds_text(decl['seeds'])}")
 
 
 # --------------------------------------------------------------------------- Figures 2 and 3
@@ -1205,17 +1224,23 @@ def seeds_block(runs, last):
 
 def pooled_block(runs, last):
     """Walker2d-v5, every finished seed of start_p0.25 against every one of TRPO (not
-    pre-declared: the screening's and the confirmation's seeds together)."""
+    pre-declared). The replication's seeds join only once all its runs are in: before, the
+    pooled estimate would show a piece of its result ahead of its one test."""
     env, rows = "Walker2d-v5", []
-    base = [final_eval(r, last) for r in runs if r.env == env and r.setting == "trpo"]
+    replication = set(reproduce.replication())
+    finished = {(r.env, r.setting, r.seed) for r in runs if not r.in_progress}
+    held = set() if replication <= finished else {k for _, _, k in replication}
+    runs = [r for r in runs if r.env == env and r.seed not in held]
+    base = [final_eval(r, last) for r in runs if r.setting == "trpo"]
     for setting in ("trpo", "start_p0.25"):
-        rs = [r for r in runs if r.env == env and r.setting == setting]
+        rs = [r for r in runs if r.setting == setting]
         xs = [final_eval(r, last) for r in rs]
         diff = fmt_diff(base, xs) if setting != "trpo" else ("", "")
         rows.append([label(setting), reproduce.seeds_text(r.seed for r in rs), fmt_ci(xs),
                      *diff])
     return table(["Walker2d-v5", "seeds", "final eval [95% t-CI]", "minus TRPO [Welch 95% CI]",
-                  "p"], rows)
+                  "p"], rows) + ([] if not held else [
+        "", "(The replication's seeds join this table once all its runs are in.)"])
 
 
 def runtime_block(runs, results):
@@ -1486,6 +1511,7 @@ def draw(args):
         warn("no screening runs yet: sensitivity_<env>.png not drawn")
     plot_suite([r for r in runs if not r.in_progress], figures, args.last)
     plot_suite_ou(runs, figures / "suite_ou_final.png")
+    plot_replication(runs, figures / "replication_Walker2d-v5.png")
     if start_rows:
         plot_start_states(start_rows, figures / "start_states.png")
     else:

@@ -1891,6 +1891,29 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     whole = "\n".join(plot.replication_block(base + other, tmp_path / "decl.json"))
     diff, low, high, p = plot.welch([4000, 4200, 3800], [4500, 4700, 4300])
     assert f"| +500 [{low:+.0f}, {high:+.0f}] | {p:.3f} |" in whole and diff == 500
+    figure = tmp_path / "f.png"
+    plot.plot_replication(base + going, figure, tmp_path / "decl.json")  # not before all are in
+    assert not figure.exists()
+    plot.plot_replication(base + other, figure, tmp_path / "decl.json")
+    assert figure.stat().st_size > 10_000
+
+
+def test_the_pooled_table_holds_the_replications_seeds_back_until_it_is_complete():
+    decl = json.loads(plot.Path(reproduce.REPLICATION).read_text())
+
+    def run(setting, seed, final):
+        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+        return plot.Run("Walker2d-v5", setting, seed, 1e6, False, steps,
+                        np.full(3, float(final)), steps, np.full(3, 1.0))
+    early = [run(s, k, 4000 + 100 * k + 50 * (s == "trpo")) for s in ("trpo", "start_p0.25")
+             for k in range(3)]
+    later = [run(s, k, 9000 + k) for s in ("trpo", "start_p0.25") for k in decl["seeds"]]
+    partial = plot.pooled_block(early + later[1:], 3)  # one replication run missing
+    assert "| TRPO | 0-2 | 4150 [" in partial[2] and "| start_p0.25 | 0-2 | 4100 [" in partial[3]
+    assert partial[-1].startswith("(The replication's seeds join")
+    whole = plot.pooled_block(early + later, 3)
+    assert f"| TRPO | 0-2, {reproduce.seeds_text(decl['seeds'])} |" in whole[2]
+    assert len(whole) == 4
 
 
 def test_tianshous_metric_is_the_max_of_the_mean_curve_not_the_mean_of_the_maxima():
