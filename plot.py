@@ -1251,7 +1251,7 @@ def runtime_block(runs, results):
         if rs:
             minutes = np.array([progress_column(results, r, "time_s")[-1] for r in rs]) / 60
             rows.append([env, len(rs), f"{np.median(minutes):.1f}", span(minutes, ".1f")])
-    return table(["env", "TRPO runs", "minutes to 1M steps, median", "min-max"], rows)
+    return table(["env", "TRPO runs (v1)", "minutes to 1M steps, median", "min-max"], rows)
 
 
 def ou_std_block(theta=0.15, sigma=0.2, dt=0.01):
