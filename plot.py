@@ -892,8 +892,11 @@ def replication_block(runs, path=None):
     finals = {s: [final_eval(r, decl["last_evals"]) for r in finished[s]] for s in sides}
     diff, p = fmt_diff(finals[decl["baseline"]], finals[decl["setting"]])
     return lines + table(["setting", "seeds", "final eval [95% t-CI]", "median",
+                          "seed-to-seed std", f"seeds > {WALKS:.0f}",
                           f"{decl['setting']} - {decl['baseline']} [Welch 95% CI]", "p (Welch)"],
                          [[s, len(finals[s]), fmt_ci(finals[s]), f"{np.median(finals[s]):.0f}",
+                           f"{np.std(finals[s], ddof=1):.0f}",
+                           f"{sum(v > WALKS for v in finals[s])}/{len(finals[s])}",
                            *((diff, p) if s == decl["setting"] else ("", ""))] for s in sides])
 
 

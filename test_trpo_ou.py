@@ -1891,6 +1891,7 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     whole = "\n".join(plot.replication_block(base + other, tmp_path / "decl.json"))
     diff, low, high, p = plot.welch([4000, 4200, 3800], [4500, 4700, 4300])
     assert f"| +500 [{low:+.0f}, {high:+.0f}] | {p:.3f} |" in whole and diff == 500
+    assert "| trpo | 3 | 4000 [" in whole and "| 4000 | 200 | 3/3 |  |  |" in whole  # std ddof 1
     figure = tmp_path / "f.png"
     plot.plot_replication(base + going, figure, tmp_path / "decl.json")  # not before all are in
     assert not figure.exists()
