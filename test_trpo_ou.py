@@ -929,10 +929,23 @@ def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)
     before = {p: (run / p).read_bytes() for p in ("checkpoint.pt", "config.json")}
 
-    def full_disk(obj, f):
-        f.write(b"half a checkpoint")
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(f.name))
-    monkeypatch.setattr(torch, "save", full_disk)
+    class FullDisk(io.RawIOBase):  # the disk fills after the first write
+        def __init__(self, f):
+            self.f, self.calls = f, 0
+
+        def writable(self):
+            return True
+
+        def write(self, b):
+            self.calls += 1
+            if self.calls > 1:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            return self.f.write(b)
+    real_save = torch.save
+    with pytest.raises(RuntimeError) as wrapped:  # as on a real full disk: torch's zip writer
+        real_save({"x": torch.zeros(3)}, FullDisk(io.BytesIO()))  # wraps the OSError
+    assert isinstance(wrapped.value.__context__, OSError)
+    monkeypatch.setattr(torch, "save", lambda obj, f: real_save(obj, FullDisk(f)))
     out = run_main("--resume", run, "--total-steps", 800)
     assert out.returncode == 1 and "No space left on device while writing" in out.stderr
     assert f"{run / 'checkpoint.pt'}; nothing already written is lost" in out.stderr
@@ -942,6 +955,15 @@ def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]  # no .tmp
     # Row 3 was written before its checkpoint failed; a resume redoes it.
     assert len(read_rows(run / "progress.csv")) == 3
+    # A new run whose config.json cannot be written leaves no empty run directory behind.
+    def no_space(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(trpo_ou.json, "dump", no_space)
+    (tmp_path / "new").mkdir()
+    out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "new" / "run", "--defaults",
+                   "v1", *TINY_FLAGS.split())
+    assert out.returncode == 1 and "No space left on device" in out.stderr
+    assert os.listdir(tmp_path / "new") == []
 
 
 def test_step_counts_accept_scientific_and_underscored_forms():

@@ -778,10 +778,14 @@ def atomic_write(path, write, mode="w"):
         with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
             write(f)
         os.replace(tmp, path)
-    except OSError as e:
+    except (OSError, RuntimeError) as e:  # torch.save's RuntimeError wraps a full disk's OSError
+        while not isinstance(e, OSError) and (e.__cause__ or e.__context__):
+            e = e.__cause__ or e.__context__
+        if not isinstance(e, OSError):
+            raise
         if e.filename in (None, tmp):
             e.filename, e.filename2 = path, None
-        raise
+        raise e from None
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
@@ -879,6 +883,7 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
                 "--overwrite" if os.path.exists(config_path) else ""))
         return resume_trainer(run_dir, total_steps)
     trainer = Trainer(cfg)  # validates the settings before anything is written
+    created = not os.path.isdir(run_dir)
     os.makedirs(run_dir, exist_ok=True)
     old = [path for path in (ckpt_path, progress) if os.path.exists(path)]
     if old and not overwrite:
@@ -889,7 +894,12 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
         os.remove(path)
     config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
               "code": code_version()}
-    atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
+    try:
+        atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
+    except OSError:  # a full disk, say: no empty run directory left behind
+        if created and not os.listdir(run_dir):
+            os.rmdir(run_dir)
+        raise
     print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
           f"steps into {run_dir}")
     return trainer, []
