@@ -924,6 +924,23 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     assert signal.getsignal(signal.SIGTERM) == handler
 
 
+def test_a_renderer_that_fails_or_a_bad_mujoco_gl_is_one_line(tmp_path):
+    trpo_ou.train(tiny_config(env="InvertedPendulum-v5", total_steps=400, batch_steps=200),
+                  str(tmp_path / "run"), quiet=True)
+    bad_gl = "trpo_ou.py: error: invalid value for environment variable MUJOCO_GL: bogus ("
+    for gl, message in (("glx", "trpo_ou.py: error: rendering failed (RuntimeError: "),
+                        ("bogus", bad_gl)):
+        # Gymnasium's renderer refuses glx on any machine; its half-made viewer's __del__
+        # fails in turn, which Python would print as a traceback.
+        out = subprocess.run([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--eval",
+                              str(tmp_path / "run"), "--video", str(tmp_path / "clip.gif")],
+                             capture_output=True, text=True, timeout=120, check=False,
+                             env={**os.environ, "MUJOCO_GL": gl})
+        assert out.returncode == 1 and out.stderr.startswith(message), (gl, out.stderr)
+        assert len(out.stderr.strip().splitlines()) == 1, (gl, out.stderr)
+    assert sorted(os.listdir(tmp_path)) == ["run"]
+
+
 def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     run = tmp_path / "run"
     trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)

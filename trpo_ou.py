@@ -32,6 +32,7 @@ import copy
 import csv
 import dataclasses
 import functools
+import gc
 import importlib.metadata
 import itertools
 import json
@@ -1032,8 +1033,17 @@ def watch(path, episodes=None, video=None):
     except Exception as e:  # no EGL, no OSMesa, no pygame ...: with a video, rendering may fail
         if not video:
             raise
-        hint = "" if isinstance(e, gym.error.DependencyNotInstalled) else "; try MUJOCO_GL=osmesa"
-        raise UserError(f"rendering failed ({type(e).__name__}: {e}){hint}") from None
+        other = "osmesa" if os.environ.get("MUJOCO_GL") != "osmesa" else "egl"
+        hint = "" if isinstance(e, gym.error.DependencyNotInstalled) else f"; try MUJOCO_GL={other}"
+        message = f"rendering failed ({type(e).__name__}: {e}){hint}"
+        hook, sys.unraisablehook = sys.unraisablehook, lambda _: None
+        try:  # free the half-made viewer now, whose __del__ fails in turn, and say nothing of it
+            while e is not None:
+                e.__traceback__, e = None, e.__cause__ or e.__context__
+            gc.collect()
+        finally:
+            sys.unraisablehook = hook
+        raise UserError(message) from None
     print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
           f"{returns.std():.1f} (min {returns.min():.1f}, max {returns.max():.1f}), length "
           f"{lengths.mean():.0f} (min {lengths.min()}, max {lengths.max()})")
@@ -1100,6 +1110,18 @@ def build_parser():
     return p
 
 
+def check_gl():
+    """A MUJOCO_GL that MuJoCo refuses fails its every import, a checkpoint's load among them:
+    name the variable, not a "damaged checkpoint" or an env that cannot be made."""
+    if os.environ.get("MUJOCO_GL", "").strip():
+        try:
+            import mujoco  # noqa: F401
+        except RuntimeError as e:
+            raise UserError(f"{e} (egl renders headless; unset it for no rendering)") from None
+        except ImportError:  # not installed: the env's own error says what to install
+            pass
+
+
 def check_flags(given):
     """Refuse, by name, the flags given that do nothing with --eval or --resume."""
     def refuse(names, why, verbs=("does", "do")):  # "--video does", "--episodes, --video do"
@@ -1136,6 +1158,7 @@ def main(argv=None):
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         check_flags(given)
+        check_gl()
         if "eval" in given:
             watch(given["eval"], given.get("episodes"), given.get("video"))
         elif "resume" in given:
