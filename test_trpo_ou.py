@@ -1800,6 +1800,11 @@ def test_a_results_folder_that_cannot_be_written_is_one_line_before_any_run(tmp_
                         "--results", str(tmp_path / "afile" / "results")])
     assert str(e.value).startswith("reproduce.py: error: --results: cannot write in ")
     assert "Not a directory" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(SystemExit) as e:  # a file given as the folder itself
+        reproduce.main(["--groups", "paper", "--envs", "Pendulum-v1", "--seeds", "0",
+                        "--results", str(tmp_path / "afile")])
+    assert str(e.value).startswith(f"reproduce.py: error: --results: {tmp_path / 'afile'} is "
+                                   "not a folder")
     # A folder that is there but takes no file (a read-only mount, as root sees it too):
     # the check makes a file, so it is refused, and it leaves nothing behind.
     import start_state_check as check

@@ -531,6 +531,8 @@ def cannot_write(folder, create=False):
     """Why nothing can be written in folder (made first if create), as one line; None if a
     file can be: checked by making one, which leaves nothing behind (permission bits alone
     say nothing of a read-only mount or of root)."""
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        return f"{shown(folder)} is not a folder"
     try:
         if create:
             os.makedirs(folder, exist_ok=True)
