@@ -870,7 +870,7 @@ def test_command_line_run_logs_every_column_and_evaluates(tmp_path):
     assert scored.returncode == 0 and "return" in scored.stdout
 
 
-def test_eval_of_a_checkpoint_uses_the_saved_normaliser(tmp_path):
+def test_eval_of_a_checkpoint_uses_the_saved_normaliser(tmp_path, monkeypatch):
     trainer = trpo_ou.train(tiny_config(env="Hopper-v5"), str(tmp_path / "run"), quiet=True)
     returns, lengths = trpo_ou.watch(str(tmp_path / "run" / "checkpoint.pt"), episodes=3)
     expected, expected_lengths = trpo_ou.evaluate(trainer.eval_env, trainer.policy,
@@ -888,6 +888,10 @@ def test_eval_of_a_checkpoint_uses_the_saved_normaliser(tmp_path):
         trpo_ou.watch(str(tmp_path / "run"), video=str(tmp_path / "none" / "clip.gif"))
     with pytest.raises(trpo_ou.UserError, match="its folder is a file"):
         trpo_ou.watch(str(tmp_path / "run"), video=str(tmp_path / "run" / "config.json" / "c.gif"))
+    monkeypatch.setattr(trpo_ou.os, "access", lambda path, mode: False)  # a read-only mount
+    monkeypatch.setattr(trpo_ou, "evaluate", lambda *a: pytest.fail("evaluated before the check"))
+    with pytest.raises(trpo_ou.UserError, match="its folder cannot be written"):
+        trpo_ou.watch(str(tmp_path / "run"), video=str(tmp_path / "clip.gif"))
 
 
 def test_video_is_written(tmp_path, monkeypatch, capsys):

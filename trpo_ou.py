@@ -1009,6 +1009,8 @@ def watch(path, episodes=None, video=None):
     if video and not os.path.isdir(folder := os.path.dirname(os.path.abspath(video))):
         raise UserError(f"--video {video}: its folder " + ("is a file" if os.path.exists(folder)
                         else "does not exist"))  # before the filming
+    if video and not os.access(folder, os.W_OK):  # a read-only mount too, even for root
+        raise UserError(f"--video {video}: its folder cannot be written")
     cfg, policy, obs_norm = load_policy(path)
     if video and sys.platform.startswith("linux"):
         os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen: no display needed
