@@ -1573,7 +1573,7 @@ def test_print_commands_into_a_closed_pipe_is_quiet(tmp_path):
     # The v1 groups: about 400 lines, more than the pipe takes before its reader is gone.
     # The commands (about 40 kB) fit in a default 64 kB pipe: a fast writer could finish
     # before the reader leaves, and exit 0. A 4 kB pipe makes it write after the reader left.
-    v1 = [g for g in reproduce.GROUPS if g not in ("suite", "suite-ou")]
+    v1 = [g for g in reproduce.GROUPS if g not in ("suite", "suite-ou", "swimmer-gamma")]
     read_end, write_end = os.pipe()
     import fcntl
     if hasattr(fcntl, "F_SETPIPE_SZ"):  # Linux
@@ -1785,6 +1785,8 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
      "--trpo-flags: the runs to start are all the peer's, which takes no trpo_ou.py flags"),
     (["--groups", "paper", "--print-commands", "--total-steps", "1000"],
      "trpo_ou.py would refuse the runs of trpo: --batch-steps 2,048 is more than"),
+    (["--run", "Pendulum-v1", "trpo", "0", "--print-commands"],  # would run, not print
+     "--run does its run: --print-commands does not go with it"),
 ])
 def test_reproduce_refuses_bad_input_in_one_line_before_making_anything(tmp_path, argv,
                                                                        message):

@@ -19,6 +19,8 @@ A run is one (env, setting, seed); it trains into results/<env>/<setting>/seed<k
   screened tasks are the screening's own runs of the winning candidate);
 * ``suite-ou``: the pre-declared comparisons of experiments/suite_ou.json, the OU strategy
   against TRPO at v2 on six locomotion tasks, seeds 3-7.
+* ``swimmer-gamma``: a diagnostic, TRPO at v2 on Swimmer-v5 with the peer's gamma 0.9999,
+  seeds 3-7.
 
 Every trpo_ou.py run of these groups passes ``--defaults v1``, the study's defaults, pinned;
 a setting named ``<setting>_v2`` is that setting at ``--defaults v2`` (trpo_v2: TRPO at v2).
@@ -100,6 +102,8 @@ SETTINGS = {
     "rho0.5": ["--policy-noise-rho", "0.5"],
     "rho0.9": ["--policy-noise-rho", "0.9"],
     "rho0.99": ["--policy-noise-rho", "0.99"],
+    # A diagnostic of the suite: the discount of the peer's (rl-zoo's) Swimmer entry.
+    "gamma0.9999": ["--gamma", "0.9999"],
     PEER: None,
 }
 SCREEN = [s for s in SETTINGS if s.startswith(("start_", "explore_", "rho"))]
@@ -236,10 +240,16 @@ def suite_ou():
             for k in decl["seeds"]]
 
 
+def swimmer_gamma():
+    """A diagnostic, not pre-declared: TRPO at v2 on Swimmer-v5 with the peer's gamma 0.9999,
+    on the seeds of the suite's TRPO at v2 (gamma 0.99)."""
+    return [("Swimmer-v5", "gamma0.9999" + V2, k) for k in range(3, 8)]
+
+
 GROUPS = {"paper": paper, "ablation": ablation, "screen": screen, "confirm": confirm,
           "peer": peer, "suite-v1": suite_v1, "suite-peer": suite_peer,
           "replication": replication, "defaults": defaults, "suite": suite,
-          "suite-ou": suite_ou}
+          "suite-ou": suite_ou, "swimmer-gamma": swimmer_gamma}
 
 
 # --------------------------------------------------------------------------- one run
@@ -642,6 +652,8 @@ def grid(argv):
         p.error(f"--trpo-flags: {e}")
     if args.scheduler and (args.print_commands or args.run):
         p.error("--scheduler does not go with --print-commands or --run")
+    if args.run and args.print_commands:  # it would do the run, not print it
+        p.error("--run does its run: --print-commands does not go with it")
     if args.jobs < 1:
         p.error(f"--jobs must be at least 1, got {args.jobs}")
     if args.total_steps < 1:
