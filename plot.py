@@ -72,7 +72,7 @@ matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend
 
 LABELS = {"trpo": "TRPO", "trpo_ou": "TRPO + OU", "trpo_ou_start": "TRPO + OU start states only",
           "trpo_ou_explore": "TRPO + OU exploration only",
-          reproduce.PEER: "sb3-contrib TRPO (rl-zoo settings)"}
+          reproduce.PEER: "sb3-contrib TRPO (rl-zoo settings)", "gamma0.9999": "TRPO, gamma 0.9999"}
 COLORS = {"trpo": "tab:blue", "trpo_ou": "tab:red", "trpo_ou_start": "tab:orange",
           "trpo_ou_explore": "tab:green", reproduce.PEER: "tab:gray", "trpo_v2": "tab:purple",
           "trpo_ou_v2": "tab:red", "start_p0.25_v2": "tab:olive"}
@@ -493,7 +493,9 @@ def sections():
             ("suite-v2", "TRPO at the v2 defaults on the MuJoCo suite",
              cells_of(reproduce.suite()), {}),
             ("suite-ou", ("The OU strategy at the v2 defaults (pre-declared, "
-             "experiments/suite_ou.json)"), cells_of(reproduce.suite_ou()), {})]
+             "experiments/suite_ou.json)"), cells_of(reproduce.suite_ou()), {}),
+            ("swimmer-gamma", "Swimmer-v5 at the peer's gamma 0.9999 (a diagnostic)",
+             cells_of(reproduce.swimmer_gamma()), {})]
 
 
 def pick(runs, cells):
@@ -898,6 +900,29 @@ def replication_block(runs, path=None):
                            f"{np.std(finals[s], ddof=1):.0f}",
                            f"{sum(v > WALKS for v in finals[s])}/{len(finals[s])}",
                            *((diff, p) if s == decl["setting"] else ("", ""))] for s in sides])
+
+
+def swimmer_gamma_block(runs, last):
+    """The diagnostic of the peer's Swimmer-v5 lead (group swimmer-gamma): TRPO at v2 with the
+    peer's gamma 0.9999 beside TRPO at v2 (0.99) on the same seeds, and the peer; each against
+    ours at 0.99 (Welch, unadjusted), once every run of the diagnostic has finished."""
+    env, ours = "Swimmer-v5", "trpo" + reproduce.V2
+    cells = {**{c: k for c, k in cells_of(reproduce.suite()).items() if c == (env, ours)},
+             **cells_of(reproduce.swimmer_gamma()),
+             **{c: k for c, k in cells_of(reproduce.suite_peer()).items() if c[0] == env}}
+    finals = {s: [final_eval(r, last) for r in pick(runs, {(e, s): k})]
+              for (e, s), k in cells.items()}
+    wanted = {s: len(k) for (_, s), k in cells.items()}
+    if any(len(finals[s]) < n for s, n in wanted.items()):
+        return table(["setting", "runs finished"],
+                     [[label(s), f"{len(finals[s])} of {n}"] for s, n in wanted.items()]) + [
+            "", "The comparison is shown once every run has finished."]
+    rows = [[label(s), flags_text(s) or "(the v2 defaults)",
+             reproduce.seeds_text(k), fmt_ci(finals[s]),
+             *(fmt_diff(finals[ours], finals[s]) if s != ours else ("", ""))]
+            for (_, s), k in cells.items()]
+    return table([env, "flags", "seeds", "final eval [95% t-CI]",
+                  f"minus {label(ours)} [Welch 95% CI]", "p (Welch, unadjusted)"], rows)
 
 
 def verdict_of(diff, p, alpha=0.05):
@@ -1384,6 +1409,7 @@ def docs_blocks(results, last, runs=None):
                    "warmup": lambda: warmup_block(runs, results),
                    "seeds": lambda: seeds_block(runs, last),
                    "pooled": lambda: pooled_block(runs, last),
+                   "swimmer_gamma": lambda: swimmer_gamma_block(runs, last),
                    "runtime": lambda: runtime_block(runs, results),
                    "ou_std": ou_std_block})
     return blocks

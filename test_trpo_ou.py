@@ -1949,6 +1949,27 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     assert figure.stat().st_size > 10_000
 
 
+def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099():
+    def run(setting, seed, final):
+        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+        return plot.Run("Swimmer-v5", setting, seed, 1e6, False, steps,
+                        np.full(3, float(final)), steps, np.full(3, 1.0))
+    low_g, high_g = [100 + k for k in range(3, 8)], [300 + 2 * k for k in range(3, 8)]
+    ours = [run("trpo_v2", k, v) for k, v in zip(range(3, 8), low_g)]
+    gamma = [run("gamma0.9999_v2", k, v) for k, v in zip(range(3, 8), high_g)]
+    peer = [run(reproduce.PEER, k, 320 + k) for k in range(3)]
+    partial = plot.swimmer_gamma_block(ours + gamma[1:] + peer, 3)
+    assert "| TRPO, gamma 0.9999 (v2) | 4 of 5 |" in partial and "Welch" not in "".join(partial)
+    whole = plot.swimmer_gamma_block(ours + gamma + peer, 3)
+    diff, low, high, p = plot.welch(low_g, high_g)
+    assert whole[3] == (f"| TRPO, gamma 0.9999 (v2) | `--gamma 0.9999` | 3-7 | "
+                        f"{plot.fmt_ci(high_g)} | "
+                        f"+{diff:.0f} [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} |")
+    assert whole[2].startswith("| TRPO (v2) | (the v2 defaults) | 3-7 | 105 [") and \
+        whole[2].endswith("|  |  |")
+    assert whole[4].startswith("| sb3-contrib TRPO (rl-zoo settings) | benchmarks/sb3_trpo.py | 0-2 |")
+
+
 def test_the_pooled_table_holds_the_replications_seeds_back_until_it_is_complete():
     decl = json.loads(plot.Path(reproduce.REPLICATION).read_text())
 
