@@ -917,12 +917,15 @@ def swimmer_gamma_block(runs, last):
         return table(["setting", "runs finished"],
                      [[label(s), f"{len(finals[s])} of {n}"] for s, n in wanted.items()]) + [
             "", "The comparison is shown once every run has finished."]
-    rows = [[label(s), flags_text(s) or "(the v2 defaults)",
-             reproduce.seeds_text(k), fmt_ci(finals[s]),
-             *(fmt_diff(finals[ours], finals[s]) if s != ours else ("", ""))]
+    peer = reproduce.PEER
+    rows = [[label(s), flags_text(s) or "(the v2 defaults)", reproduce.seeds_text(k),
+             fmt_ci(finals[s]), ", ".join(f"{v:.0f}" for v in finals[s]),
+             *(fmt_diff(finals[ours], finals[s]) if s != ours else ("", "")),
+             *(fmt_diff(finals[peer], finals[s]) if s != peer else ("", ""))]
             for (_, s), k in cells.items()]
-    return table([env, "flags", "seeds", "final eval [95% t-CI]",
-                  f"minus {label(ours)} [Welch 95% CI]", "p (Welch, unadjusted)"], rows)
+    return table([env, "flags", "seeds", "final eval [95% t-CI]", "per seed",
+                  f"minus {label(ours)} [Welch 95% CI]", "p", "minus the peer [Welch 95% CI]",
+                  "p"], rows)
 
 
 def verdict_of(diff, p, alpha=0.05):

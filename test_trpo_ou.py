@@ -1962,12 +1962,15 @@ def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099(
     assert "| TRPO, gamma 0.9999 (v2) | 4 of 5 |" in partial and "Welch" not in "".join(partial)
     whole = plot.swimmer_gamma_block(ours + gamma + peer, 3)
     diff, low, high, p = plot.welch(low_g, high_g)
+    to_peer = plot.welch([320, 321, 322], high_g)
     assert whole[3] == (f"| TRPO, gamma 0.9999 (v2) | `--gamma 0.9999` | 3-7 | "
-                        f"{plot.fmt_ci(high_g)} | "
-                        f"+{diff:.0f} [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} |")
-    assert whole[2].startswith("| TRPO (v2) | (the v2 defaults) | 3-7 | 105 [") and \
-        whole[2].endswith("|  |  |")
-    assert whole[4].startswith("| sb3-contrib TRPO (rl-zoo settings) | benchmarks/sb3_trpo.py | 0-2 |")
+                        f"{plot.fmt_ci(high_g)} | 306, 308, 310, 312, 314 | "
+                        f"+{diff:.0f} [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} | "
+                        f"{to_peer[0]:+.0f} [{to_peer[1]:+.0f}, {to_peer[2]:+.0f}] | "
+                        f"{plot.fmt_p(to_peer[3])} |")
+    assert whole[2].startswith("| TRPO (v2) | (the v2 defaults) | 3-7 | 105 [")
+    assert whole[4].startswith("| sb3-contrib TRPO (rl-zoo settings) | benchmarks/sb3_trpo.py | "
+                               "0-2 |") and whole[4].endswith("|  |  |")
 
 
 def test_the_pooled_table_holds_the_replications_seeds_back_until_it_is_complete():
