@@ -75,7 +75,7 @@ LABELS = {"trpo": "TRPO", "trpo_ou": "TRPO + OU", "trpo_ou_start": "TRPO + OU st
           reproduce.PEER: "sb3-contrib TRPO (rl-zoo settings)", "gamma0.9999": "TRPO, gamma 0.9999"}
 COLORS = {"trpo": "tab:blue", "trpo_ou": "tab:red", "trpo_ou_start": "tab:orange",
           "trpo_ou_explore": "tab:green", reproduce.PEER: "tab:gray", "trpo_v2": "tab:purple",
-          "trpo_ou_v2": "tab:red", "start_p0.25_v2": "tab:olive"}
+          "trpo_ou_v2": "tab:red", "start_p0.25_v2": "tab:olive", "gamma0.9999_v2": "tab:cyan"}
 PAPER_FIGURES = {"Walker2d-v5": "fig6_walker2d.png", "Humanoid-v5": "fig7_humanoid.png"}
 WALKS = 1000.0  # final eval return above this: the policy walks from a plain reset
 GRID = 200
