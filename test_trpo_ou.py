@@ -1647,6 +1647,15 @@ def test_the_run_holds_the_lock_of_its_directory(tmp_path, monkeypatch):
     assert code == 0, message
 
 
+def test_a_run_that_fails_without_a_word_still_gets_a_reason(tmp_path, monkeypatch):
+    # A full disk takes the child's error line with it: its stdout.log stays empty.
+    monkeypatch.setattr(reproduce, "command_of", lambda *args: [sys.executable, "-c",
+                                                                "raise SystemExit(1)"])
+    code, message = reproduce.run("Pendulum-v1", "trpo", 0, 400, str(tmp_path))
+    assert code == 1 and message.endswith(": exit 1 (its stdout.log holds no line: a full "
+                                          "disk, or a kill?)")
+
+
 def test_a_run_finished_while_its_lock_was_awaited_is_skipped(tmp_path, monkeypatch):
     answers = iter([False, True])  # not finished when asked first, finished under the lock
     monkeypatch.setattr(reproduce, "is_finished", lambda *args: next(answers))

@@ -455,7 +455,8 @@ def run(env, setting, seed, total_steps, results, trpo_flags=()):
         if code == 0 and seed == 0 and setting != PEER:  # one small final policy per cell in git
             shutil.copy(os.path.join(run_dir, "checkpoint.pt"),
                         os.path.join(os.path.dirname(run_dir), "policy_seed0.pt"))
-    return code, f"{run_dir}: exit {code}" + (f" ({last_line(log_path)})" if code else "")
+    why = last_line(log_path) or "its stdout.log holds no line: a full disk, or a kill?"
+    return code, f"{run_dir}: exit {code}" + (f" ({why})" if code else "")
 
 
 def summary(outcomes):
