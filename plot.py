@@ -405,15 +405,12 @@ def plot_suite_ou(runs, path, decl_path=None):
 def plot_replication(runs, path, decl_path=None):
     """The pre-declared replication's final eval per seed, once all its runs are in (as its
     table: nothing shown before)."""
-    decl = reproduce.read_json(decl_path or reproduce.REPLICATION)
-    sides = (decl["baseline"], decl["setting"])
-    cells = {(decl["env"], s): decl["seeds"] for s in sides}
-    done = pick([r for r in runs if not r.in_progress], cells)
-    if len(done) < len(sides) * len(decl["seeds"]):
+    decl, sides, finished, complete = replication_runs(runs, decl_path)
+    if not complete:
         warn(f"not every run of experiments/replication.json has finished: {path.name} not "
              "drawn")
         return
-    plot_strips(done, path, decl["last_evals"], [("baseline", [sides[0]]),
+    plot_strips(finished[sides[0]] + finished[sides[1]], path, decl["last_evals"], [("baseline", [sides[0]]),
                                                  ("declared setting", [sides[1]])],
                 f"{decl['env']}: the pre-declared replication, seeds "
                 f"{reproduce.seeds_text(decl['seeds'])}")
@@ -870,14 +867,22 @@ def suite_block(runs, last):
                   "its plots at 1M steps")], rows)
 
 
+def replication_runs(runs, path=None):
+    """(the declaration of experiments/replication.json, (baseline, setting), side -> its
+    finished runs, complete: whether every declared run of both sides has finished)."""
+    decl = reproduce.read_json(path or reproduce.REPLICATION)
+    sides = (decl["baseline"], decl["setting"])
+    runs = [r for r in runs if not r.in_progress]  # a run still going has no final score
+    finished = {s: pick(runs, {(decl["env"], s): decl["seeds"]}) for s in sides}
+    return decl, sides, finished, all(len(v) == len(decl["seeds"]) for v in finished.values())
+
+
 def replication_block(runs, path=None):
     """The pre-declared replication (experiments/replication.json): its runs so far, and its
     one Welch test once every run of both sides has finished (no look at the estimates
     before: the declaration fixed the seeds, not a stopping rule)."""
-    decl = reproduce.read_json(path or reproduce.REPLICATION)
-    env, sides, seeds = decl["env"], (decl["baseline"], decl["setting"]), decl["seeds"]
-    runs = [r for r in runs if not r.in_progress]  # a run still going has no final score
-    finished = {s: pick(runs, {(env, s): seeds}) for s in sides}
+    decl, sides, finished, complete = replication_runs(runs, path)
+    env, seeds = decl["env"], decl["seeds"]
     power = decl["power"]
     declared = (f"Declared: `{decl['setting']}` ({flags_text(decl['setting'])}) against "
              f"`{decl['baseline']}` on {env}, seeds {reproduce.seeds_text(seeds)}, "
@@ -887,7 +892,7 @@ def replication_block(runs, path=None):
              f"difference ({0.15 * power['baseline_mean']:.0f}), 0.8 for "
              f"{power['detectable_at_power_0.8']:.0f}.")
     lines = [declared, ""]
-    if any(len(finished[s]) < len(seeds) for s in sides):
+    if not complete:
         return lines + table(["setting", "runs finished"],
                              [[s, f"{len(finished[s])} of {len(seeds)}"] for s in sides]) + [
             "", "The test is reported once all runs have finished."]

@@ -20,10 +20,6 @@ Run:
     python trpo_ou.py --env Walker2d-v5               # plain TRPO
     python trpo_ou.py --resume runs/RUN_DIR           # continue a stopped run
     python trpo_ou.py --eval runs/RUN_DIR --video walker.gif
-
-Reading order: the first half is the algorithm (settings, networks, Gaussian math, the
-TRPO step, GAE, critic, rollout, training loop); the second half, after the line
-"PLUMBING", is run directories, checkpoints and resume, watching a policy, and the CLI.
 """
 
 import argparse
@@ -32,7 +28,6 @@ import copy
 import csv
 import dataclasses
 import functools
-import gc
 import importlib.metadata
 import itertools
 import json
@@ -125,8 +120,7 @@ class Config:
             ("total_steps max_kl cg_iters backtrack_iters vf_lr vf_minibatch", lambda v: v > 0,
              "> 0"),
             ("batch_steps", lambda v: v >= 2, ">= 2 (advantages are normalised over a batch)"),
-            ("obs_clip reward_clip ou_theta ou_dt eval_episodes",
-             lambda v: v > 0, "> 0"),
+            ("obs_clip reward_clip ou_theta ou_dt eval_episodes", lambda v: v > 0, "> 0"),
             ("damping vf_epochs ou_sigma warmup_steps warmup_retries eval_every",
              lambda v: v >= 0, ">= 0"),
             ("gamma gae_lambda warmup_prob", lambda v: 0 <= v <= 1, "in [0, 1]"),
@@ -233,9 +227,8 @@ def conjugate_gradient(matvec, b, iters=10, residual_tol=1e-10):
         alpha = rr / (p @ Ap)
         x += alpha * p
         r -= alpha * Ap
-        rr_new = r @ r
-        p = r + (rr_new / rr) * p
-        rr = rr_new
+        rr, rr_old = r @ r, rr
+        p = r + (rr / rr_old) * p
     return x
 
 
@@ -252,13 +245,10 @@ def fisher_vector_product(kl, params, damping):
 
 def line_search(surrogate_and_kl_at, params0, full_step, max_kl, backtrack_coef=0.8,
                 max_backtracks=10):
-    """Backtracking along ``full_step`` from the flat parameters ``params0``.
-
-    ``surrogate_and_kl_at(params) -> (surrogate, kl)``. Accepts the first
-    params0 + coef^k full_step whose surrogate and KL are finite, KL <= max_kl and
-    surrogate > surrogate(params0). Returns (params, kl, backtracks, accepted); params is
-    params0 when nothing is accepted.
-    """
+    """Backtracking along ``full_step`` from the flat parameters ``params0``, given
+    ``surrogate_and_kl_at(params) -> (surrogate, kl)``: accepts the first params0 + coef^k
+    full_step whose surrogate and KL are finite, KL <= max_kl and surrogate > surrogate(params0).
+    Returns (params, kl, backtracks, accepted), params0 when nothing is accepted."""
     surr0, _ = surrogate_and_kl_at(params0)
     for k in range(max_backtracks):
         params = params0 + backtrack_coef ** k * full_step
@@ -491,13 +481,10 @@ class Sampler:
         self.warmup = find_wrapper(self.env, OUStartStates)  # [OU] None without part 1
         self.mid, self.scale, self.bound = action_map(self.env.action_space)
         shape, explore_rng = self.env.action_space.shape, np.random.default_rng(explore_seed)
-        if not cfg.ou_explore:
-            self.explore = None
-        elif cfg.explore_noise == "white":  # [OU] the control: no correlation, same size
-            self.explore = WhiteNoise(shape, cfg.ou_sigma / math.sqrt(2 * cfg.ou_theta),
-                                      explore_rng)
-        else:
-            self.explore = OUNoise(shape, rng=explore_rng, **ou_settings(cfg, 2))  # [OU] part 2
+        self.explore = (None if not cfg.ou_explore else  # [OU] part 2; white: the control,
+                        WhiteNoise(shape, cfg.ou_sigma / math.sqrt(2 * cfg.ou_theta), explore_rng)
+                        if cfg.explore_noise == "white" else  # no correlation, the same size
+                        OUNoise(shape, rng=explore_rng, **ou_settings(cfg, 2)))
         self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
         self.gamma, self.rho = cfg.gamma, cfg.policy_noise_rho
         self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))
@@ -635,9 +622,8 @@ class Trainer:
         with torch.no_grad():  # V(s_t) and V(s_{t+1}), shape (n,)
             values = self.value(obs).squeeze(-1).double().numpy()
             next_values = self.value(next_obs).squeeze(-1).double().numpy()
-            # Kept only so that results stay bit-identical to the committed runs: those
-            # bootstrapped the segment ends with a forward pass of their own, and float32
-            # results depend on the batch size (in their last bits).
+            # Kept so that results stay bit-identical to the committed runs, which bootstrapped
+            # segment ends with a pass of their own (float32 results depend on the batch size).
             boot = np.flatnonzero(batch.episode_ends * (1 - batch.terminated))
             next_values[boot] = self.value(next_obs[boot]).squeeze(-1).double().numpy()
         advantages, returns = compute_gae(rewards, values, next_values, batch.terminated,
@@ -689,9 +675,9 @@ class Trainer:
 
 
 # =====================================================================================
-# PLUMBING. Everything above is the algorithm; below are resource guards, files, resume,
-# watching, CLI.
-# =====================================================================================
+# PLUMBING. Above: the algorithm, in reading order (settings, networks, Gaussian math, the
+# TRPO step, GAE, critic, rollout, training loop). Below: resource guards, run directories,
+# checkpoints and resume, watching a policy, the CLI.
 
 # ------------------------- what one iteration may take (Config.validate and Trainer ask)
 CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
@@ -700,8 +686,7 @@ CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
 
 
 def check_bounds(cfg):
-    """Refuse seeds that numpy or torch cannot take, settings that make one iteration
-    unbounded, and a batch above the budget."""
+    """Refuse seeds numpy or torch cannot take, unbounded iterations, a batch over budget."""
     if bad := next((n for n in ("seed", "eval_seed") if not 0 <= getattr(cfg, n) < 2 ** 32), 0):
         raise UserError(f"--{bad.replace('_', '-')} must be an integer in [0, 2^32 - 1], got "
                         f"{getattr(cfg, bad)}")
@@ -715,9 +700,9 @@ def check_bounds(cfg):
 
 
 def check_memory(cfg, obs_dim, act_dim):
-    """Refuse a batch whose iteration needs over half of this machine's memory, by a rough
-    bound: per row the float64 batch, its float32 copies and the activations kept for double
-    backprop; per parameter about 40 bytes, twice (policy and value net)."""
+    """Refuse a batch whose iteration needs over half this machine's memory. A rough bound:
+    per row the float64 batch, its float32 copies and the activations double backprop keeps;
+    per parameter about 40 bytes, twice (policy and value net)."""
     try:
         total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (AttributeError, ValueError, OSError):  # not a POSIX system: no check
@@ -779,14 +764,12 @@ def atomic_write(path, write, mode="w"):
         with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
             write(f)
         os.replace(tmp, path)
-    except (OSError, RuntimeError) as e:  # torch.save's RuntimeError wraps a full disk's OSError
-        while not isinstance(e, OSError) and (e.__cause__ or e.__context__):
-            e = e.__cause__ or e.__context__
-        if not isinstance(e, OSError):
+    except (OSError, RuntimeError) as e:  # torch.save wraps a full disk's OSError in one
+        if not isinstance(error := e if isinstance(e, OSError) else e.__context__, OSError):
             raise
-        if e.filename in (None, tmp):
-            e.filename, e.filename2 = path, None
-        raise e from None
+        if error.filename in (None, tmp):
+            error.filename, error.filename2 = path, None
+        raise error from None
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
@@ -813,17 +796,6 @@ def load_checkpoint(path):
     return ckpt, cfg
 
 
-def read_config(run_dir):
-    """config.json of ``run_dir`` (a dict) and the validated Config it records."""
-    try:
-        with open(os.path.join(run_dir, "config.json")) as f:
-            config = json.load(f)
-        (cfg := saved_config(config)).validate()
-    except (OSError, ValueError, TypeError, AttributeError) as e:
-        raise UserError(f"{run_dir} has no readable config.json ({type(e).__name__}: {e})")
-    return config, cfg
-
-
 def versions():
     def version(name):
         with contextlib.suppress(importlib.metadata.PackageNotFoundError):  # else None
@@ -848,7 +820,12 @@ def resume_trainer(run_dir, total_steps=None):
     """The Trainer of the run in ``run_dir`` and the rows of progress.csv up to its checkpoint
     (a partial row is dropped). ``total_steps`` gives it a new budget (to extend it)."""
     ckpt, cfg = load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
-    config, _ = read_config(run_dir)
+    try:  # config.json, a dict, whose settings must validate too
+        with open(os.path.join(run_dir, "config.json")) as f:
+            config = json.load(f)
+        saved_config(config).validate()
+    except (OSError, ValueError, TypeError, AttributeError) as e:
+        raise UserError(f"{run_dir} has no readable config.json ({type(e).__name__}: {e})")
     if config.get("env") != cfg.env:
         raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for "
                         f"{config.get('env')}")
@@ -897,8 +874,8 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
               "code": code_version()}
     try:
         atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
-    except OSError:  # a full disk, say: no empty run directory left behind
-        if created and not os.listdir(run_dir):
+    except OSError:  # a full disk, say: no empty run directory left behind (the .tmp is gone)
+        if created:
             os.rmdir(run_dir)
         raise
     print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
@@ -971,8 +948,7 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
 
 
 def progress_line(row, cfg):
-    def fmt(v):
-        return f"{v:8.1f}" if v != "" else "       -"
+    fmt = lambda v: f"{v:8.1f}" if v != "" else "       -"
     left = (cfg.total_steps - row["env_steps"]) / max(row["fps"], 1e-9)
     return (f"it {row['iteration']:4d}  steps {row['env_steps']:8d}  "
             f"train {fmt(row['train_return'])}  eval {fmt(row['eval_return'])}  "
@@ -1035,16 +1011,13 @@ def watch(path, episodes=None, video=None):
     except Exception as e:  # no EGL, no OSMesa, no pygame ...: with a video, rendering may fail
         if not video:
             raise
-        other = "osmesa" if os.environ.get("MUJOCO_GL") != "osmesa" else "egl"
-        hint = "" if isinstance(e, gym.error.DependencyNotInstalled) else f"; try MUJOCO_GL={other}"
+        gl = "osmesa" if os.environ.get("MUJOCO_GL") != "osmesa" else "egl"  # the other one
+        hint = "" if isinstance(e, gym.error.DependencyNotInstalled) else f"; try MUJOCO_GL={gl}"
         message = f"rendering failed ({type(e).__name__}: {e}){hint}"
-        hook, sys.unraisablehook = sys.unraisablehook, lambda _: None
-        try:  # free the half-made viewer now, whose __del__ fails in turn, and say nothing of it
-            while e is not None:
-                e.__traceback__, e = None, e.__cause__ or e.__context__
-            gc.collect()
-        finally:
-            sys.unraisablehook = hook
+        hook, sys.unraisablehook = sys.unraisablehook, lambda _: None  # the half-made viewer's
+        while e is not None:  # __del__ fails in turn: free it now, unheard
+            e.__traceback__, e = None, e.__cause__ or e.__context__
+        sys.unraisablehook = hook
         raise UserError(message) from None
     print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
           f"{returns.std():.1f} (min {returns.min():.1f}, max {returns.max():.1f}), length "
@@ -1062,15 +1035,12 @@ def watch(path, episodes=None, video=None):
 # ------------------------------------------------------------------------------- CLI
 def count(text):
     """A whole-number flag value: 100000, 100_000 and 1e5 all mean 100,000."""
-    try:
+    with contextlib.suppress(ValueError):
         return int(text)  # exact, however long; int() reads 100_000 too
-    except ValueError:
-        pass
-    try:
-        value = float(text)  # 1e5
-        return int(value) if value.is_integer() else int(text)  # int(text): the error
-    except (ValueError, OverflowError):
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    with contextlib.suppress(ValueError, OverflowError):
+        if (value := float(text)).is_integer():  # 1e5
+            return int(value)
+    raise argparse.ArgumentTypeError(f"not a whole number: {text!r}")
 
 
 EVAL_FLAGS = {"eval", "episodes", "video"}  # what --eval takes
@@ -1097,8 +1067,7 @@ def build_parser():
                        help=f"{f.metadata['help']} (default: {shown})")
     p.add_argument("--logdir", type=path,
                    help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
-    p.add_argument("--overwrite", action="store_true", help="reuse a run directory that holds "
-                   "a run")
+    p.add_argument("--overwrite", action="store_true", help="reuse a run directory with a run")
     p.add_argument("--resume", type=path, metavar="RUN_DIR", help="continue the run in RUN_DIR "
                    "to its budget, or with --total-steps to a new one")
     p.add_argument("--quiet", action="store_true", help="no progress line per iteration")
@@ -1113,15 +1082,12 @@ def build_parser():
 
 
 def check_gl():
-    """A MUJOCO_GL that MuJoCo refuses fails its every import, a checkpoint's load among them:
-    name the variable, not a "damaged checkpoint" or an env that cannot be made."""
-    if os.environ.get("MUJOCO_GL", "").strip():
+    """A MUJOCO_GL that MuJoCo refuses fails its every import (a checkpoint's load too)."""
+    with contextlib.suppress(ImportError):  # not installed: the env's own error says what to do
         try:
             import mujoco  # noqa: F401
         except RuntimeError as e:
             raise UserError(f"{e} (egl renders headless; unset it for no rendering)") from None
-        except ImportError:  # not installed: the env's own error says what to install
-            pass
 
 
 def check_flags(given):
