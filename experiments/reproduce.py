@@ -449,6 +449,7 @@ def run(env, setting, seed, total_steps, results, trpo_flags=()):
         with open(log_path, "a") as log, subprocess.Popen(
                 cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
                 pass_fds=[lock.fileno()] if fcntl else [],  # Windows has no pass_fds
+                env={**os.environ, "TRPO_OU_LOCK_FD": str(lock.fileno())},  # ours: its lock
                 preexec_fn=die_with_parent(signal.SIGTERM)) as proc:  # noqa: PLW1509 (prctl only)
             note_owner(lock, proc.pid)  # the process that writes the run
             code = proc.wait()  # SIGTERM: trpo_ou.py stops at once; its checkpoint is whole
