@@ -1,57 +1,50 @@
-"""Figures and the results tables of TRPO with and without the OU sampling strategy.
+"""Figures of TRPO with and without the OU sampling strategy: your runs, and the study's.
 
-Reads the runs that ``experiments/reproduce.py`` writes into
-``results/<env>/<setting>/seed<k>/{progress.csv,config.json}`` and its groups of runs
-(paper, ablation, screen, confirm, peer; the suite's suite-v1, suite-peer, defaults, suite
-and suite-ou; replication), and writes into ``figures/``:
+Two uses:
 
-* ``fig6_walker2d.png``, ``fig7_humanoid.png``: Figures 6 and 7 of "Better Sampling Strategy
-  for Locomotion Control Tasks", learning curves of TRPO and TRPO + OU (and of the peer
-  sb3-contrib TRPO when present), evaluation return (left) and training return (right),
-  mean over seeds with a 95% Student-t band; other envs go to ``curves_<env>.png``;
-* ``ablation_<env>.png``: the same curves for each part of the strategy alone;
-* ``sensitivity_<env>.png``: the screened settings, a dot per seed and the mean with its
-  95% t-interval, final evaluation return and final training return;
-* ``confirmation_<env>.png``: learning curves of the confirmation settings and TRPO, on the
-  confirmation seeds (experiments/confirmation.json); ``confirmation_final_<env>.png``: their
-  final returns, a dot per seed, as in the sensitivity figure;
-* ``suite_curves.png``, ``suite_profile.png``: TRPO at v2 and v1 and the peer on the 9 MuJoCo
-  tasks, a panel per task, and the performance profile of their final scores normalised
-  between a random policy (0) and the peer (1);
-* ``suite_ou_final.png``: the final eval per seed of the pre-declared suite comparisons
-  (experiments/suite_ou.json), once all of them have finished;
-* ``replication_Walker2d-v5.png``: the final eval per seed of the pre-declared replication
-  (experiments/replication.json), once all its runs have finished;
-* ``start_states.png``: speed and falls of the start states, from results/start_states.csv;
-* ``fig2_gaussian_noise.png``, ``fig3_ou_noise.png``: Figures 2 and 3, a body pushed by white
-  Gaussian noise barely moves, one pushed by OU noise of the same std travels far;
-* ``results_table.md`` (also printed): per group, every setting found under results/, with
-  the final evaluation return (mean, 95% t-interval, median, seeds above 1,000), the area
-  under the evaluation curve, the final training return, and the difference from TRPO
-  (Welch interval and p-value; Holm-adjusted for the confirmation's comparisons, and for
-  the suite's 12 pre-declared ones in their own table).
+* ``python plot.py RUN_DIR [RUN_DIR ...]``: the learning curves of runs that ``trpo_ou.py``
+  wrote (a run directory holds config.json and progress.csv, such as
+  ``runs/Walker2d-v5_trpo_ou_seed0_<time>/``; a folder is searched for them). One figure per
+  env, ``curves_<env>.png``: evaluation return (left) and training return (right) against
+  simulator steps, a line per setting. A setting is config.json's ``variant`` (trpo,
+  trpo_ou, ...) plus every setting in which the env's runs differ (``max_kl=0.02``, say);
+  its seeds are pooled into the mean and a 95% Student-t band (one seed: its curve). The
+  figures go to ``--figures`` (default: a ``figures`` folder beside the run directories).
+* ``python plot.py``: the study's figures from the runs that ``experiments/reproduce.py``
+  writes into ``results/<env>/<setting>/seed<k>/``, into ``figures/``:
+  ``fig6_walker2d.png`` and ``fig7_humanoid.png`` (Figures 6 and 7 of "Better Sampling
+  Strategy for Locomotion Control Tasks", with the peer sb3-contrib TRPO where present),
+  ``curves_<env>.png`` for the other envs; ``ablation_<env>.png`` (each part of the strategy
+  alone); ``sensitivity_<env>.png`` (the screened settings, a dot per seed, the mean and its
+  95% t-interval); ``confirmation_<env>.png`` and ``confirmation_final_<env>.png``;
+  ``suite_curves.png`` and ``suite_profile.png`` (the 9 MuJoCo tasks, and the performance
+  profile of final scores normalised between a random policy, 0, and the peer, 1);
+  ``suite_ou_final.png`` and ``replication_Walker2d-v5.png`` (the pre-declared comparisons,
+  once all their runs are in); ``start_states.png``; and ``fig2_gaussian_noise.png``,
+  ``fig3_ou_noise.png`` (Figures 2 and 3: a body pushed by white noise barely moves, one
+  pushed by OU noise of the same std travels far).
 
-Statistics are over seeds (3 to 30): Student-t intervals, Welch's t-test (both from
-scipy.stats), Holm's correction; the suite's aggregate is an interquartile mean with a
-stratified bootstrap (scipy.stats.bootstrap).
-Figures or cells whose runs are missing are skipped with a one-line note.
+The tables, the statistical tests and the README/docs blocks are the report's:
+``python experiments/report.py`` (it imports this file; this file imports nothing of
+experiments/, and reads only the declarations experiments/*.json as data).
 
-With ``--docs`` it writes nothing of the above: it rewrites the tables of README.md and
-docs/*.md (the blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->``) and
-results/PROVENANCE.md from the finished runs, in a few seconds; the test suite fails when a
-committed block differs from what it writes.
+The 95% bands take Student's t quantile t_{0.975, df} from a table (T975 below) for df 1 to
+60, computed once with scipy.stats.t.ppf and checked against it by experiments/test_report.py,
+and beyond that from its Cornish-Fisher expansion (relative error below 1e-9), so that the
+figures need no scipy. Every file is written whole or not at all (trpo_ou.atomic_write).
 
+    python plot.py runs/Walker2d-v5_trpo_seed0_* runs/Walker2d-v5_trpo_ou_seed0_*
     python plot.py [--results results] [--figures figures] [--last 3]
-    python plot.py --docs
+
+Sections: settings and labels; loading runs; per-run outcomes and bands; the study's groups;
+learning curves; strip plots; the suite's figures; Figures 2 and 3; start states; main.
 """
 
 import argparse
 import csv
-import dataclasses
 import json
 import math
 import os
-import re
 import signal
 import sys
 from dataclasses import dataclass
@@ -61,33 +54,56 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import EngFormatter
-from scipy import stats
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "experiments"))
-import reproduce  # the settings and the groups of runs
 
 from ou_noise import OUNoise
 
 matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend lazily)
 
+# --------------------------------------------------------------------------- settings, labels
+ROOT = Path(__file__).resolve().parent
+STUDY = ROOT / "experiments"  # the declarations of the pre-declared groups (JSON, data only)
+STUDY_STEPS = 1_000_000  # the budget of every run of the study (experiments/reproduce.py's)
+ENVS = ("Walker2d-v5", "Humanoid-v5")
+SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
+         "InvertedDoublePendulum-v5", "Reacher-v5")
+PEER = "sb3_trpo"  # benchmarks/sb3_trpo.py, sb3-contrib's TRPO
+V2 = "_v2"  # suffix of a setting at the v2 defaults
 LABELS = {"trpo": "TRPO", "trpo_ou": "TRPO + OU", "trpo_ou_start": "TRPO + OU start states only",
           "trpo_ou_explore": "TRPO + OU exploration only",
-          reproduce.PEER: "sb3-contrib TRPO (rl-zoo settings)", "gamma0.9999": "TRPO, gamma 0.9999"}
+          PEER: "sb3-contrib TRPO (rl-zoo settings)", "gamma0.9999": "TRPO, gamma 0.9999"}
 COLORS = {"trpo": "tab:blue", "trpo_ou": "tab:red", "trpo_ou_start": "tab:orange",
-          "trpo_ou_explore": "tab:green", reproduce.PEER: "tab:gray", "trpo_v2": "tab:purple",
+          "trpo_ou_explore": "tab:green", PEER: "tab:gray", "trpo_v2": "tab:purple",
           "trpo_ou_v2": "tab:red", "start_p0.25_v2": "tab:olive", "gamma0.9999_v2": "tab:cyan"}
 PAPER_FIGURES = {"Walker2d-v5": "fig6_walker2d.png", "Humanoid-v5": "fig7_humanoid.png"}
 WALKS = 1000.0  # final eval return above this: the policy walks from a plain reset
 GRID = 200
 SAVE = {"dpi": 120, "metadata": {"Software": None}}  # no version stamp: reruns give equal files
+# t_{0.975, df} for df = 1..60, scipy.stats.t.ppf(0.975, df) as printed by repr().
+T975 = (
+    12.706204736174694, 4.302652729749462, 3.1824463052837078, 2.7764451051977934,
+    2.5705818356363146, 2.4469118511449786, 2.364624251592784, 2.306004135204166,
+    2.262157162798205, 2.228138851986274, 2.200985160091639, 2.1788128296672284,
+    2.1603686564627913, 2.144786687917804, 2.131449545559776, 2.1199052992212546,
+    2.1098155778333156, 2.1009220402410382, 2.0930240544083087, 2.085963447265864,
+    2.0796138447276795, 2.0738730679040254, 2.0686576104190486, 2.0638985616280245,
+    2.0595385527532972, 2.0555294386428735, 2.0518305164802846, 2.0484071417952454,
+    2.045229642132703, 2.0422724563012378, 2.039513446396408, 2.0369333434601016,
+    2.0345152974493383, 2.0322445093177186, 2.030107928250343, 2.0280940009804502,
+    2.0261924630291093, 2.0243941639119694, 2.022690920036761, 2.021075390306273,
+    2.019540970441376, 2.0180817028184443, 2.016692199227824, 2.0153675744437636,
+    2.014103388880846, 2.012895598919429, 2.0117405137297655, 2.010634757624232,
+    2.0095752371292392, 2.008559112100761, 2.007583770315836, 2.006646805061688,
+    2.0057459953178687, 2.0048792881880564, 2.0040447832891455, 2.003240718847872,
+    2.002465459291007, 2.0017174841452356, 2.000995378088267, 2.0002978220142604)
+Z975 = 1.959963984540054  # the normal quantile, the limit of T975
 
 
 def warn(message):
     print(f"note: {message}", file=sys.stderr)
 
 
-class BadInput(reproduce.DamagedFile):
-    """An input file that does not read as this script expects (one line, naming it)."""
+class BadInput(ValueError):
+    """An input that does not read as this script expects (one line, naming it)."""
 
 
 def write_file(path, write, mode="w"):
@@ -106,9 +122,33 @@ def save(fig, path):
 
 
 def label(setting):
-    if setting.endswith(reproduce.V2):  # the same setting at the v2 defaults
-        return f"{label(setting[:-len(reproduce.V2)])} (v2)"
+    if setting.endswith(V2):  # the same setting at the v2 defaults
+        return f"{label(setting[:-len(V2)])} (v2)"
     return LABELS.get(setting, setting)
+
+
+def seeds_text(seeds):
+    """[0, 1, 2, 5] -> '0-2, 5'."""
+    spans = []
+    for k in sorted(seeds):
+        if spans and k == spans[-1][1] + 1:
+            spans[-1][1] = k
+        else:
+            spans.append([k, k])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in spans)
+
+
+def ordered(keys, first):
+    """The keys in `first` first, in its order, then the others sorted."""
+    return [k for k in first if k in keys] + sorted(set(keys) - set(first))
+
+
+def read_json(path):
+    """The JSON of ``path``; one that does not parse is a BadInput that names it."""
+    try:
+        return json.loads(Path(path).read_text())
+    except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
+        raise BadInput(f"{path} is damaged: {e}") from None
 
 
 # --------------------------------------------------------------------------- loading runs
@@ -123,35 +163,49 @@ class Run:
     eval_return: np.ndarray
     train_steps: np.ndarray  # rows where a training episode finished
     train_return: np.ndarray
+    where: str = ""          # its run directory, for a run outside the study's layout
 
     @property
     def name(self):
-        return f"{self.env}/{self.setting}/seed{self.seed}"
+        return self.where or f"{self.env}/{self.setting}/seed{self.seed}"
 
 
-def read_rows(path):
-    """(env_steps, train_return, eval_return) of each parsable row, NaN for empty cells or
-    a missing column (the peer's progress.csv has fewer columns than ours)."""
+def read_progress(path, strict=False):
+    """(env_steps, train_return, eval_return) of each row of a progress.csv, NaN for empty
+    cells or a missing column (the peer's has fewer columns than ours; older ones lack some).
+
+    ``strict``: a row that does not parse (cut short, or not a number) is a BadInput that
+    names its line; otherwise it is dropped (the study's runs may be being written)."""
     def num(row, col, name):
         text = row[col[name]].strip() if name in col else ""
         return float(text) if text else math.nan
 
     rows = []
-    with open(path, newline="", errors="replace") as f:  # a damaged row is dropped below
+    with open(path, newline="", errors="strict" if strict else "replace") as f:
         reader = csv.reader(f)
         header = next(reader, [])
         col = {name: i for i, name in enumerate(header)}
+        if strict and "env_steps" not in col:
+            raise BadInput(f"{path} is damaged or empty: no header with env_steps")
         for row in reader:
-            if len(row) != len(header):  # a line cut short by a run still writing
-                continue
             try:
+                if len(row) != len(header):  # a line cut short by a run still writing
+                    raise ValueError(f"{len(row)} cells, the header has {len(header)}")
                 step = float(row[col["env_steps"]])
                 values = (step, num(row, col, "train_return"), num(row, col, "eval_return"))
-            except (ValueError, KeyError):
+            except (ValueError, KeyError) as e:
+                if strict:
+                    raise BadInput(f"{path}, line {reader.line_num} is damaged ({e})") from None
                 continue
             if not rows or step > rows[-1][0]:  # keep env_steps strictly increasing
                 rows.append(values)
     return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+def make_run(env, setting, seed, rows, total, where=""):
+    has_eval, has_train = ~np.isnan(rows[:, 2]), ~np.isnan(rows[:, 1])
+    return Run(env, setting, seed, rows[-1, 0], bool(rows[-1, 0] < total), rows[has_eval, 0],
+               rows[has_eval, 2], rows[has_train, 0], rows[has_train, 1], where)
 
 
 def load_runs(results):
@@ -161,12 +215,11 @@ def load_runs(results):
         run_dir, name = path.parent, "/".join(path.parent.parts[-3:])
         try:
             seed = int(run_dir.name[len("seed"):])
-            rows = read_rows(path)
+            rows = read_progress(path)
         except (ValueError, OSError, UnicodeDecodeError) as e:
             warn(f"run {name}: cannot read it ({e}): skipped")
             continue
-        has_eval, has_train = ~np.isnan(rows[:, 2]), ~np.isnan(rows[:, 1])
-        if not has_eval.any():
+        if np.isnan(rows[:, 2]).all():
             no_eval.append(name)
             continue
         total = None
@@ -177,18 +230,16 @@ def load_runs(results):
         except (OSError, ValueError, KeyError, TypeError):
             total = None
             warn(f"run {name} has no readable config.json: finished once it reaches the "
-                 f"study's {reproduce.TOTAL_STEPS:,} steps")
-        if total is not None and total < reproduce.TOTAL_STEPS:  # a quick check, say
+                 f"study's {STUDY_STEPS:,} steps")
+        if total is not None and total < STUDY_STEPS:  # a quick check, say
             short.append(name)
         # finished: at its budget and at the study's; a shorter run is no final score of it
-        in_progress = bool(rows[-1, 0] < max(total or 0, reproduce.TOTAL_STEPS))
-        runs.append(Run(run_dir.parts[-3], run_dir.parts[-2], seed, rows[-1, 0], in_progress,
-                        rows[has_eval, 0], rows[has_eval, 2], rows[has_train, 0],
-                        rows[has_train, 1]))
+        runs.append(make_run(run_dir.parts[-3], run_dir.parts[-2], seed, rows,
+                             max(total or 0, STUDY_STEPS)))
     if no_eval:
         warn(f"{len(no_eval)} runs have no evaluation yet, skipped: {', '.join(no_eval)}")
     if short:
-        warn(f"{len(short)} runs have a budget below the study's {reproduce.TOTAL_STEPS:,} "
+        warn(f"{len(short)} runs have a budget below the study's {STUDY_STEPS:,} "
              f"steps, so they count as unfinished: {', '.join(short)}")
     running = [r.name for r in runs if r.in_progress]
     if running:
@@ -197,50 +248,87 @@ def load_runs(results):
     return runs
 
 
-def ordered(keys, first):
-    """The keys in `first` first, in its order, then the others sorted."""
-    return [k for k in first if k in keys] + sorted(set(keys) - set(first))
+# Fields of config.json that say nothing of a run's setting (or that its variant says).
+NOT_SETTINGS = {"seed", "total_steps", "variant", "ou_start", "ou_explore", "versions", "code",
+                "checkpoint_every", "eval_seed"}
 
 
-# --------------------------------------------------------------------------- statistics
+def run_dirs(paths):
+    """The run directories named, or found under the folders named (in the given order)."""
+    dirs = []
+    for path in map(Path, paths):
+        if not path.is_dir():
+            raise BadInput(f"{path}: no such folder (pass a run directory or a folder of them)")
+        if (path / "progress.csv").exists() or (path / "config.json").exists():
+            dirs.append(path)
+            continue
+        found = sorted({p.parent for name in ("progress.csv", "config.json")
+                        for p in path.rglob(name)})
+        if not found:
+            raise BadInput(f"{path}: no run in it (a run directory of trpo_ou.py holds "
+                           "config.json and progress.csv)")
+        dirs += found
+    return list(dict.fromkeys(dirs))
+
+
+def load_run_dirs(paths):
+    """A Run per run directory of ``paths`` (run_dirs) with at least one row; its setting is
+    its variant plus each config field in which the runs of its env differ."""
+    configs, rows = {}, {}
+    for run_dir in run_dirs(paths):
+        if not (run_dir / "config.json").is_file():
+            raise BadInput(f"{run_dir}: no config.json (not a run directory of trpo_ou.py?)")
+        if not (run_dir / "progress.csv").is_file():
+            raise BadInput(f"{run_dir}: no progress.csv (not a run directory of trpo_ou.py?)")
+        config = read_json(run_dir / "config.json")
+        if not isinstance(config, dict) or not isinstance(config.get("env"), str):
+            raise BadInput(f"{run_dir / 'config.json'} is damaged: no env in it")
+        try:
+            table = read_progress(run_dir / "progress.csv", strict=True)
+        except (OSError, UnicodeDecodeError) as e:
+            raise BadInput(f"{run_dir / 'progress.csv'} cannot be read ({e})") from None
+        if not len(table):  # a run that has just started
+            warn(f"{run_dir} has no rows yet: skipped")
+            continue
+        configs[run_dir], rows[run_dir] = config, table
+    if not configs:
+        raise BadInput(f"no run with rows yet in {', '.join(map(str, paths))}")
+    runs = []
+    for run_dir, config in configs.items():
+        same_env = [c for c in configs.values() if c["env"] == config["env"]]
+        differ = sorted({k for c in same_env for k in c if k not in NOT_SETTINGS
+                         and any(d.get(k) != c.get(k) for d in same_env)})
+        setting = ", ".join([str(config.get("variant", "?")),
+                             *(f"{k}={config.get(k)}" for k in differ)])
+        total = config.get("total_steps")
+        total = total if isinstance(total, (int, float)) else math.inf
+        seed = config.get("seed") if isinstance(config.get("seed"), int) else -1
+        runs.append(make_run(config["env"], setting, seed, rows[run_dir], total, str(run_dir)))
+    return runs
+
+
+# --------------------------------------------------------------------------- outcomes, bands
+def t975(df):
+    """Student's t quantile t_{0.975, df}: the table, or its Cornish-Fisher expansion."""
+    if df <= len(T975):
+        return T975[df - 1]
+    z = Z975
+    terms = ((z ** 3 + z) / 4, (5 * z ** 5 + 16 * z ** 3 + 3 * z) / 96,
+             (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / 384,
+             (79 * z ** 9 + 776 * z ** 7 + 1482 * z ** 5 - 1920 * z ** 3 - 945 * z) / 92160)
+    return z + sum(g / df ** (i + 1) for i, g in enumerate(terms))
+
+
 def t_interval(values, axis=0):
     """Mean and its 95% Student-t interval, mean +- t_{0.975, n-1} s / sqrt(n), over axis."""
     values = np.asarray(values, dtype=float)
     n, mean = values.shape[axis], values.mean(axis=axis)
     if n < 2:
         return mean, mean * math.nan, mean * math.nan
-    half = stats.t.ppf(0.975, n - 1) * values.std(axis=axis, ddof=1) / math.sqrt(n)
+    half = t975(n - 1) * values.std(axis=axis, ddof=1) / math.sqrt(n)
     return mean, mean - half, mean + half
 
 
-def welch(a, b):
-    """mean(b) - mean(a), its 95% Welch-Satterthwaite t-interval and the two-sided p-value of
-    Welch's t-test (scipy.stats.ttest_ind, equal_var=False); NaN where undefined (fewer than
-    2 seeds, or no spread at all)."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    diff = b.mean() - a.mean() if len(a) and len(b) else math.nan  # no warning on none
-    if len(a) < 2 or len(b) < 2 or a.var() + b.var() == 0:
-        return diff, math.nan, math.nan, math.nan
-    test = stats.ttest_ind(b, a, equal_var=False)
-    low, high = test.confidence_interval(0.95)
-    return diff, float(low), float(high), float(test.pvalue)
-
-
-def holm(p_values, family=None):
-    """Holm's step-down adjustment of a family of p-values. NaN ones (tests not run) get no
-    adjusted value; ``family``, the size of the family planned (default: the tests run),
-    counts them as if their p were 1, which keeps the adjustment valid while some are
-    missing."""
-    p = np.asarray(p_values, dtype=float)
-    adjusted, tested = np.full(len(p), math.nan), np.flatnonzero(~np.isnan(p))
-    m, running = max(len(tested), family or 0), 0.0
-    for rank, i in enumerate(tested[np.argsort(p[tested], kind="stable")]):
-        running = max(running, min(1.0, (m - rank) * p[i]))  # monotone in the sorted order
-        adjusted[i] = running
-    return adjusted
-
-
-# --------------------------------------------------------------------------- per-run outcomes
 def final_eval(run, last):
     """Mean of the run's last `last` evaluations (deterministic policy, plain resets)."""
     return run.eval_return[-last:].mean()
@@ -251,15 +339,6 @@ def final_train(run, last_train=10):
     return run.train_return[-last_train:].mean() if len(run.train_return) else math.nan
 
 
-def mean_eval_return(run):
-    """Area under the eval curve over its steps span: the mean return over the run."""
-    span = run.eval_steps[-1] - run.eval_steps[0]
-    if span <= 0:
-        return run.eval_return[0]
-    return np.trapezoid(run.eval_return, run.eval_steps) / span
-
-
-# --------------------------------------------------------------------------- learning curves
 def smooth(steps, values, window=5):
     """Trailing moving average over `window` iterations: training returns are noisy."""
     if not len(values):  # e.g. the peer, whose progress.csv may hold no training return
@@ -286,6 +365,94 @@ def band(curves):
     return (grid, *t_interval([np.interp(grid, s, v) for s, v in curves]))
 
 
+# --------------------------------------------------------------------------- the study's groups
+# experiments/reproduce.py's groups that the figures draw, as (env, setting) -> seeds, written
+# out so that this file runs no code of experiments/ (experiments/test_report.py checks that
+# they are reproduce.py's); the pre-declared groups come from their declarations.
+def cells(envs, settings, seeds):
+    return {(env, s): list(seeds) for env in envs for s in settings}
+
+
+SCREEN = ["start_T1", "start_T3", "start_T30", "start_sigma0", "start_sigma0.05",
+          "start_sigma0.5", "start_x0stat", "start_p0.25", "start_p0.5", "explore_sigma0.5",
+          "explore_sigma1.0", "explore_x0stat", "explore_dt0.1", "explore_white", "rho0.5",
+          "rho0.9", "rho0.99"]
+PAPER = {**cells(["Walker2d-v5"], ["trpo", "trpo_ou"], range(10)),
+         **cells(["Humanoid-v5"], ["trpo", "trpo_ou"], range(5))}
+PEER_CELLS = cells(ENVS, [PEER], range(3))
+ABLATION = cells(ENVS, ["trpo_ou_start", "trpo_ou_explore"], range(5))
+SCREEN_CELLS = cells(["Walker2d-v5"], SCREEN, range(3))
+SUITE_CELLS = {**PAPER, **cells(SUITE[2:], ["trpo"], range(3)), **PEER_CELLS,
+               **cells(SUITE[2:], [PEER], range(3)), **cells(SUITE, ["trpo" + V2], range(3, 8))}
+SUITE_SIDES = (("trpo_v2", "ours (v2)"), ("trpo", "ours (v1)"), (PEER, "peer"))
+# The seeds the aggregate and the profile take of each, the same number on every env (the
+# suite table shows v1 on its own cells' seeds: Walker2d-v5's paper group has 10).
+AGGREGATE_SEEDS = {"trpo": range(3), "trpo_v2": range(3, 8), PEER: range(3)}
+RANDOM_SCORES = ROOT / "results" / "random_scores.json"
+
+
+def confirm_cells(conf):
+    """The confirmation settings and every setting they are compared with, on its seeds."""
+    if conf is None:
+        return {}
+    names = dict.fromkeys([*conf["settings"], *(s for pair in conf.get("comparisons", [])
+                                                 for s in pair)])  # no repeats, in order
+    return {(env, s): list(conf["seeds"][env]) for env in conf["envs"] for s in names}
+
+
+def load_confirmation(path=None):
+    """experiments/confirmation.json (or path), None while it does not exist."""
+    path = Path(path or STUDY / "confirmation.json")
+    return read_json(path) if path.exists() else None
+
+
+def pick(runs, cells):
+    """The runs that belong to the cells, in the cells' order."""
+    return [r for (env, s), seeds in cells.items() for r in runs
+            if r.env == env and r.setting == s and r.seed in seeds]
+
+
+def replication_runs(runs, path=None):
+    """(the declaration of experiments/replication.json, (baseline, setting), side -> its
+    finished runs, complete: whether every declared run of both sides has finished)."""
+    decl = read_json(path or STUDY / "replication.json")
+    sides = (decl["baseline"], decl["setting"])
+    runs = [r for r in runs if not r.in_progress]  # a run still going has no final score
+    finished = {s: pick(runs, {(decl["env"], s): decl["seeds"]}) for s in sides}
+    return decl, sides, finished, all(len(v) == len(decl["seeds"]) for v in finished.values())
+
+
+def suite_ou_finals(runs, decl):
+    """{(env, setting): final evals of the finished runs} of experiments/suite_ou.json's
+    cells, and whether every declared run has finished."""
+    finished = [r for r in runs if not r.in_progress]
+    finals = {(env, s): [final_eval(r, decl["last_evals"])
+                         for r in pick(finished, {(env, s + V2): decl["seeds"]})]
+              for env in decl["envs"] for s in [decl["baseline"], *decl["settings"]]}
+    return finals, all(len(v) == len(decl["seeds"]) for v in finals.values())
+
+
+def normalised_scores(runs, settings, last, random_path=None):
+    """{setting: {env: (final eval - random) / (the peer's mean final eval there - random)}}
+    over the suite's envs where the peer and every one of ``settings`` have finished runs
+    (AGGREGATE_SEEDS): a uniform-random policy scores 0 and the peer 1, whatever the sign of
+    the env's returns (Agarwal et al.'s min-max; ``random`` from experiments/random_scores.py).
+    An env where the peer is no better than random has no such scale and is left out."""
+    random = read_json(random_path or RANDOM_SCORES)["scores"]
+    chosen = {cell: [k for k in seeds if k in AGGREGATE_SEEDS.get(cell[1], seeds)]
+              for cell, seeds in SUITE_CELLS.items()}
+    by = {(env, s): [final_eval(r, last) for r in pick(runs, {(env, s): chosen.get((env, s), [])})]
+          for env in SUITE for s in (*settings, PEER)}
+    envs = [env for env in SUITE if all(by[env, s] for s in (*settings, PEER))]
+    for env in [env for env in envs if np.mean(by[env, PEER]) <= random[env]]:
+        warn(f"{env}: the peer's mean is no better than random, so it has no normalised scores")
+        envs.remove(env)
+    return {s: {env: (np.array(by[env, s]) - random[env])
+                / (np.mean(by[env, PEER]) - random[env]) for env in envs}
+            for s in settings}
+
+
+# --------------------------------------------------------------------------- learning curves
 def plot_curves(env, runs, path, title):
     settings = ordered({r.setting for r in runs}, LABELS)
     longest = max(r.last_step for r in runs)
@@ -321,348 +488,11 @@ def plot_curves(env, runs, path, title):
     save(fig, path)
 
 
-def plot_suite(runs, figures, last):
-    """The suite's figures: learning curves, one panel per env (ours at v2 and v1, and the
-    peer), and the performance profile of peer-normalised final scores (Agarwal et al.)."""
-    cells = suite_cells()
-    fig, axes = plt.subplots(3, 3, figsize=(14, 11))
-    for ax, env in zip(axes.flat, reproduce.SUITE):
-        for s, name in SUITE_SIDES:
-            rs = pick(runs, {(env, s): cells.get((env, s), [])})
-            if rs:  # min-max over seeds: a t-band of 2 or 3 seeds would fill the panel
-                grid, mean, _, _ = band([(r.eval_steps, r.eval_return) for r in rs])
-                each = [np.interp(grid, r.eval_steps, r.eval_return) for r in rs]
-                ax.plot(grid, mean, color=COLORS.get(s), label=f"{name} (n={len(rs)})")
-                ax.fill_between(grid, np.min(each, 0), np.max(each, 0), color=COLORS.get(s),
-                                alpha=0.25, linewidth=0)
-        if not ax.lines:
-            ax.text(0.5, 0.5, "not run yet", ha="center", va="center", transform=ax.transAxes)
-        ax.set(title=env, xlabel="simulator steps", ylabel="eval return")
-        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="upper left", fontsize="small")
-    fig.suptitle("TRPO on the MuJoCo suite: mean eval return over seeds, shaded from the "
-                 "lowest to the highest seed")
-    fig.tight_layout()
-    save(fig, figures / "suite_curves.png")
-    scores = {s: normalised_scores(runs, [s], last)[s] for s, _ in SUITE_SIDES[:2]}
-    if not any(scores.values()):
-        warn("no env has finished runs of ours and the peer: suite_profile.png not drawn")
-        return
-    pooled = {s: np.concatenate(list(v.values())) for s, v in scores.items() if v}
-    taus = np.linspace(0, max(2.0, *(v.max() for v in pooled.values())), 201)
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    for (s, name), v in ((side, pooled[side[0]]) for side in SUITE_SIDES if side[0] in pooled):
-        ax.plot(taus, [(v > t).mean() for t in taus], color=COLORS[s],
-                label=f"{name}, {len(v)} runs on {len(scores[s])} envs")
-    ax.set(xlabel="normalised final eval, 0 random, 1 the peer's mean on the env (tau)",
-           ylabel="fraction of runs with a score > tau",
-           title="Performance profile (Agarwal et al. 2021)")
-    ax.axvline(1.0, color="0.5", linewidth=0.8)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize="small")
-    fig.tight_layout()
-    save(fig, figures / "suite_profile.png")
-
-
-def plot_suite_ou(runs, path, decl_path=None):
-    """The declared comparisons' final eval per seed, once all have finished: a panel per
-    env, TRPO, --ou and the repair at v2 side by side, a dot per seed (a line joins a seed's
-    three) and the mean with its 95% t-interval."""
-    decl, finals, tests = suite_ou_tests(runs, decl_path)
-    if tests is None:  # as the table: nothing shown before every declared run is in
-        warn(f"not every run of experiments/suite_ou.json has finished: {path.name} not drawn")
-        return
-    sides = [decl["baseline"], *decl["settings"]]
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
-    finished = [r for r in runs if not r.in_progress]
-    for ax, env in zip(axes.flat, decl["envs"]):
-        by_seed = {}
-        for x, side in enumerate(sides):
-            for r in pick(finished, {(env, side + reproduce.V2): decl["seeds"]}):
-                by_seed.setdefault(r.seed, {})[x] = final_eval(r, decl["last_evals"])
-            v = finals[env, side]
-            if v:
-                mean, low, high = t_interval(v)
-                err = None if math.isnan(low) else [[mean - low], [high - mean]]
-                ax.errorbar(x + 0.18, mean, yerr=err, fmt="D", ms=5, capsize=3, zorder=4,
-                            color=COLORS[side + reproduce.V2])
-        for points in by_seed.values():
-            xs = sorted(points)
-            ax.plot(xs, [points[x] for x in xs], color="0.6", linewidth=0.7, marker="o", ms=4,
-                    zorder=3)
-        ax.set_xticks(range(len(sides)), [f"{label(s)}\n(n={len(finals[env, s])})"
-                                          for s in sides], fontsize="small")
-        ax.set(title=env, ylabel="final eval return")
-        ax.grid(axis="y", alpha=0.3)
-    fig.suptitle("The OU strategy at the v2 defaults: final eval return per seed (a line per "
-                 "seed), mean and 95% t-interval")
-    fig.tight_layout()
-    save(fig, path)
-
-
-def plot_replication(runs, path, decl_path=None):
-    """The pre-declared replication's final eval per seed, once all its runs are in (as its
-    table: nothing shown before)."""
-    decl, sides, finished, complete = replication_runs(runs, decl_path)
-    if not complete:
-        warn(f"not every run of experiments/replication.json has finished: {path.name} not "
-             "drawn")
-        return
-    plot_strips(finished[sides[0]] + finished[sides[1]], path, decl["last_evals"], [("baseline", [sides[0]]),
-                                                 ("declared setting", [sides[1]])],
-                f"{decl['env']}: the pre-declared replication, seeds "
-                f"{reproduce.seeds_text(decl['seeds'])}")
-
-
-# --------------------------------------------------------------------------- Figures 2 and 3
-def push_body(force, dt=0.01, friction=0.1):
-    """Position of a point mass pushed by force[t] (rows: steps, columns: sample paths)."""
-    v, x, positions = np.zeros(force.shape[1]), np.zeros(force.shape[1]), []
-    for f in force:
-        v = v + (f - friction * v) * dt
-        x = x + v * dt
-        positions.append(x)
-    return np.array(positions)
-
-
-def plot_noise_figures(figures, steps=1000, paths=5, theta=0.15, dt=0.01):
-    white = np.random.default_rng(2).standard_normal((steps, paths))
-    # sigma / sqrt(2 theta) = 1: the OU noise has the white noise's std, only its memory differs.
-    ou = OUNoise(paths, theta=theta, sigma=math.sqrt(2 * theta), dt=dt, rng=3)
-    # Start in the stationary law (not at 0) so the std is 1 at every step, as for white noise.
-    ou.x = np.random.default_rng(4).standard_normal(paths) * ou.stationary_std
-    colored = np.array([ou.sample() for _ in range(steps)])
-    signals = {"fig2_gaussian_noise.png": ("Figure 2: white Gaussian noise N(0, 1)", white),
-               "fig3_ou_noise.png": (f"Figure 3: OU noise, same std (theta={theta}, dt={dt})",
-                                     colored)}
-    positions = {name: push_body(force, dt) for name, (_, force) in signals.items()}
-    # Same limits in both figures, so the two can be compared at a glance.
-    force_lim = max(np.abs(f).max() for _, f in signals.values()) * 1.05
-    pos_lim = max(np.abs(p).max() for p in positions.values()) * 1.05
-    for name, (title, force) in signals.items():
-        fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
-        top.plot(force, linewidth=0.6)
-        top.set(title=title, ylabel="noise (force)", ylim=(-force_lim, force_lim))
-        bottom.plot(positions[name], linewidth=1.2)
-        bottom.text(0.02, 0.92, f"largest |position|: {np.abs(positions[name]).max():.1f}",
-                    transform=bottom.transAxes)
-        bottom.set(xlabel="time step", ylabel="position of the body", ylim=(-pos_lim, pos_lim))
-        for ax in (top, bottom):
-            ax.grid(alpha=0.3)
-        fig.tight_layout()
-        save(fig, Path(figures) / name)
-
-
-# --------------------------------------------------------------------------- groups of runs
-def cells_of(triples):
-    """(env, setting) -> seeds, in the group's order, from reproduce's (env, setting, seed)."""
-    cells = {}
-    for env, setting, seed in triples:
-        cells.setdefault((env, setting), []).append(seed)
-    return cells
-
-
-def sections():
-    """(key, title, cells, reference cells) of each group, as the table and figures use them.
-
-    References are cells of another group shown beside a group's own (TRPO for the p-values,
-    each part alone for the screen), on the envs the group covers."""
-    paper = cells_of(reproduce.paper())
-    trpo = {cell: seeds for cell, seeds in paper.items() if cell[1] == "trpo"}
-    ablation = cells_of(reproduce.ablation())
-    screen = cells_of(reproduce.screen())
-    return [("paper", "Paper comparison (Figures 6-7): TRPO with and without the OU strategy",
-             paper, {}),
-            ("ablation", "Ablation: each part of the OU strategy alone", ablation, trpo),
-            ("screen", "Screening: one change at a time, 3 seeds", screen, {**trpo, **ablation}),
-            ("confirm", "Confirmation: the settings chosen after screening, on fresh seeds",
-             cells_of(reproduce.confirm()), {}),
-            ("peer", "Peer implementation: sb3-contrib TRPO", cells_of(reproduce.peer()), trpo),
-            ("suite", "The other MuJoCo tasks at the v1 defaults: TRPO and the peer",
-             cells_of(reproduce.suite_v1() + reproduce.suite_peer()), {}),
-            ("defaults", "Screening of candidate defaults (experiments/defaults.json), 3 seeds",
-             cells_of(reproduce.defaults()),
-             {(env, "trpo"): range(3) for env, _, _ in reproduce.defaults()}),
-            ("replication", "Replication (pre-declared, experiments/replication.json)",
-             cells_of(reproduce.replication()), {}),
-            ("suite-v2", "TRPO at the v2 defaults on the MuJoCo suite",
-             cells_of(reproduce.suite()), {}),
-            ("suite-ou", ("The OU strategy at the v2 defaults (pre-declared, "
-             "experiments/suite_ou.json)"), cells_of(reproduce.suite_ou()), {}),
-            ("swimmer-gamma", "Swimmer-v5 at the peer's gamma 0.9999 (a diagnostic)",
-             cells_of(reproduce.swimmer_gamma()), {})]
-
-
-def pick(runs, cells):
-    """The runs that belong to the cells, in the cells' order."""
-    return [r for (env, s), seeds in cells.items() for r in runs
-            if r.env == env and r.setting == s and r.seed in seeds]
-
-
-# --------------------------------------------------------------------------- tables
-def fmt_ci(values):
-    if len(values) == 0:
-        return "no runs"
-    mean, low, high = t_interval(values)
-    return f"{mean:.0f}" if math.isnan(low) else f"{mean:.0f} [{low:.0f}, {high:.0f}]"
-
-
-def fmt_p(p):
-    return "n/a" if math.isnan(p) else "< 0.001" if p < 0.001 else f"{p:.3f}"
-
-
-def fmt_diff(a, b):
-    diff, low, high, p = welch(a, b)
-    interval = "" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"
-    return f"{diff:+.0f}{interval}", fmt_p(p)
-
-
-def flags_of_any(setting):
-    """The setting's flags, None for one this checkout does not know."""
-    try:
-        return reproduce.flags_of(setting)
-    except (KeyError, ValueError):
-        return None
-
-
-def flags_text(setting):
-    if setting == reproduce.PEER:
-        return "benchmarks/sb3_trpo.py"
-    flags = flags_of_any(setting)
-    return "?" if flags is None else f"`{' '.join(flags)}`" if flags else ""
-
-
-def table_rows(runs, cells, refs, last):
-    """One markdown row per (env, setting) with runs; the (env, setting)s without any."""
-    envs = ordered({env for env, _ in cells}, PAPER_FIGURES)
-    lines, missing = [], []
-    for env in envs:
-        env_cells = {**{c: k for c, k in refs.items() if c[0] == env},
-                     **{c: k for c, k in cells.items() if c[0] == env}}
-        group = {c: pick(runs, {c: k}) for c, k in env_cells.items()}
-        base = [final_eval(r, last) for r in group.get((env, "trpo"), []) if not r.in_progress]
-        for (_, setting), seeds in env_cells.items():
-            rs = group[(env, setting)]
-            if not rs:
-                missing.append(f"{env}/{setting}")
-                continue
-            final = np.array([final_eval(r, last) for r in rs])
-            train = np.array([final_train(r) for r in rs])
-            train = train[~np.isnan(train)]
-            running = sum(r.in_progress for r in rs)
-            n = f"{len(rs)}" + (f" of {len(seeds)}" if len(rs) < len(seeds) else "")
-            n += f" ({running} in progress)" if running else ""
-            done = [v for v, r in zip(final, rs) if not r.in_progress]  # tests: finished runs
-            diff, p = fmt_diff(base, done) if base and done and setting != "trpo" else ("", "")
-            ref = " *" if (env, setting) in refs and (env, setting) not in cells else ""
-            lines.append(
-                f"| {env} | {label(setting)}{ref} | {flags_text(setting)} | {n} | "
-                f"{fmt_ci(final)} | {np.median(final):.0f} | {(final > WALKS).sum()}/{len(rs)} | "
-                f"{fmt_ci([mean_eval_return(r) for r in rs])} | "
-                f"{fmt_ci(train) if len(train) else 'n/a'} | {diff} | {p} |")
-    return lines, missing
-
-
-HEADER = [("| env | setting | flags | seeds | final eval return: mean [95% t-CI] | median "
-           "| seeds > 1000 | mean eval return (AUC) | final training return | final eval "
-           "- TRPO [Welch 95% CI] | p (Welch) |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
-
-
-def confirmation_results(runs, conf, last):
-    """(planned comparisons, tests, Holm p-values, complete) of the confirmation file: a test
-    (env, a, b, seeds of a, seeds of b, a - b, low, high, p) per comparison with finished
-    runs on both sides, Welch's, then Holm over the whole planned family; complete once every
-    planned comparison is tested on all of its runs (the confirmation's answer)."""
-    cells = cells_of(reproduce.confirm())
-    finished = [r for r in runs if not r.in_progress]  # a test is on finished runs only
-    planned = [(env, a, b) for env in conf["envs"] for a, b in conf.get("comparisons", [])]
-    tests = []
-    for env, a, b in planned:
-        xa = [final_eval(r, last) for r in pick(finished, {(env, a): cells[(env, a)]})]
-        xb = [final_eval(r, last) for r in pick(finished, {(env, b): cells[(env, b)]})]
-        if xa and xb:
-            tests.append((env, a, b, len(xa), len(xb), *welch(xb, xa)))
-    complete = len(tests) == len(planned) and all(
-        na == len(cells[env, a]) and nb == len(cells[env, b]) and not math.isnan(p)
-        for env, a, b, na, nb, *_, p in tests)
-    return planned, tests, holm([t[-1] for t in tests], family=len(planned)), complete
-
-
-def confirmation_tests(runs, conf, last):
-    """Each comparison of the confirmation file on each env: Welch, then Holm over them all."""
-    cells = cells_of(reproduce.confirm())
-    planned, tests, adjusted, complete = confirmation_results(runs, conf, last)
-    if not tests:
-        return [f"No confirmation comparison has finished runs yet (of {len(planned)})."]
-    lines = [("| env | comparison | finished seeds | final eval difference [Welch 95% CI] "
-              "| p (Welch) | p (Holm) |"), "|---|---|---|---|---|---|"]
-    for (env, a, b, na, nb, diff, low, high, p), p_holm in zip(tests, adjusted):
-        size_a, size_b = len(cells[(env, a)]), len(cells[(env, b)])
-        interval = "" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"
-        lines.append(f"| {env} | {label(a)} - {label(b)} | {na} of {size_a} vs {nb} of {size_b} "
-                     f"| {diff:+.0f}{interval} | {fmt_p(p)} | {fmt_p(p_holm)} |")
-    run = int((~np.isnan([t[-1] for t in tests])).sum())
-    all_tested = run == len(planned)
-    tested = ("all are tested" if all_tested else f"{run} can be tested so far, "
-              "and the others count as p = 1 until they can")
-    lines += ["", (f"Holm's step-down correction over the {len(planned)} pre-declared "
-                   "comparisons of experiments/confirmation.json (every comparison on every "
-                   f"env); {tested}.")]
-    if not complete:
-        lines += ["", ("**Interim**: not every confirmation run has finished; these p-values "
-                       "are not the confirmation's answer.")]
-    return lines
-
-
-def section_lines(runs, key, cells, refs, last):
-    """The markdown of one group's section of the results table (without its heading)."""
-    if key == "confirm" and reproduce.load_confirmation() is None:
-        return ["experiments/confirmation.json is missing: no confirmation yet."]
-    if key == "replication":  # no estimate before all its runs are in: its own block
-        return replication_block(runs)
-    if key == "suite-ou":  # the same: the declared tests, once all are in
-        return suite_ou_block(runs)
-    lines, missing = table_rows(runs, cells, refs, last)
-    if missing:
-        warn(f"{key}: no runs yet for {', '.join(missing)}")
-    if not pick(runs, cells):  # only reference rows: nothing of the group to show
-        return [f"No runs yet (of {sum(map(len, cells.values()))})."]
-    out = HEADER + lines
-    if any(c not in cells for c in refs):
-        out += ["", "\\* reference rows, from the runs of another group."]
-    if key == "confirm":
-        out += ["", *confirmation_tests(runs, reproduce.load_confirmation(), last)]
-    return out
-
-
-def results_tables(runs, last):
-    out = []
-    claimed = set()
-    for key, title, cells, refs in sections():
-        claimed |= {(env, s, k) for (env, s), seeds in cells.items() for k in seeds}
-        out += ["", f"## {title}", "", *section_lines(runs, key, cells, refs, last)]
-    other = [r for r in runs if (r.env, r.setting, r.seed) not in claimed]
-    if other:
-        cells = cells_of(sorted((r.env, r.setting, r.seed) for r in other))
-        out += ["", "## Other runs (in no group of experiments/reproduce.py)", "", *HEADER,
-                *table_rows(other, cells, {}, last)[0]]
-    note = (f"Final eval return: mean of each run's last {last} evaluations (deterministic "
-            "policy, plain resets), then mean over seeds [95% Student-t interval], median, "
-            f"and how many seeds end above {WALKS:.0f} (on Walker2d-v5: learned to walk). "
-            "AUC: the area under the evaluation curve over its span. Final training return: "
-            "mean of the last 10 iterations' training return, with the setting's own start "
-            "states and noise. Difference and p: Welch's t-test against TRPO's row of the "
-            "same env, on finished runs only, unadjusted except where marked Holm.")
-    return "\n".join(["# Results", "", note, *out])
-
-
 # --------------------------------------------------------------------------- strip plots
 SCREEN_PARTS = [("references", ["trpo", "trpo_ou_start", "trpo_ou_explore"]),
-                ("start states (part 1)", [s for s in reproduce.SCREEN if s.startswith("start_")]),
-                ("exploration (part 2)", [s for s in reproduce.SCREEN if s.startswith("explore_")]),
-                ("policy noise rho", [s for s in reproduce.SCREEN if s.startswith("rho")])]
+                ("start states (part 1)", [s for s in SCREEN if s.startswith("start_")]),
+                ("exploration (part 2)", [s for s in SCREEN if s.startswith("explore_")]),
+                ("policy noise rho", [s for s in SCREEN if s.startswith("rho")])]
 
 
 def plot_strips(runs, path, last, parts, title):
@@ -717,6 +547,7 @@ def plot_strips(runs, path, last, parts, title):
         axes[0].text(x - 0.4, 1.02, part, transform=axes[0].get_xaxis_transform(),
                      fontsize="small", color=part_color[part])
         x += len(names)
+
     def n_of(s):
         running = sum(r.in_progress for r in by_setting[s])
         return f"n={len(by_setting[s])}" + (f", {running} running" if running else "")
@@ -728,6 +559,142 @@ def plot_strips(runs, path, last, parts, title):
     save(fig, path)
 
 
+# --------------------------------------------------------------------------- the suite's figures
+def plot_suite(runs, figures, last):
+    """The suite's figures: learning curves, one panel per env (ours at v2 and v1, and the
+    peer), and the performance profile of peer-normalised final scores (Agarwal et al.)."""
+    fig, axes = plt.subplots(3, 3, figsize=(14, 11))
+    for ax, env in zip(axes.flat, SUITE):
+        for s, name in SUITE_SIDES:
+            rs = pick(runs, {(env, s): SUITE_CELLS.get((env, s), [])})
+            if rs:  # min-max over seeds: a t-band of 2 or 3 seeds would fill the panel
+                grid, mean, _, _ = band([(r.eval_steps, r.eval_return) for r in rs])
+                each = [np.interp(grid, r.eval_steps, r.eval_return) for r in rs]
+                ax.plot(grid, mean, color=COLORS.get(s), label=f"{name} (n={len(rs)})")
+                ax.fill_between(grid, np.min(each, 0), np.max(each, 0), color=COLORS.get(s),
+                                alpha=0.25, linewidth=0)
+        if not ax.lines:
+            ax.text(0.5, 0.5, "not run yet", ha="center", va="center", transform=ax.transAxes)
+        ax.set(title=env, xlabel="simulator steps", ylabel="eval return")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper left", fontsize="small")
+    fig.suptitle("TRPO on the MuJoCo suite: mean eval return over seeds, shaded from the "
+                 "lowest to the highest seed")
+    fig.tight_layout()
+    save(fig, figures / "suite_curves.png")
+    scores = {s: normalised_scores(runs, [s], last)[s] for s, _ in SUITE_SIDES[:2]}
+    if not any(scores.values()):
+        warn("no env has finished runs of ours and the peer: suite_profile.png not drawn")
+        return
+    pooled = {s: np.concatenate(list(v.values())) for s, v in scores.items() if v}
+    taus = np.linspace(0, max(2.0, *(v.max() for v in pooled.values())), 201)
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for (s, name), v in ((side, pooled[side[0]]) for side in SUITE_SIDES if side[0] in pooled):
+        ax.plot(taus, [(v > t).mean() for t in taus], color=COLORS[s],
+                label=f"{name}, {len(v)} runs on {len(scores[s])} envs")
+    ax.set(xlabel="normalised final eval, 0 random, 1 the peer's mean on the env (tau)",
+           ylabel="fraction of runs with a score > tau",
+           title="Performance profile (Agarwal et al. 2021)")
+    ax.axvline(1.0, color="0.5", linewidth=0.8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    save(fig, figures / "suite_profile.png")
+
+
+def plot_suite_ou(runs, path, decl_path=None):
+    """The declared comparisons' final eval per seed, once all have finished: a panel per
+    env, TRPO, --ou and the repair at v2 side by side, a dot per seed (a line joins a seed's
+    three) and the mean with its 95% t-interval."""
+    decl = read_json(decl_path or STUDY / "suite_ou.json")
+    finals, complete = suite_ou_finals(runs, decl)
+    if not complete:  # as the report: nothing shown before every declared run is in
+        warn(f"not every run of experiments/suite_ou.json has finished: {path.name} not drawn")
+        return
+    sides = [decl["baseline"], *decl["settings"]]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
+    finished = [r for r in runs if not r.in_progress]
+    for ax, env in zip(axes.flat, decl["envs"]):
+        by_seed = {}
+        for x, side in enumerate(sides):
+            for r in pick(finished, {(env, side + V2): decl["seeds"]}):
+                by_seed.setdefault(r.seed, {})[x] = final_eval(r, decl["last_evals"])
+            v = finals[env, side]
+            if v:
+                mean, low, high = t_interval(v)
+                err = None if math.isnan(low) else [[mean - low], [high - mean]]
+                ax.errorbar(x + 0.18, mean, yerr=err, fmt="D", ms=5, capsize=3, zorder=4,
+                            color=COLORS[side + V2])
+        for points in by_seed.values():
+            xs = sorted(points)
+            ax.plot(xs, [points[x] for x in xs], color="0.6", linewidth=0.7, marker="o", ms=4,
+                    zorder=3)
+        ax.set_xticks(range(len(sides)), [f"{label(s)}\n(n={len(finals[env, s])})"
+                                          for s in sides], fontsize="small")
+        ax.set(title=env, ylabel="final eval return")
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle("The OU strategy at the v2 defaults: final eval return per seed (a line per "
+                 "seed), mean and 95% t-interval")
+    fig.tight_layout()
+    save(fig, path)
+
+
+def plot_replication(runs, path, decl_path=None):
+    """The pre-declared replication's final eval per seed, once all its runs are in (as its
+    table: nothing shown before)."""
+    decl, sides, finished, complete = replication_runs(runs, decl_path)
+    if not complete:
+        warn(f"not every run of experiments/replication.json has finished: {path.name} not "
+             "drawn")
+        return
+    plot_strips(finished[sides[0]] + finished[sides[1]], path, decl["last_evals"],
+                [("baseline", [sides[0]]), ("declared setting", [sides[1]])],
+                f"{decl['env']}: the pre-declared replication, seeds "
+                f"{seeds_text(decl['seeds'])}")
+
+
+# --------------------------------------------------------------------------- Figures 2 and 3
+def push_body(force, dt=0.01, friction=0.1):
+    """Position of a point mass pushed by force[t] (rows: steps, columns: sample paths)."""
+    v, x, positions = np.zeros(force.shape[1]), np.zeros(force.shape[1]), []
+    for f in force:
+        v = v + (f - friction * v) * dt
+        x = x + v * dt
+        positions.append(x)
+    return np.array(positions)
+
+
+def plot_noise_figures(figures, steps=1000, paths=5, theta=0.15, dt=0.01):
+    white = np.random.default_rng(2).standard_normal((steps, paths))
+    # sigma / sqrt(2 theta) = 1: the OU noise has the white noise's std, only its memory differs.
+    ou = OUNoise(paths, theta=theta, sigma=math.sqrt(2 * theta), dt=dt, rng=3)
+    # Start in the stationary law (not at 0) so the std is 1 at every step, as for white noise.
+    ou.x = np.random.default_rng(4).standard_normal(paths) * ou.stationary_std
+    colored = np.array([ou.sample() for _ in range(steps)])
+    signals = {"fig2_gaussian_noise.png": ("Figure 2: white Gaussian noise N(0, 1)", white),
+               "fig3_ou_noise.png": (f"Figure 3: OU noise, same std (theta={theta}, dt={dt})",
+                                     colored)}
+    positions = {name: push_body(force, dt) for name, (_, force) in signals.items()}
+    # Same limits in both figures, so the two can be compared at a glance.
+    force_lim = max(np.abs(f).max() for _, f in signals.values()) * 1.05
+    pos_lim = max(np.abs(p).max() for p in positions.values()) * 1.05
+    for name, (title, force) in signals.items():
+        fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+        top.plot(force, linewidth=0.6)
+        top.set(title=title, ylabel="noise (force)", ylim=(-force_lim, force_lim))
+        bottom.plot(positions[name], linewidth=1.2)
+        bottom.text(0.02, 0.92, f"largest |position|: {np.abs(positions[name]).max():.1f}",
+                    transform=bottom.transAxes)
+        bottom.set(xlabel="time step", ylabel="position of the body", ylim=(-pos_lim, pos_lim))
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        save(fig, Path(figures) / name)
+
+
+# --------------------------------------------------------------------------- start states
 START_COLUMNS = ("velocity_norm_median", "velocity_norm_q10", "velocity_norm_q90",
                  "fall_fraction")
 
@@ -773,717 +740,43 @@ def plot_start_states(rows, path):
     save(fig, path)
 
 
-# --------------------------------------------------------------------------- docs blocks
-# The tables of README.md and docs/*.md are blocks between "<!-- BEGIN name -->" and
-# "<!-- END name -->", written here from the committed results (finished runs only, so a
-# tree with live runs and a clean clone agree), so no number in them is typed by hand.
-BLOCK = re.compile(r"(<!-- BEGIN (\S+) -->\n)(.*?)(<!-- END \2 -->)", re.DOTALL)
-DOC_FILES = ["README.md", "docs/*.md"]
-DRAWS_SETTINGS = ["trpo_ou", "trpo_ou_start", "trpo_ou_explore", "start_p0.25", "start_p0.5",
-                  "rho0.5", "both_start_p0.25_explore"]  # Humanoid-v5, seeds 0-4 each
-MARKS = (300_000, 700_000, 1_000_000)
-# Tianshou's TRPO benchmark at 1M steps (v3 envs, Walker2d and Humanoid included): max over
-# training of the mean eval curve over 10 seeds, +- its std over seeds, as published.
-TIANSHOU = {"Walker2d-v5": "3826.7 +- 782.7", "Humanoid-v5": "810.1 +- 126.1",
-            "Hopper-v5": "2046.0 +- 1037.9", "HalfCheetah-v5": "4471.2 +- 804.9",
-            "Ant-v5": "2866.7 +- 707.9", "Swimmer-v5": "40.9 +- 19.6",
-            "InvertedPendulum-v5": "1000.0 +- 0.0", "InvertedDoublePendulum-v5": "8435.2 +- 1073.3",
-            "Reacher-v5": "-5.1 +- 0.8"}
-# OpenAI Baselines' TRPO (trpo_mpi) at 1M steps, read by eye off the MuJoCo learning curves
-# of its published benchmark page (the final value of the mean curve, v1/v2 envs) as issue
-# 18 gives them: approximate, and none for Ant and Humanoid.
-BASELINES = {"HalfCheetah-v5": "~1350", "Hopper-v5": "~2200", "Walker2d-v5": "~2350",
-             "Swimmer-v5": "~95", "Reacher-v5": "~-5", "InvertedPendulum-v5": "~910",
-             "InvertedDoublePendulum-v5": "~7000"}
-
-
-def table(header, rows):
-    """A markdown table: header cells, then one list of cells per row."""
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
-            *("| " + " | ".join(str(c) for c in row) + " |" for row in rows)]
-
-
-def progress_column(results, run, name):
-    """One column of a run's progress.csv as floats (NaN where empty)."""
-    path = Path(results) / run.env / run.setting / f"seed{run.seed}" / "progress.csv"
-    def value(text):
-        try:
-            return float(text)
-        except ValueError:  # empty, or a damaged cell
-            return math.nan
-    with open(path, newline="", errors="replace") as f:
-        return np.array([value(row[name]) for row in csv.DictReader(f)
-                         if row.get(name) is not None])
-
-
-def finals_text(rs, last):
-    """Final eval: 'mean [95% t-CI]', median and n of the runs, or 'not run yet'."""
-    if not rs:
-        return ["not run yet", "", "0"]
-    final = [final_eval(r, last) for r in rs]
-    return [fmt_ci(final), f"{np.median(final):.0f}", str(len(rs))]
-
-
-def best_mean_eval(rs):
-    """Tianshou's metric: the maximum over training of the seed-mean evaluation curve."""
-    if not rs:
-        return ""
-    _, mean, _, _ = band([(r.eval_steps, r.eval_return) for r in rs])
-    return f"{mean.max():.0f}"
-
-
-def suite_cells():
-    """(env, setting) -> seeds of the suite's runs: TRPO at v2 and at v1, and the peer."""
-    return {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
-            **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer()),
-            **cells_of(reproduce.suite())}
-
-
-SUITE_SIDES = (("trpo_v2", "ours (v2)"), ("trpo", "ours (v1)"), (reproduce.PEER, "peer"))
-
-
-def suite_block(runs, last):
-    cells, rows = suite_cells(), []
-    for env in reproduce.SUITE:
-        side = {s: pick(runs, {(env, s): cells.get((env, s), [])}) for s, _ in SUITE_SIDES}
-        v2, v1, peer = (side[s] for s, _ in SUITE_SIDES)
-        finals = {s: [final_eval(r, last) for r in rs] for s, rs in side.items()}
-        minus = {s: fmt_diff(finals[s], finals["trpo_v2"]) if finals[s] and v2 else ("", "")
-                 for s in side if s != "trpo_v2"}  # v2 minus each other side, once both ran
-        ci_and_n = [0, 2]  # v1 and the peer: no median column
-        rows.append([env, *finals_text(v2, last), *(finals_text(v1, last)[i] for i in ci_and_n),
-                     *minus["trpo"], *(finals_text(peer, last)[i] for i in ci_and_n),
-                     *minus[reproduce.PEER],
-                     " / ".join(best_mean_eval(rs) or "-" for rs in side.values()),
-                     TIANSHOU[env], BASELINES.get(env, "")])
-    return table(["env", "ours (v2): final eval [95% t-CI]", "median", "seeds",
-                  "ours (v1): final eval [95% t-CI]", "seeds",
-                  "v2 - v1 [Welch 95% CI]", "p (Welch, unadjusted)",
-                  "peer sb3-contrib: final eval [95% t-CI]", "seeds",
-                  "v2 - peer [Welch 95% CI]", "p (Welch, unadjusted)",
-                  "max of the seed-mean eval curve: v2 / v1 / peer",
-                  ("Tianshou TRPO (v3 envs): max over training of the 10-seed mean eval, "
-                   "+- std over seeds"), ("OpenAI Baselines TRPO (v1 or v2 envs), read off "
-                  "its plots at 1M steps")], rows)
-
-
-def replication_runs(runs, path=None):
-    """(the declaration of experiments/replication.json, (baseline, setting), side -> its
-    finished runs, complete: whether every declared run of both sides has finished)."""
-    decl = reproduce.read_json(path or reproduce.REPLICATION)
-    sides = (decl["baseline"], decl["setting"])
-    runs = [r for r in runs if not r.in_progress]  # a run still going has no final score
-    finished = {s: pick(runs, {(decl["env"], s): decl["seeds"]}) for s in sides}
-    return decl, sides, finished, all(len(v) == len(decl["seeds"]) for v in finished.values())
-
-
-def replication_block(runs, path=None):
-    """The pre-declared replication (experiments/replication.json): its runs so far, and its
-    one Welch test once every run of both sides has finished (no look at the estimates
-    before: the declaration fixed the seeds, not a stopping rule)."""
-    decl, sides, finished, complete = replication_runs(runs, path)
-    env, seeds = decl["env"], decl["seeds"]
-    power = decl["power"]
-    declared = (f"Declared: `{decl['setting']}` ({flags_text(decl['setting'])}) against "
-             f"`{decl['baseline']}` on {env}, seeds {reproduce.seeds_text(seeds)}, "
-             f"{len(seeds)} a side; a two-sided Welch test on the final eval return, alpha "
-             f"{decl['alpha']}. Power from the committed runs' pooled seed-to-seed std "
-             f"({power['pooled_sd']:.0f}): {power['power_at_15_percent']:.2f} for a 15% "
-             f"difference ({0.15 * power['baseline_mean']:.0f}), 0.8 for "
-             f"{power['detectable_at_power_0.8']:.0f}.")
-    lines = [declared, ""]
-    if not complete:
-        return lines + table(["setting", "runs finished"],
-                             [[s, f"{len(finished[s])} of {len(seeds)}"] for s in sides]) + [
-            "", "The test is reported once all runs have finished."]
-    finals = {s: [final_eval(r, decl["last_evals"]) for r in finished[s]] for s in sides}
-    diff, p = fmt_diff(finals[decl["baseline"]], finals[decl["setting"]])
-    return lines + table(["setting", "seeds", "final eval [95% t-CI]", "median",
-                          "seed-to-seed std", f"seeds > {WALKS:.0f}",
-                          f"{decl['setting']} - {decl['baseline']} [Welch 95% CI]", "p (Welch)"],
-                         [[s, len(finals[s]), fmt_ci(finals[s]), f"{np.median(finals[s]):.0f}",
-                           f"{np.std(finals[s], ddof=1):.0f}",
-                           f"{sum(v > WALKS for v in finals[s])}/{len(finals[s])}",
-                           *((diff, p) if s == decl["setting"] else ("", ""))] for s in sides])
-
-
-def swimmer_gamma_block(runs, last):
-    """The diagnostic of the peer's Swimmer-v5 lead (group swimmer-gamma): TRPO at v2 with the
-    peer's gamma 0.9999 beside TRPO at v2 (0.99) on the same seeds, and the peer; each against
-    ours at 0.99 (Welch, unadjusted), once every run of the diagnostic has finished."""
-    env, ours = "Swimmer-v5", "trpo" + reproduce.V2
-    cells = {**{c: k for c, k in cells_of(reproduce.suite()).items() if c == (env, ours)},
-             **cells_of(reproduce.swimmer_gamma()),
-             **{c: k for c, k in cells_of(reproduce.suite_peer()).items() if c[0] == env}}
-    finals = {s: [final_eval(r, last) for r in pick(runs, {(e, s): k})]
-              for (e, s), k in cells.items()}
-    wanted = {s: len(k) for (_, s), k in cells.items()}
-    if any(len(finals[s]) < n for s, n in wanted.items()):
-        return table(["setting", "runs finished"],
-                     [[label(s), f"{len(finals[s])} of {n}"] for s, n in wanted.items()]) + [
-            "", "The comparison is shown once every run has finished."]
-    peer = reproduce.PEER
-    rows = [[label(s), flags_text(s) or "(the v2 defaults)", reproduce.seeds_text(k),
-             fmt_ci(finals[s]), ", ".join(f"{v:.0f}" for v in finals[s]),
-             *(fmt_diff(finals[ours], finals[s]) if s != ours else ("", "")),
-             *(fmt_diff(finals[peer], finals[s]) if s != peer else ("", ""))]
-            for (_, s), k in cells.items()]
-    return table([env, "flags", "seeds", "final eval [95% t-CI]", "per seed",
-                  f"minus {label(ours)} [Welch 95% CI]", "p", "minus the peer [Welch 95% CI]",
-                  "p"], rows)
-
-
-def verdict_of(diff, p, alpha=0.05):
-    return "level" if not p < alpha else "helps" if diff > 0 else "hurts"
-
-
-def suite_ou_tests(runs, path=None):
-    """The pre-declared comparisons of experiments/suite_ou.json on the finished runs:
-    (declaration, {(env, setting): finals}, tests), tests None until every run has finished,
-    else one (env, setting, diff, low, high, p, Holm p, verdict) per comparison."""
-    decl = reproduce.read_json(path or reproduce.SUITE_OU)
-    v2, seeds = reproduce.V2, decl["seeds"]
-    finished = [r for r in runs if not r.in_progress]
-    sides = [decl["baseline"], *decl["settings"]]
-    finals = {(env, s): [final_eval(r, decl["last_evals"])
-                         for r in pick(finished, {(env, s + v2): seeds})]
-              for env in decl["envs"] for s in sides}
-    if any(len(v) < len(seeds) for v in finals.values()):
-        return decl, finals, None
-    pairs = [(env, s) for env in decl["envs"] for s in decl["settings"]]
-    welches = [welch(finals[env, decl["baseline"]], finals[env, s]) for env, s in pairs]
-    adjusted = holm([w[3] for w in welches], family=len(pairs))  # NaN p: counted as 1
-    tests = []
-    for (env, s), (diff, low, high, p), p_holm in zip(pairs, welches, adjusted):
-        tests.append((env, s, diff, low, high, p, p_holm, verdict_of(diff, p_holm, decl["alpha"])))
-    return decl, finals, tests
-
-
-def suite_ou_block(runs, path=None):
-    """The declared comparisons: runs finished per cell until all are in, then the 12-row
-    Holm table."""
-    decl, finals, tests = suite_ou_tests(runs, path)
-    base, n = decl["baseline"], len(decl["seeds"])
-    declared = (f"Declared in experiments/suite_ou.json before its first run: at the v2 "
-                f"defaults, on seeds {reproduce.seeds_text(decl['seeds'])}, each setting "
-                f"against {label(base)} on the same env, a two-sided Welch test on the final "
-                f"eval return, Holm over the {len(decl['envs']) * len(decl['settings'])} "
-                f"comparisons, alpha {decl['alpha']}.")
-    lines = [declared, ""]
-    if tests is None:
-        return lines + table(["env", *(f"{label(s)} (v2): runs finished" for s in
-                                       (base, *decl["settings"]))],
-                             [[env, *(f"{len(finals[env, s])} of {n}" for s in
-                                      (base, *decl["settings"]))] for env in decl["envs"]]) + [
-            "", "The tests are reported once every run has finished."]
-    rows = [[env, label(s), flags_text(s), fmt_ci(finals[env, base]), fmt_ci(finals[env, s]),
-             f"{diff:+.0f}" + ("" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"),
-             fmt_p(p), fmt_p(p_holm), verdict]
-            for env, s, diff, low, high, p, p_holm, verdict in tests]
-    return lines + table(["env", "setting", "flags", f"{label(base)} (v2): final eval [95% t-CI]",
-                          "setting (v2): final eval [95% t-CI]",
-                          f"setting - {label(base)} [Welch 95% CI]", "p (Welch)", "p (Holm)",
-                          "verdict"], rows)
-
-
-# The seeds the aggregate and the profile take of each, the same number on every env (the
-# suite table shows v1 on its own cells' seeds: Walker2d-v5's paper group has 10).
-AGGREGATE_SEEDS = {"trpo": range(3), "trpo_v2": range(3, 8), reproduce.PEER: range(3)}
-
-
-def v1_answers(runs, last, conf_path=None):
-    """{(env, setting): (verdict, its text)} of the study at the v1 defaults, for the settings
-    of experiments/suite_ou.json: the paper's strategy from the paper group (its one test per
-    env, Welch), the repair from the confirmation (Holm over its family), on finished runs."""
-    finished = [r for r in runs if not r.in_progress]
-    paper = dict(sections()[0][2])
-    answers = {}
-    for env in reproduce.ENVS:
-        base, ou = (pick(finished, {(env, s): paper.get((env, s), [])}) for s in ("trpo",
-                                                                                  "trpo_ou"))
-        if base and ou and len(base) == len(paper[env, "trpo"]) \
-                and len(ou) == len(paper[env, "trpo_ou"]):
-            diff, _, _, p = welch([final_eval(r, last) for r in base],
-                                  [final_eval(r, last) for r in ou])
-            answers[env, "trpo_ou"] = (verdict_of(diff, p), (f"{diff:+.0f}, p {fmt_p(p)} "
-                                                             f"(paper group, {len(ou)} seeds)"))
-    conf = reproduce.load_confirmation(conf_path)
-    if conf:
-        _, tests, adjusted, complete = confirmation_results(runs, conf, last)
-        for (env, a, b, na, _, diff, _, _, _), p_holm in zip(tests, adjusted):
-            if complete and b == "trpo":
-                answers[env, a] = (verdict_of(diff, p_holm), (f"{diff:+.0f}, Holm p "
-                                   f"{fmt_p(p_holm)} (confirmation, {na} seeds)"))
-    return answers
-
-
-def ou_answer_block(runs, path=None, last=3):
-    """The README's answer per env: each declared setting's verdict with its Holm p and the
-    difference, once every run of experiments/suite_ou.json has finished; beside it the
-    study's answer at v1 where it has one, and where the two differ."""
-    decl, finals, tests = suite_ou_tests(runs, path)
-    v1 = v1_answers(runs, last)
-    if tests is None:
-        done, planned = sum(map(len, finals.values())), len(finals) * len(decl["seeds"])
-        return [f"Not yet: {done} of its {planned} runs have finished (it waits for all)."]
-    by = {(env, s): (verdict, f"**{verdict}**: {diff:+.0f}, Holm p {fmt_p(p_holm)}")
-          for env, s, diff, _, _, _, p_holm, verdict in tests}
-    settings = decl["settings"]
-    header = ["env", *(f"{label(s)} (`{' '.join(flags)}`), at v2, minus TRPO"
-                       for s, flags in settings.items()),
-              *(f"{label(s)} at v1 (the study)" for s in settings)]
-    rows = [[env, *(by[env, s][1] for s in settings),
-             *(f"**{v1[env, s][0]}**: {v1[env, s][1]}" if (env, s) in v1 else "-"
-               for s in settings)] for env in decl["envs"]]
-    both = [(env, s) for env in decl["envs"] for s in settings if (env, s) in v1]
-    differ = [f"{label(s)} on {env} ({v1[env, s][0]} at v1, {by[env, s][0]} at v2)"
-              for env, s in both if v1[env, s][0] != by[env, s][0]]
-    if not both:
-        return table(header, rows)
-    return table(header, rows) + ["", ("The answer differs between the v1 and v2 defaults for "
-                                       + "; ".join(differ) + ".") if differ else
-                                  "Where the study has an answer at v1, v2 gives the same one."]
-
-
-RANDOM_SCORES = Path(reproduce.ROOT) / "results" / "random_scores.json"
-
-
-def normalised_scores(runs, settings, last, random_path=None):
-    """{setting: {env: (final eval - random) / (the peer's mean final eval there - random)}}
-    over the suite's envs where the peer and every one of ``settings`` have finished runs
-    (AGGREGATE_SEEDS): a uniform-random policy scores 0 and the peer 1, whatever the sign of
-    the env's returns (Agarwal et al.'s min-max; ``random`` from experiments/random_scores.py).
-    An env where the peer is no better than random has no such scale and is left out."""
-    random = reproduce.read_json(random_path or RANDOM_SCORES)["scores"]
-    cells = {cell: [k for k in seeds if k in AGGREGATE_SEEDS.get(cell[1], seeds)]
-             for cell, seeds in suite_cells().items()}
-    by = {(env, s): [final_eval(r, last) for r in pick(runs, {(env, s): cells.get((env, s), [])})]
-          for env in reproduce.SUITE for s in (*settings, reproduce.PEER)}
-    envs = [env for env in reproduce.SUITE if all(by[env, s] for s in (*settings,
-                                                                        reproduce.PEER))]
-    for env in [env for env in envs if np.mean(by[env, reproduce.PEER]) <= random[env]]:
-        warn(f"{env}: the peer's mean is no better than random, so it has no normalised scores")
-        envs.remove(env)
-    return {s: {env: (np.array(by[env, s]) - random[env])
-                / (np.mean(by[env, reproduce.PEER]) - random[env]) for env in envs}
-            for s in settings}
-
-
-def iqm_interval(scores_by_env, resamples=2000, seed=0):
-    """Interquartile mean of all runs' normalised scores, and its 95% stratified-bootstrap
-    interval (Agarwal et al. 2021): scipy.stats.bootstrap resamples each env's runs within
-    that env. NaN interval where an env has a single run (nothing to resample)."""
-    samples = list(scores_by_env.values())
-
-    def iqm(*xs, axis=-1):
-        return stats.trim_mean(np.concatenate(xs, axis=axis), 0.25, axis=axis)
-    point = float(iqm(*samples))
-    if any(len(x) < 2 for x in samples):
-        return point, math.nan, math.nan
-    boot = stats.bootstrap(samples, iqm, n_resamples=resamples, method="percentile",
-                           random_state=np.random.default_rng(seed))
-    return point, float(boot.confidence_interval.low), float(boot.confidence_interval.high)
-
-
-def aggregate_block(runs, last):
-    """The IQM of peer-normalised final scores, v2 and v1, each over the envs where it and
-    the peer have finished runs, with its stratified-bootstrap interval."""
-    rows = []
-    for setting, name in SUITE_SIDES[:2]:
-        scores = normalised_scores(runs, [setting], last)[setting]
-        if scores:
-            point, low, high = iqm_interval(scores)
-            interval = "" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
-            rows.append([name.split()[1].strip("()"), ", ".join(scores),
-                         sum(len(v) for v in scores.values()), f"{point:.2f}{interval}"])
-    if not rows:
-        return ["No env has finished runs of both ours and the peer yet."]
-    return table(["defaults", "envs", "runs",
-                  ("IQM of (final eval - random) / (peer mean - random) [95% stratified "
-                  "bootstrap CI]")], rows)
-
-
-def noise_runs(runs, env, ref):
-    """The runs whose seed-to-seed std is the defaults rule's noise on ``env``: every
-    finished run there of the reference setting, whichever group it came from."""
-    return [r for r in runs if r.env == env and r.setting == ref and not r.in_progress]
-
-
-def defaults_rule(runs, path=None, recorded=None):
-    """The pre-declared rule of experiments/defaults.json on the finished runs: per candidate
-    (v1 first) and env, the mean final eval; its eligibility and IQM of peer-normalised
-    scores; and the choice, None until every run the rule names has finished. Once the
-    choice is recorded (``recorded``, experiments/defaults_choice.json), each env's noise is
-    the recorded one: v1 TRPO runs that land later (the replication's) do not move it.
-
-    Returns (envs, rows, noise, peer means, choice, runs missing); a row is (setting, flags,
-    {env: finals}, eligible, iqm). Candidates that tie on the IQM and on the number of
-    settings changed go in the file's order."""
-    decl = reproduce.read_json(path or reproduce.DEFAULTS)
-    recorded = recorded if recorded is not None else Path(reproduce.DEFAULTS_CHOICE)
-    envs, seeds, last = decl["envs"], decl["seeds"], 3
-    finished = [r for r in runs if not r.in_progress]
-
-    def finals(env, setting, seeds):
-        return np.array([final_eval(r, last) for r in pick(finished, {(env, setting): seeds})])
-    ref = decl["reference"]["setting"]
-    candidates = {ref: [], **decl["candidates"]}
-    by = {s: {env: finals(env, s, seeds) for env in envs} for s in candidates}
-    peer = {env: finals(env, decl["peer"]["setting"], decl["peer"]["seeds"]) for env in envs}
-    noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan for env in envs
-             for v in [np.array([final_eval(r, last) for r in noise_runs(runs, env, ref)])]}
-    if Path(recorded).is_file():  # "" for none
-        noise = {env: reproduce.read_json(recorded)["noise"][env]["sd"]
-                 for env in envs}
-    missing = sum(len(seeds) - len(v) for s in by for v in by[s].values()) + sum(
-        len(decl["peer"]["seeds"]) - len(v) for v in peer.values())
-    rows = []
-    for s, flags in candidates.items():
-        have = [env for env in envs if len(by[s][env]) and len(by[ref][env])]
-        eligible = s == ref or all(by[s][env].mean() >= by[ref][env].mean() - noise[env]
-                                   for env in have)  # NaN noise (under 2 runs): not yet
-        scored = [by[s][env] / peer[env].mean() for env in envs if len(peer[env])]
-        iqm = stats.trim_mean(np.concatenate(scored), 0.25) if any(map(len, scored)) \
-            else math.nan
-        rows.append((s, flags, by[s], eligible, iqm))
-    choice = None
-    if missing == 0:  # eligible, then the highest IQM, then fewer changes, v1 first
-        best = max((r for r in rows if r[3]), key=lambda r: (r[4], -len(r[1])))
-        choice = best[0]
-    return envs, rows, noise, {env: v.mean() if len(v) else math.nan
-                               for env, v in peer.items()}, choice, missing
-
-
-def defaults_block(runs, path=None):
-    envs, rows, noise, peer, choice, missing = defaults_rule(runs, path)
-    short = [env.split("-")[0] for env in envs]
-
-    def cell(v):
-        return "" if not len(v) else f"{v.mean():.0f}" + (f" ({len(v)})" if len(v) < 3 else "")
-    lines = table(["candidate", "flags", *(f"{e}: mean final eval" for e in short),
-                   "eligible", "IQM of final eval / peer mean"],
-                  [["v1" if s == "trpo" else s, flags_text(s) or "(the v1 defaults)",
-                    *(cell(by[env]) for env in envs),
-                    "" if not any(map(len, by.values())) else "yes" if ok else "no",
-                    "" if math.isnan(iqm) else f"{iqm:.2f}"]
-                   for s, _, by, ok, iqm in rows]
-                  + [["noise: sd of all v1 runs", "", *("" if math.isnan(noise[e]) else
-                                                        f"{noise[e]:.0f}" for e in envs), "", ""],
-                     ["peer sb3-contrib: mean", "", *("" if math.isnan(peer[e]) else
-                                                      f"{peer[e]:.0f}" for e in envs), "", ""]])
-    lines.append("")
-    if choice is None:
-        lines.append(f"Seeds per cell in brackets where fewer than 3 have finished. The rule "
-                     f"chooses once every run it names has finished: {missing} to go; until "
-                     "then 'eligible' and the IQM are of the runs so far.")
-    else:
-        lines.append(f"The rule's choice: **{'v1' if choice == 'trpo' else choice}** "
-                     f"({flags_text(choice) or 'the v1 defaults'}).")
-    return lines
-
-
-def draws_block(runs, reruns, last):
-    """Humanoid-v5 TRPO drawn twice on seeds 0-4 (and 4 more seeds of the second draw),
-    and each setting of seeds 0-4 against each draw (Welch, unadjusted)."""
-    def finals(rs):
-        return [final_eval(r, last) for r in rs]
-    env = "Humanoid-v5"
-    draws = [("committed runs, seeds 0-4 (the reference)",
-              pick(runs, {(env, "trpo"): range(5)})),
-             ("rerun by the current code, seeds 0-4", pick(reruns, {(env, "trpo"): range(5)})),
-             ("rerun by the current code, seeds 0-8", pick(reruns, {(env, "trpo"): range(9)}))]
-    lines = table(["TRPO draw", "final eval per seed", "mean [95% t-CI]", "median",
-                   "final training return"],
-                  [[name, ", ".join(f"{v:.0f}" for v in finals(rs)), fmt_ci(finals(rs)),
-                    f"{np.median(finals(rs)):.0f}", fmt_ci([final_train(r) for r in rs])]
-                   for name, rs in draws])
-    rows = []
-    for setting in DRAWS_SETTINGS:
-        xs = finals(pick(runs, {(env, setting): range(5)}))
-        rows.append([label(setting), fmt_ci(xs),
-                     *(" p = ".join(fmt_diff(finals(rs), xs)) for _, rs in draws)])
-    return lines + [""] + table(["setting (seeds 0-4)", "final eval", "minus the committed TRPO",
-                                 "minus the rerun, seeds 0-4", "minus the rerun, seeds 0-8"],
-                                rows)
-
-
-def marks_block(runs, reruns):
-    """Humanoid-v5: mean eval return at 300k / 700k / 1M steps (each run's evaluations within
-    40k steps of the mark, then the mean over seeds), confirmation seeds 0-4."""
-    def at(rs, mark):
-        near = [r.eval_return[np.abs(r.eval_steps - mark) <= 40_000] for r in rs]
-        means = [v.mean() for v in near if len(v)]
-        return f"{np.mean(means):.0f}" if means else "no runs"
-    env = "Humanoid-v5"
-    groups = [("TRPO, committed (seeds 0-4)", pick(runs, {(env, "trpo"): range(5)})),
-              ("TRPO, rerun (seeds 0-8)", pick(reruns, {(env, "trpo"): range(9)}))]
-    groups += [(label(s), pick(runs, {(env, s): range(5)})) for s in DRAWS_SETTINGS[2:]]
-    return table(["Humanoid-v5", *(f"{m // 1000}k" for m in MARKS)],
-                 [[name, *(at(rs, m) for m in MARKS)] for name, rs in groups])
-
-
-def span(values, spec):
-    """'lo-hi' of the values as formatted, or the one value when both read the same."""
-    lo, hi = format(min(values), spec), format(max(values), spec)
-    return lo if lo == hi else f"{lo}-{hi}"
-
-
-def warmup_block(runs, results):
-    """Share of the simulator steps that were warm-up steps, over the run and over its first
-    10 iterations (min-max over seeds), for every setting with part 1."""
-    rows = []
-    for env in ordered({r.env for r in runs}, PAPER_FIGURES):
-        for setting in ordered({r.setting for r in runs if r.env == env}, LABELS):
-            if not {"--ou", "--ou-start"} & set(flags_of_any(setting) or []):
-                continue
-            rs = [r for r in runs if r.env == env and r.setting == setting]
-            shares = []
-            for r in rs:
-                warm, steps = (progress_column(results, r, c) for c in ("warmup_steps",
-                                                                         "env_steps"))
-                shares.append((warm[-1] / steps[-1], warm[9] / steps[9]))
-            whole, first = np.array(shares).T * 100
-            rows.append([env, label(setting), len(rs), span(whole, ".1f") + "%",
-                         span(first, ".0f") + "%"])
-    return table(["env", "setting", "seeds", "warm-up share of the steps",
-                  "in the first 10 iterations"], rows)
-
-
-def seeds_block(runs, last):
-    """Walker2d-v5 seeds 0-9: final and best evaluation return of TRPO and TRPO + OU."""
-    def of(setting, k):
-        r = pick(runs, {("Walker2d-v5", setting): [k]})
-        return [f"{final_eval(r[0], last):.0f}", f"{r[0].eval_return.max():.0f}"] if r else ["", ""]
-    return table(["seed", "TRPO final", "TRPO best", "TRPO + OU final", "TRPO + OU best"],
-                 [[k, *of("trpo", k), *of("trpo_ou", k)] for k in range(10)])
-
-
-def pooled_block(runs, last):
-    """Walker2d-v5, every finished seed of start_p0.25 against every one of TRPO (not
-    pre-declared). The replication's seeds join only once all its runs are in: before, the
-    pooled estimate would show a piece of its result ahead of its one test."""
-    env, rows = "Walker2d-v5", []
-    replication = set(reproduce.replication())
-    finished = {(r.env, r.setting, r.seed) for r in runs if not r.in_progress}
-    held = set() if replication <= finished else {k for _, _, k in replication}
-    runs = [r for r in runs if r.env == env and r.seed not in held]
-    base = [final_eval(r, last) for r in runs if r.setting == "trpo"]
-    for setting in ("trpo", "start_p0.25"):
-        rs = [r for r in runs if r.setting == setting]
-        xs = [final_eval(r, last) for r in rs]
-        diff = fmt_diff(base, xs) if setting != "trpo" else ("", "")
-        rows.append([label(setting), reproduce.seeds_text(r.seed for r in rs), fmt_ci(xs),
-                     *diff])
-    return table(["Walker2d-v5", "seeds", "final eval [95% t-CI]", "minus TRPO [Welch 95% CI]",
-                  "p"], rows) + ([] if not held else [
-        "", "(The replication's seeds join this table once all its runs are in.)"])
-
-
-def runtime_block(runs, results):
-    """Training wall-clock of the finished runs of plain TRPO, from progress.csv's time_s."""
-    rows = []
-    for env in ordered({r.env for r in runs}, PAPER_FIGURES):
-        rs = [r for r in runs if r.env == env and r.setting == "trpo"]
-        if rs:
-            minutes = np.array([progress_column(results, r, "time_s")[-1] for r in rs]) / 60
-            rows.append([env, len(rs), f"{np.median(minutes):.1f}", span(minutes, ".1f")])
-    return table(["env", "TRPO runs (v1)", "minutes to 1M steps, median", "min-max"], rows)
-
-
-def ou_std_block(theta=0.15, sigma=0.2, dt=0.01):
-    """Std of the OU noise (in action half-ranges) k steps after a start at x0 = 0: the
-    exact transition's variance sigma^2 (1 - e^(-2 theta dt k)) / (2 theta)."""
-    stationary = OUNoise(1, theta=theta, sigma=sigma, dt=dt).stationary_std
-    rows = [[k, f"{stationary * math.sqrt(1 - math.exp(-2 * theta * dt * k)):.3f}"]
-            for k in (1, 10, 100)]
-    return table([f"steps after x0 = 0 (theta {theta}, sigma {sigma}, dt {dt})", "std"],
-                 rows + [["stationary", f"{stationary:.3f}"]])
-
-
-# Each setting's value in the best TRPO implementations (sb3-contrib with the rl-zoo's MuJoCo
-# block, Tianshou, Spinning Up, OpenAI Baselines' trpo_mpi), as their code and configs set it.
-ELSEWHERE = {
-    "batch_steps": "sb3 2048 (zoo 2 envs x 1024); Tianshou 1024 (16 envs x 64); Spinning Up "
-                   "4000; Baselines 1024",
-    "gamma": "0.99 in all four",
-    "gae_lambda": "sb3, Tianshou 0.95; Spinning Up 0.97; Baselines 0.98",
-    "max_kl": "0.01 in all four",
-    "damping": "0.1 in all four",
-    "cg_iters": "sb3 15 (zoo 25); Tianshou, Spinning Up, Baselines 10",
-    "backtrack_iters": "10 in all four",
-    "backtrack_coef": "0.8; Baselines 0.5",
-    "hidden": "64,64 tanh; Baselines 32,32",
-    "log_std_init": "sb3 0; Tianshou, Spinning Up -0.5",
-    "vf_lr": "Adam 1e-3 in all four",
-    "vf_epochs": "sb3 10 (zoo 20); Tianshou 20 full-batch steps; Spinning Up 80 full-batch "
-                 "steps; Baselines 5",
-    "vf_minibatch": "sb3 128; Baselines 64; Tianshou, Spinning Up the full batch",
-    "norm_obs": "zoo, Tianshou, Baselines (clip 5); not Spinning Up",
-    "norm_reward": "zoo, Tianshou; not Spinning Up, Baselines",
-    "obs_clip": "zoo 10; Baselines 5",
-    "reward_clip": "zoo 10",
-    "ou_theta": "usually 0.15 (DDPG; Baselines, SB3, Tianshou, garage); the paper gives none",
-    "ou_sigma": "usually 0.2 to 0.3; the paper gives none",
-    "ou_dt": "usually 1e-2, as the paper says",
-    "warmup_steps": "the paper gives no T; longer warm-ups fall before their episode starts "
-                    "(docs/implementation.md)",
-}
-TABLE_SETTINGS = ["batch_steps", "gamma", "gae_lambda", "max_kl", "damping", "cg_iters",
-                  "backtrack_iters", "backtrack_coef", "hidden", "log_std_init", "vf_lr",
-                  "vf_epochs", "vf_minibatch", "norm_obs", "norm_reward", "obs_clip",
-                  "reward_clip", "ou_theta", "ou_sigma", "ou_dt", "warmup_steps"]
-
-
-def defaults_table(newest=None, v1=None, name=None):
-    """Every TRPO and OU default of trpo_ou.py (or ``newest``, the set called ``name``): its
-    value, the study's v1 where it differs (``v1``: the values in which v1 differs) and why
-    (the candidate of experiments/defaults.json that changed it), and the values of the best
-    implementations."""
-    if newest is None:
-        import trpo_ou  # only here: it brings torch
-        newest = {f.name: f.default for f in dataclasses.fields(trpo_ou.Config)}
-        v1, name = trpo_ou.DEFAULTS["v1"], trpo_ou.Config.defaults
-    v1 = {**newest, **v1}
-    decl = reproduce.read_json(reproduce.DEFAULTS)
-    changes = {k: v for k, v in newest.items() if v1[k] != v}
-    chosen = [c for c, flags in decl["candidates"].items()  # the candidate that made them
-              if {f[2:].replace("-", "_"): float(v) for f, v in zip(flags[::2], flags[1::2])}
-              == changes]
-    why = decl["why"][chosen[0]] if chosen else ""
-    rows = []
-    for key in TABLE_SETTINGS:
-        changed = key in changes
-        flag = f"--{key.replace('_', '-')}"
-        if isinstance(newest[key], bool):
-            flag += f" / --no-{flag[2:]}"
-        rows.append([f"`{flag}`", f"{newest[key]}",
-                     f"{v1[key]}" if changed else "the same", why if changed else "",
-                     ELSEWHERE.get(key, "")])
-    return table(["setting", f"default ({name})", "v1 (the study)",
-                  "why it changed", "in the best implementations"], rows)
-
-
-def file_block(path):
-    """A committed file that a script writes: its table lines, else all of it as text."""
-    text = Path(path).read_text()
-    rows = [line for line in text.splitlines() if line.startswith("|")]
-    return rows or ["```text", *text.rstrip("\n").splitlines(), "```"]
-
-
-def provenance(results):
-    """results/PROVENANCE.md: the code commit of each cell's finished runs, from their
-    config.json (a run still going is left out, as from every docs block)."""
-    cells = {}
-    for path in sorted(Path(results).glob("**/seed*/config.json")):
-        try:
-            config = reproduce.read_json(path)
-            config.get("total_steps")
-        except (ValueError, AttributeError):  # load_runs has said so
-            continue
-        if not reproduce.is_finished(str(path.parent), config.get("total_steps", math.inf)):
-            continue
-        code = config.get("code") or {}
-        commit, clean = code.get("commit"), code.get("clean")
-        state = ("unknown" if commit is None else
-                 f"{commit}" + {True: "", False: ", tree not clean", None: ", clean: unknown"}[clean])
-        cell = str(path.parent.parent.relative_to(results))
-        cells.setdefault((cell, state), []).append(int(path.parent.name[len("seed"):]))
-    rows = [[cell, reproduce.seeds_text(seeds), state]
-            for (cell, state), seeds in sorted(cells.items())]
-    return "\n".join([
-        "# Provenance of the committed runs", "",
-        ("The code commit that ran each run, from the `code` field of its config.json "
-         "(`commit`, and `clean`: whether the working tree had no uncommitted change); "
-         "\"unknown\" where nobody can tell. Written by `python plot.py --docs`."), "",
-        *table(["cell", "seeds", "code commit"], rows)]) + "\n"
-
-
-def docs_blocks(results, last, runs=None):
-    """name -> a function giving the block's lines; each reads only committed files.
-    ``runs``: load_runs(results), where the caller has it."""
-    runs = [r for r in (load_runs(results) if runs is None else runs) if not r.in_progress]
-    reruns = [r for r in load_runs(Path(results) / "reruns") if not r.in_progress]
-    blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
-              for key, _, cells, refs in sections()}
-    blocks.update({"suite": lambda: suite_block(runs, last),
-                   "replication": lambda: replication_block(runs),
-                   "aggregate": lambda: aggregate_block(runs, last),
-                   "defaults_rule": lambda: defaults_block(runs),
-                   "suite_ou": lambda: suite_ou_block(runs),
-                   "ou_answer": lambda: ou_answer_block(runs),
-                   "defaults_table": defaults_table,
-                   "draws": lambda: draws_block(runs, reruns, last),
-                   "marks": lambda: marks_block(runs, reruns),
-                   "warmup": lambda: warmup_block(runs, results),
-                   "seeds": lambda: seeds_block(runs, last),
-                   "pooled": lambda: pooled_block(runs, last),
-                   "swimmer_gamma": lambda: swimmer_gamma_block(runs, last),
-                   "runtime": lambda: runtime_block(runs, results),
-                   "ou_std": ou_std_block})
-    return blocks
-
-
-def refresh_docs(root=".", results="results", last=3, write=True, runs=None):
-    """Rewrite every block of README.md and docs/*.md, and results/PROVENANCE.md; return the
-    files whose text changed (all of them are left as they were when write is False)."""
-    root = Path(root)
-    blocks = docs_blocks(root / results, last, runs)
-    changed = []
-
-    def fill(match):
-        name = match.group(2)
-        if name.startswith("file:"):
-            lines = file_block(root / name[len("file:"):])
-        elif name in blocks:
-            lines = blocks[name]()
-        else:
-            raise KeyError(f"unknown block {name!r}")
-        return match.group(1) + "\n".join(lines) + "\n" + match.group(4)
-
-    texts = {path: BLOCK.sub(fill, path.read_text())
-             for pattern in DOC_FILES for path in sorted(root.glob(pattern))}
-    texts[root / results / "PROVENANCE.md"] = provenance(root / results)
-    for path, text in texts.items():
-        if not path.exists() or path.read_text() != text:
-            if write:
-                try:
-                    write_file(path, lambda f, text=text: f.write(text))
-                except OSError as e:  # a full disk: say which files are new already
-                    done = ", ".join(os.path.relpath(p, root) for p in changed)
-                    e.strerror = (f"{e.strerror or e}" + (f" (rewritten before it: {done}; the "
-                                  "same command writes the rest)" if done else ""))
-                    raise
-            changed.append(path)
-    return changed
-
-
 # --------------------------------------------------------------------------- main
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--results", default="results", help="folder of <env>/<setting>/seed<k>/")
-    p.add_argument("--figures", default="figures", help="output folder")
-    p.add_argument("--last", type=int, default=3, help="evaluations averaged as final return")
-    p.add_argument("--docs", action="store_true",
-                   help="only rewrite the tables of README.md and docs/ (between their "
-                   "BEGIN/END markers) and results/PROVENANCE.md, from finished runs")
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n  python plot.py runs/Walker2d-v5_trpo_seed0_* "
+               "runs/Walker2d-v5_trpo_ou_seed0_*\n  python plot.py runs      "
+               "# every run under runs/, into runs/figures/\n  python plot.py           "
+               "# the study's figures, results/ into figures/")
+    p.add_argument("runs", nargs="*", metavar="RUN_DIR", help="run directories of trpo_ou.py "
+                   "(config.json + progress.csv), or folders of them; none: the study's runs")
+    p.add_argument("--results", help="the study's folder of <env>/<setting>/seed<k>/ "
+                   "(default: results; not with RUN_DIR)")
+    p.add_argument("--figures", "--out", help="output folder (default: figures/ for the "
+                   "study; for RUN_DIRs, a figures folder beside the run directories)")
+    p.add_argument("--last", type=int, default=3,
+                   help="evaluations averaged as a run's final return (the study's figures)")
+    p.add_argument("--docs", action="store_true", help=argparse.SUPPRESS)  # moved
     p.error = lambda message: sys.exit(f"plot.py: error: {message} (see --help)")  # one line
     args = p.parse_args(argv)
+    if args.docs:
+        p.error("the tables and the docs blocks moved: python experiments/report.py --docs")
     if args.last < 1:
         p.error("--last must be at least 1")
-    if args.docs and args.last != 3:  # the docs' prose and the declarations say 3
-        p.error("--docs writes the committed tables, whose final eval is the mean of the last "
-                "3 evaluations: --last does not go with it")
-    if not Path(args.results).is_dir():
-        p.error(f"--results {args.results} is not a folder")
-    if not args.figures.strip():
+    if args.runs and args.results:
+        p.error("RUN_DIR and --results do not go together: --results is the study's folder")
+    if args.figures is not None and not args.figures.strip():
         p.error("--figures: an empty path")
-    args.results = str(Path(args.results).resolve())  # from here: --docs works from the root
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
     try:
-        draw(args)
+        if args.runs:
+            draw_runs(args.runs, args.figures)
+        else:
+            draw_study(Path(args.results or "results"), Path(args.figures or "figures"),
+                       args.last)
     except OSError as e:  # a folder that cannot be written, a full disk: the old files stay
         sys.exit(f"plot.py: error: {e.strerror or e}: {e.filename or args.figures}")
-    except reproduce.DamagedFile as e:  # BadInput too
+    except BadInput as e:
         sys.exit(f"plot.py: error: {e}")
     except KeyboardInterrupt:
         sys.exit("plot.py: interrupted; every file it wrote is whole, the others as they were")
@@ -1491,72 +784,85 @@ def main(argv=None):
         signal.signal(signal.SIGTERM, previous)
 
 
-def draw(args):
-    if args.docs:
-        root = Path(__file__).resolve().parent
-        runs = load_runs(args.results)
-        if not any(not r.in_progress for r in runs):  # before any write
-            raise BadInput(f"no finished run under {args.results}: --docs would empty every "
-                           "table of README.md and docs/")
-        for path in refresh_docs(root, args.results, args.last, runs=runs):
-            print(f"wrote {os.path.relpath(path, root)}")
-        return
-    figures = Path(args.figures)
+def out_folder(figures, make=True):
+    figures = Path(figures)
     if figures.exists() and not figures.is_dir():
-        sys.exit(f"plot.py: error: --figures {figures} is not a folder")
-    runs = load_runs(args.results)
-    starts = Path(args.results) / "start_states.csv"
+        raise BadInput(f"--figures {figures} is not a folder")
+    if make:
+        figures.mkdir(parents=True, exist_ok=True)
+    return figures
+
+
+def draw_runs(paths, figures=None):
+    """The learning curves of the runs in ``paths``, a figure per env (load_run_dirs)."""
+    runs = load_run_dirs(paths)  # all read before any figure is written
+    if figures is None:  # beside the run directories: runs/figures/ for runs/A and runs/B
+        figures = Path(os.path.commonpath([Path(r.where).resolve().parent for r in runs]),
+                       "figures")
+    figures = out_folder(figures)
+    envs = ordered({r.env for r in runs}, PAPER_FIGURES)
+    if len(envs) > 1:
+        warn(f"the runs are of {len(envs)} envs ({', '.join(envs)}): one figure per env")
+    for env in envs:
+        rs = [r for r in runs if r.env == env]
+        plot_curves(env, rs, figures / f"curves_{env}.png",
+                    f"{env}: {len(rs)} runs of {len({r.setting for r in rs})} settings")
+
+
+def draw_study(results, figures, last):
+    """The study's figures from results/ (its groups above), Figures 2 and 3 included."""
+    if not results.is_dir():
+        raise BadInput(f"--results {results} is not a folder")
+    out_folder(figures, make=False)  # checked before the runs are read: a typo is quick
+    runs = load_runs(results)
+    starts = results / "start_states.csv"
     start_rows = read_start_states(starts) if starts.exists() else None
     if not runs:  # before any figure is written: figures/ keeps what it has
-        sys.exit(f"plot.py: error: no run with evaluations under {args.results}/<env>/<setting>/"
-                 "seed<k>/progress.csv; train some first (python experiments/reproduce.py)")
-    figures.mkdir(parents=True, exist_ok=True)
+        raise BadInput(f"no run with evaluations under {results}/<env>/<setting>/seed<k>/"
+                       "progress.csv; train some first (python experiments/reproduce.py), "
+                       "or pass your run directories (python plot.py RUN_DIR ...)")
+    conf = load_confirmation()
+    figures = out_folder(figures)
     plot_noise_figures(figures)  # needs no results
-    cells = {key: c for key, _, c, _ in sections()}
     for env in ordered({r.env for r in runs}, PAPER_FIGURES):
         env_runs = [r for r in runs if r.env == env]
-        paper = pick(env_runs, {**cells["paper"], **cells["peer"]})
+        paper = pick(env_runs, {**PAPER, **PEER_CELLS})
         if env in PAPER_FIGURES and paper:
             plot_curves(env, paper, figures / PAPER_FIGURES[env],
                         f"{env}: TRPO with and without the OU strategy (the paper's Figure "
                         f"{6 if env == 'Walker2d-v5' else 7})")
         elif env in PAPER_FIGURES:
             warn(f"no paper runs for {env}: {PAPER_FIGURES[env]} not drawn")
-        if pick(env_runs, cells["ablation"]):
-            plot_curves(env, pick(env_runs, {**cells["paper"], **cells["ablation"]}),
+        if pick(env_runs, ABLATION):
+            plot_curves(env, pick(env_runs, {**PAPER, **ABLATION}),
                         figures / f"ablation_{env}.png", f"{env}: each part of the OU strategy "
                         "alone, against TRPO and the whole strategy")
-        if pick(env_runs, cells["screen"]):
-            plot_strips(pick(env_runs, {**{c: k for c, k in cells["paper"].items()
-                                           if c[1] == "trpo"},
-                                        **cells["ablation"], **cells["screen"]}),
-                        figures / f"sensitivity_{env}.png", args.last, SCREEN_PARTS,
+        if pick(env_runs, SCREEN_CELLS):
+            plot_strips(pick(env_runs, {**{c: k for c, k in PAPER.items() if c[1] == "trpo"},
+                                        **ABLATION, **SCREEN_CELLS}),
+                        figures / f"sensitivity_{env}.png", last, SCREEN_PARTS,
                         f"{env}: sensitivity of each part of the OU strategy")
-        conf_runs = pick(env_runs, cells["confirm"])
-        chosen = list((reproduce.load_confirmation() or {}).get("settings", {}))
+        conf_cells = confirm_cells(conf)
+        conf_runs = pick(env_runs, conf_cells)
+        chosen = list((conf or {}).get("settings", {}))
         if any(r.setting in chosen for r in conf_runs):  # not TRPO alone
             plot_curves(env, conf_runs, figures / f"confirmation_{env}.png",
                         f"{env}: confirmation settings against TRPO, fresh seeds")
-            seeds = reproduce.seeds_text(
-                {k for (e, _), ks in cells["confirm"].items() if e == env for k in ks})
-            plot_strips(conf_runs, figures / f"confirmation_final_{env}.png", args.last,
+            seeds = seeds_text({k for (e, _), ks in conf_cells.items() if e == env for k in ks})
+            plot_strips(conf_runs, figures / f"confirmation_final_{env}.png", last,
                         [("reference", ["trpo"]), ("chosen by the screening", chosen)],
                         f"{env}: confirmation, final returns (seeds {seeds})")
         if env not in PAPER_FIGURES:  # the suite's tasks, and any other env trained
             plot_curves(env, env_runs, figures / f"curves_{env}.png", env)
-    if not any(pick(runs, cells["screen"])):
+    if not any(pick(runs, SCREEN_CELLS)):
         warn("no screening runs yet: sensitivity_<env>.png not drawn")
-    plot_suite([r for r in runs if not r.in_progress], figures, args.last)
+    plot_suite([r for r in runs if not r.in_progress], figures, last)
     plot_suite_ou(runs, figures / "suite_ou_final.png")
     plot_replication(runs, figures / "replication_Walker2d-v5.png")
     if start_rows:
         plot_start_states(start_rows, figures / "start_states.png")
     else:
         warn(f"{starts} is absent: start_states.png not drawn")
-    table = results_tables(runs, args.last)
-    print(table)
-    write_file(figures / "results_table.md", lambda f: f.write(table + "\n"))
-    print(f"wrote {figures / 'results_table.md'}")
 
 
 if __name__ == "__main__":

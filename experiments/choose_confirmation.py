@@ -9,8 +9,8 @@ the best correlated policy noise (rho), and both parts together at the best part
 best part-2 setting. The committed setting of each part (``trpo_ou_start``,
 ``trpo_ou_explore``: the centre the screen changes one factor of) competes too, on the same
 seeds 0-2. Each chosen setting is then compared with TRPO on fresh seeds (Walker2d-v5
-10-14; Humanoid-v5 0-4, whose TRPO runs exist); plot.py applies Holm's correction over all
-those comparisons.
+10-14; Humanoid-v5 0-4, whose TRPO runs exist); experiments/report.py applies Holm's
+correction over all those comparisons.
 
 The combined setting gives each part its own OU settings: part 1's --ou-sigma, --ou-dt and
 --ou-x0 become --warmup-sigma, --warmup-dt and --warmup-x0, which trpo_ou.py applies to the
@@ -29,11 +29,11 @@ import math
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import reproduce
-
+if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
+    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 import plot  # loading runs, final returns
 import trpo_ou  # atomic_write
+from experiments import reproduce
 
 ENV, SEEDS, LAST, BUDGET = "Walker2d-v5", (0, 1, 2), 3, 1_000_000
 CONFIRM_SEEDS = {"Walker2d-v5": list(range(10, 15)), "Humanoid-v5": list(range(5))}

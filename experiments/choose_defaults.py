@@ -22,22 +22,22 @@ import signal
 import sys
 from pathlib import Path
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import reproduce
-
+if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
+    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 import plot
 import trpo_ou  # atomic_write
+from experiments import report, reproduce
 
 
 def record(results):
     runs = [r for r in plot.load_runs(results) if not r.in_progress]
     decl = reproduce.read_json(reproduce.DEFAULTS)
-    envs, rows, noise, peer, choice, missing = plot.defaults_rule(runs, recorded="")  # afresh
+    envs, rows, noise, peer, choice, missing = report.defaults_rule(runs, recorded="")  # afresh
     ref = decl["reference"]["setting"]
     return missing, {
         "choice": choice, "flags": [] if choice in (None, ref) else reproduce.flags_of(choice),
         "noise": {env: {"sd": float(noise[env]),
-                        "seeds": sorted(r.seed for r in plot.noise_runs(runs, env, ref))}
+                        "seeds": sorted(r.seed for r in report.noise_runs(runs, env, ref))}
                   for env in envs},
         "peer_mean": {env: float(peer[env]) for env in envs},
         "candidates": {s: {"mean": {env: float(v.mean()) if len(v) else None

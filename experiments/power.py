@@ -19,9 +19,11 @@ import numpy as np
 from scipy import optimize, stats
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
+if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
+    sys.path[0] = ROOT
 import plot
 import trpo_ou  # atomic_write
+from experiments import reproduce
 
 DECLARATION = os.path.join(ROOT, "experiments", "replication.json")
 
@@ -69,7 +71,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
-    decl = plot.reproduce.read_json(DECLARATION)
+    decl = reproduce.read_json(DECLARATION)
     if args.write and "power" in decl:  # stated before the runs: later runs do not move it
         p.error(f"{os.path.relpath(DECLARATION, ROOT)} states its power already; it stands")
     try:
@@ -89,7 +91,7 @@ if __name__ == "__main__":
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
     try:
         main()
-    except plot.reproduce.DamagedFile as e:  # a declaration that does not parse
+    except reproduce.DamagedFile as e:  # a declaration that does not parse
         sys.exit(f"power.py: error: {e}")
     except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
         sys.exit("power.py: interrupted")

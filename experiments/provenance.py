@@ -10,7 +10,7 @@ the tree was clean, so ``clean`` is null for those runs; the first runs of the s
 the replication (``SUITE_START``) came from a clean checkout made for them.
 
     python experiments/provenance.py            # prints what it would write
-    python experiments/provenance.py --write    # writes it; then python plot.py --docs
+    python experiments/provenance.py --write    # writes it; then python experiments/report.py --docs
 """
 
 import argparse
@@ -21,10 +21,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT), str(ROOT / "experiments")]
-import reproduce  # the groups: which cells and seeds a statement names
-
+if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
+    sys.path[0] = str(ROOT)
 import trpo_ou  # atomic_write
+from experiments import reproduce  # the groups: which cells and seeds a statement names
 
 CONFIRMED = list(json.loads((ROOT / "experiments" / "confirmation.json").read_text())
                  ["settings"])

@@ -24,10 +24,10 @@ import sys
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path[:0] = [ROOT, os.path.join(ROOT, "experiments")]
-from reproduce import SUITE
-
+if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
+    sys.path[0] = ROOT
 import trpo_ou
+from experiments.reproduce import SUITE
 
 OUT = os.path.join(ROOT, "results", "random_scores.json")
 EPISODES, ACTION_SEED = 100, 0

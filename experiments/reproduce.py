@@ -186,17 +186,6 @@ def confirm():
     return [(env, s, k) for env in conf["envs"] for s in names for k in conf["seeds"][env]]
 
 
-def seeds_text(seeds):
-    """[0, 1, 2, 5] -> '0-2, 5'."""
-    spans = []
-    for k in sorted(seeds):
-        if spans and k == spans[-1][1] + 1:
-            spans[-1][1] = k
-        else:
-            spans.append([k, k])
-    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in spans)
-
-
 def peer():
     return [(env, PEER, k) for env in ENVS for k in range(3)]
 

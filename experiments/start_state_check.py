@@ -50,8 +50,10 @@ import numpy as np
 import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path[:0] = [ROOT, os.path.join(ROOT, "experiments")]
-from reproduce import (
+if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
+    sys.path[0] = ROOT
+import trpo_ou
+from experiments.reproduce import (
     SETTINGS,
     TOTAL_STEPS,
     DamagedFile,
@@ -60,11 +62,9 @@ from reproduce import (
     flags_of,
     last_env_steps,
     load_confirmation,
-    seeds_text,
     unknown_env,
 )
-
-import trpo_ou
+from plot import seeds_text
 
 ENVS = ["Walker2d-v5", "Humanoid-v5"]
 PLAIN = "plain"  # the reference of the start-states mode: a plain reset, no warm-up

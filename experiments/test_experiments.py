@@ -7,30 +7,27 @@ import contextlib
 import csv
 import dataclasses
 import errno
+import importlib.util
 import io
 import json
 import math
 import os
-import pickle
 import shutil
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from torch.distributions import Normal, kl_divergence
+
+import plot
+import trpo_ou
+from experiments import choose_confirmation, report, reproduce
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
-sys.path[:0] = [HERE, os.path.join(HERE, "experiments")]
-import plot  # the study's statistics  # noqa: E402
-import trpo_ou  # noqa: E402
-from ou_noise import OUNoise, WhiteNoise  # noqa: E402
-import choose_confirmation  # the study's choice of confirmation runs
-
 TIMING = {"fps", "time_s"}  # wall-clock columns, the only ones allowed to differ between runs
 torch.set_num_threads(1)
 
@@ -70,7 +67,7 @@ def run_cli(*args, timeout=120):
 # --------------------------------------------------------------- the study's statistics, choice
 def test_welch_test_against_scipy():
     a, b = [4100, 4500, 3900, 4700, 4300], [60, 1300, 40, 90, 3800, 120]
-    diff, low, high, p = plot.welch(a, b)
+    diff, low, high, p = report.welch(a, b)
     # The sign is b - a (setting minus TRPO); p and interval are the Welch-Satterthwaite
     # formulas' values, computed once, so an argument swap or a pooled variance fails here.
     assert math.isclose(diff, np.mean(b) - np.mean(a))
@@ -82,8 +79,8 @@ def test_welch_test_against_scipy():
 
 
 def test_seeds_text_joins_runs_of_seeds():
-    assert plot.reproduce.seeds_text([12, 10, 11, 14]) == "10-12, 14"
-    assert plot.reproduce.seeds_text([3]) == "3" and plot.reproduce.seeds_text([]) == ""
+    assert plot.seeds_text([12, 10, 11, 14]) == "10-12, 14"
+    assert plot.seeds_text([3]) == "3" and plot.seeds_text([]) == ""
 
 
 def fake_run(results, env, setting, seed, final, total=1_000_000):
@@ -122,6 +119,7 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
         fake_run(results, "Walker2d-v5", "start_p0.25", k, trpo[(k + 2) % 5] + 700)
     fake_run(results, "Walker2d-v5", "rho0.5", 10, 900, total=2_000_000)  # still running
     plot.main(["--results", str(results), "--figures", str(figures)])
+    report.main(["--results", str(results), "--out", str(figures / "results_table.md")])
     table = (figures / "results_table.md").read_text()
     confirm = table.split("## Confirmation")[1].split("## ")[0]
     # the same values shifted by 700: the difference is exactly +700
@@ -140,13 +138,13 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
     # a family whose every comparison has finished runs: no interim mark, no "so far"
     # (confirmation_tests keeps the finished runs itself)
     family = {"envs": ["Walker2d-v5"], "comparisons": [["start_p0.25", "trpo"]]}
-    done = plot.confirmation_tests(plot.load_runs(results), family, 3)
+    done = report.confirmation_tests(plot.load_runs(results), family, 3)
     assert "over the 1 pre-declared comparisons" in done[-1] and "all are tested" in done[-1]
     assert not any("Interim" in line for line in done)
 
 
 def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
-    import start_state_check as check  # experiments/, on the path through plot
+    from experiments import start_state_check as check
     results = tmp_path / "results" / "Pendulum-v1"
     for setting, seed, kw in [("trpo", 0, {}), ("trpo", 1, {}), ("trpo_ou_start", 0,
                                                                 {"ou_start": True})]:
@@ -269,11 +267,11 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
 
 def test_holm_step_down():
     # sorted 0.01, 0.03, 0.04 -> 3 x 0.01, 2 x 0.03, max(1 x 0.04, 0.06); NaN stays out
-    adjusted = plot.holm([0.04, 0.01, math.nan, 0.03])
+    adjusted = report.holm([0.04, 0.01, math.nan, 0.03])
     assert np.allclose(adjusted[[0, 1, 3]], [0.06, 0.03, 0.06]) and math.isnan(adjusted[2])
-    assert np.allclose(plot.holm([0.01, 0.5]), [0.02, 0.5]) and plot.holm([0.6, 0.7]).max() == 1
+    assert np.allclose(report.holm([0.01, 0.5]), [0.02, 0.5]) and report.holm([0.6, 0.7]).max() == 1
     # a planned family of 4 with 2 tests run: the missing ones count as p = 1
-    assert np.allclose(plot.holm([0.02, math.nan, 0.01], family=4)[[0, 2]], [0.06, 0.04])
+    assert np.allclose(report.holm([0.02, math.nan, 0.01], family=4)[[0, 2]], [0.06, 0.04])
 
 
 def test_confirmation_choice_follows_the_rule():
@@ -311,12 +309,13 @@ def test_combined_setting_gives_each_part_its_own_ou_settings():
 
 
 # ---- docs, provenance, statistics (issue 20)
-def test_committed_docs_tables_are_what_plot_docs_writes():
-    # Every block of README.md and docs/*.md, and results/PROVENANCE.md, as `python plot.py
-    # --docs` writes them from the committed results/: a table edited by hand, or one left
-    # stale after new runs, fails here.
-    changed = plot.refresh_docs(HERE, write=False)
-    assert not changed, f"stale, run python plot.py --docs: {[str(p) for p in changed]}"
+def test_committed_docs_tables_are_what_report_docs_writes():
+    # Every block of README.md and docs/*.md, and results/PROVENANCE.md, as `python
+    # experiments/report.py --docs` writes them from the committed results/: a table edited
+    # by hand, or one left stale after new runs, fails here.
+    changed = report.refresh_docs(HERE, write=False)
+    assert not changed, ("stale, run python experiments/report.py --docs: "
+                         f"{[str(p) for p in changed]}")
 
 
 def test_every_link_of_the_readme_and_docs_resolves():
@@ -332,7 +331,7 @@ def test_every_link_of_the_readme_and_docs_resolves():
             slug = re.sub(r"[^\w\- ]", "", head.strip().lower()).replace(" ", "-")
             seen[slug] = seen.get(slug, -1) + 1
             yield slug + (f"-{seen[slug]}" if seen[slug] else "")
-    broken, root = [], plot.Path(HERE)
+    broken, root = [], Path(HERE)
     for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
         text = re.sub(r"```.*?```", "", page.read_text(), flags=re.DOTALL)  # no code
         for target in re.findall(r"\]\(([^)\s]+)\)", text):
@@ -345,33 +344,33 @@ def test_every_link_of_the_readme_and_docs_resolves():
     assert not broken, broken
 
 
-def test_plot_docs_rewrites_only_the_blocks(tmp_path):
+def test_report_docs_rewrites_only_the_blocks(tmp_path):
     (tmp_path / "docs").mkdir()
     doc = tmp_path / "docs" / "page.md"
     doc.write_text("Prose 1234 stays.\n<!-- BEGIN ou_std -->\n| edited |\n<!-- END ou_std -->\nEnd.\n")
     results = tmp_path / "results"
     results.mkdir()
-    assert plot.refresh_docs(tmp_path) == [doc, results / "PROVENANCE.md"]
+    assert report.refresh_docs(tmp_path) == [doc, results / "PROVENANCE.md"]
     text = doc.read_text()
     assert text.startswith("Prose 1234 stays.\n<!-- BEGIN ou_std -->\n| steps after x0 = 0")
     assert "| stationary | 0.365 |" in text and text.endswith("<!-- END ou_std -->\nEnd.\n")
-    assert plot.refresh_docs(tmp_path) == []  # deterministic: a second pass changes nothing
+    assert report.refresh_docs(tmp_path) == []  # deterministic: a second pass changes nothing
 
 
-def test_plot_docs_on_a_full_disk_says_which_files_it_rewrote_before(tmp_path, monkeypatch):
+def test_report_docs_on_a_full_disk_says_which_files_it_rewrote_before(tmp_path, monkeypatch):
     (tmp_path / "docs").mkdir()
     (tmp_path / "results").mkdir()
     for name in ("a.md", "b.md"):
         (tmp_path / "docs" / name).write_text("<!-- BEGIN ou_std -->\n<!-- END ou_std -->\n")
-    real = plot.write_file
+    real = report.write_file
 
     def full_at_b(path, write, mode="w"):
         if path.name == "b.md":
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
         real(path, write, mode)
-    monkeypatch.setattr(plot, "write_file", full_at_b)
+    monkeypatch.setattr(report, "write_file", full_at_b)
     with pytest.raises(OSError) as e:
-        plot.refresh_docs(tmp_path)
+        report.refresh_docs(tmp_path)
     assert e.value.strerror == (f"{os.strerror(errno.ENOSPC)} (rewritten before it: docs/a.md; "
                                 "the same command writes the rest)")
     assert "steps after x0" in (tmp_path / "docs" / "a.md").read_text()
@@ -380,10 +379,6 @@ def test_plot_docs_on_a_full_disk_says_which_files_it_rewrote_before(tmp_path, m
 # ---- distributed grid (issue 21)
 # experiments/reproduce.py on a real Dask cluster on this machine: a scheduler and two
 # one-thread workers, one of them SIGKILLed while it trains; plus reproduce.py's small faults.
-import importlib.util  # this section's own imports, kept with it
-
-import reproduce  # experiments/ is on sys.path above
-
 REPRODUCE = os.path.join(HERE, "experiments", "reproduce.py")
 TINY_FLAGS = "--batch-steps 100 --hidden 16,16 --vf-epochs 2 --eval-every 0 --eval-episodes 1"
 # 20 iterations of 2,000 steps
@@ -681,7 +676,7 @@ def test_a_results_folder_that_cannot_be_written_is_one_line_before_any_run(tmp_
                                    "not a folder")
     # A folder that is there but takes no file (a read-only mount, as root sees it too):
     # the check makes a file, so it is refused, and it leaves nothing behind.
-    import start_state_check as check
+    from experiments import start_state_check as check
     def read_only(*args, **kwargs):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS))
     monkeypatch.setattr(reproduce.tempfile, "TemporaryFile", read_only)
@@ -764,8 +759,8 @@ def test_reproduce_run_with_a_declaration_that_disagrees_is_one_line(tmp_path, m
 
 
 def test_the_replications_stated_power_is_not_rewritten(tmp_path):
-    import power  # experiments/, on the path
-    before = plot.Path(power.DECLARATION).read_text()
+    from experiments import power
+    before = Path(power.DECLARATION).read_text()
     assert "power" in json.loads(before)  # stated before the replication's first run
     with pytest.raises(SystemExit, match="^power.py: error: experiments/replication.json "
                                          "states its power already; it stands$"):
@@ -775,7 +770,7 @@ def test_the_replications_stated_power_is_not_rewritten(tmp_path):
     with pytest.raises(SystemExit, match="0 finished trpo runs on Walker2d-v5, 0 finished "
                        "start_p0.25 runs .* it needs 2 a side$"):  # not scipy's NaN message
         power.main(["--results", str(tmp_path)])
-    assert plot.Path(power.DECLARATION).read_text() == before
+    assert Path(power.DECLARATION).read_text() == before
 
 
 def test_seeds_give_each_selected_cell_its_seeds_new_ones_included():
@@ -792,7 +787,7 @@ def test_seeds_give_each_selected_cell_its_seeds_new_ones_included():
 
 
 def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_path):
-    decl = {**json.loads(plot.Path(reproduce.REPLICATION).read_text()), "seeds": [0, 1, 2]}
+    decl = {**json.loads(Path(reproduce.REPLICATION).read_text()), "seeds": [0, 1, 2]}
     (tmp_path / "decl.json").write_text(json.dumps(decl))
 
     def run(setting, seed, final):
@@ -801,13 +796,13 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
                         np.full(3, float(final)), steps, np.full(3, 1.0))
     base, other = [run("trpo", k, v) for k, v in enumerate((4000, 4200, 3800))], \
         [run("start_p0.25", k, v) for k, v in enumerate((4500, 4700, 4300))]
-    partial = "\n".join(plot.replication_block(base + other[:2], tmp_path / "decl.json"))
+    partial = "\n".join(report.replication_block(base + other[:2], tmp_path / "decl.json"))
     assert "| start_p0.25 | 2 of 3 |" in partial and "Welch 95% CI]" not in partial
     going = other[:2] + [dataclasses.replace(other[2], in_progress=True)]  # not finished yet
-    partial = "\n".join(plot.replication_block(base + going, tmp_path / "decl.json"))
+    partial = "\n".join(report.replication_block(base + going, tmp_path / "decl.json"))
     assert "| start_p0.25 | 2 of 3 |" in partial and "Welch 95% CI]" not in partial
-    whole = "\n".join(plot.replication_block(base + other, tmp_path / "decl.json"))
-    diff, low, high, p = plot.welch([4000, 4200, 3800], [4500, 4700, 4300])
+    whole = "\n".join(report.replication_block(base + other, tmp_path / "decl.json"))
+    diff, low, high, p = report.welch([4000, 4200, 3800], [4500, 4700, 4300])
     assert f"| +500 [{low:+.0f}, {high:+.0f}] | {p:.3f} |" in whole and diff == 500
     assert "| trpo | 3 | 4000 [" in whole and "| 4000 | 200 | 3/3 |  |  |" in whole  # std ddof 1
     figure = tmp_path / "f.png"
@@ -826,23 +821,23 @@ def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099(
     ours = [run("trpo_v2", k, v) for k, v in zip(range(3, 8), low_g)]
     gamma = [run("gamma0.9999_v2", k, v) for k, v in zip(range(3, 8), high_g)]
     peer = [run(reproduce.PEER, k, 320 + k) for k in range(3)]
-    partial = plot.swimmer_gamma_block(ours + gamma[1:] + peer, 3)
+    partial = report.swimmer_gamma_block(ours + gamma[1:] + peer, 3)
     assert "| TRPO, gamma 0.9999 (v2) | 4 of 5 |" in partial and "Welch" not in "".join(partial)
-    whole = plot.swimmer_gamma_block(ours + gamma + peer, 3)
-    diff, low, high, p = plot.welch(low_g, high_g)
-    to_peer = plot.welch([320, 321, 322], high_g)
+    whole = report.swimmer_gamma_block(ours + gamma + peer, 3)
+    diff, low, high, p = report.welch(low_g, high_g)
+    to_peer = report.welch([320, 321, 322], high_g)
     assert whole[3] == (f"| TRPO, gamma 0.9999 (v2) | `--gamma 0.9999` | 3-7 | "
-                        f"{plot.fmt_ci(high_g)} | 306, 308, 310, 312, 314 | "
-                        f"+{diff:.0f} [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} | "
+                        f"{report.fmt_ci(high_g)} | 306, 308, 310, 312, 314 | "
+                        f"+{diff:.0f} [{low:+.0f}, {high:+.0f}] | {report.fmt_p(p)} | "
                         f"{to_peer[0]:+.0f} [{to_peer[1]:+.0f}, {to_peer[2]:+.0f}] | "
-                        f"{plot.fmt_p(to_peer[3])} |")
+                        f"{report.fmt_p(to_peer[3])} |")
     assert whole[2].startswith("| TRPO (v2) | (the v2 defaults) | 3-7 | 105 [")
     assert whole[4].startswith("| sb3-contrib TRPO (rl-zoo settings) | benchmarks/sb3_trpo.py | "
                                "0-2 |") and whole[4].endswith("|  |  |")
 
 
 def test_the_pooled_table_holds_the_replications_seeds_back_until_it_is_complete():
-    decl = json.loads(plot.Path(reproduce.REPLICATION).read_text())
+    decl = json.loads(Path(reproduce.REPLICATION).read_text())
 
     def run(setting, seed, final):
         steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
@@ -851,11 +846,11 @@ def test_the_pooled_table_holds_the_replications_seeds_back_until_it_is_complete
     early = [run(s, k, 4000 + 100 * k + 50 * (s == "trpo")) for s in ("trpo", "start_p0.25")
              for k in range(3)]
     later = [run(s, k, 9000 + k) for s in ("trpo", "start_p0.25") for k in decl["seeds"]]
-    partial = plot.pooled_block(early + later[1:], 3)  # one replication run missing
+    partial = report.pooled_block(early + later[1:], 3)  # one replication run missing
     assert "| TRPO | 0-2 | 4150 [" in partial[2] and "| start_p0.25 | 0-2 | 4100 [" in partial[3]
     assert partial[-1].startswith("(The replication's seeds join")
-    whole = plot.pooled_block(early + later, 3)
-    assert f"| TRPO | 0-2, {reproduce.seeds_text(decl['seeds'])} |" in whole[2]
+    whole = report.pooled_block(early + later, 3)
+    assert f"| TRPO | 0-2, {plot.seeds_text(decl['seeds'])} |" in whole[2]
     assert len(whole) == 4
 
 
@@ -865,18 +860,18 @@ def test_tianshous_metric_is_the_max_of_the_mean_curve_not_the_mean_of_the_maxim
     def run(seed, evals):
         return plot.Run("Ant-v5", "trpo", seed, 75e3, False, steps, np.array(evals, float),
                         steps, np.ones(3))
-    assert plot.best_mean_eval([run(0, [1, 3, 2]), run(1, [3, 1, 2])]) == "2"
-    assert plot.best_mean_eval([]) == ""
+    assert report.best_mean_eval([run(0, [1, 3, 2]), run(1, [3, 1, 2])]) == "2"
+    assert report.best_mean_eval([]) == ""
 
 
 def test_the_aggregate_is_the_iqm_of_normalised_scores_with_a_stratified_bootstrap():
-    point, low, high = plot.iqm_interval({"a": np.array([1.0, 2, 3, 4]),
+    point, low, high = report.iqm_interval({"a": np.array([1.0, 2, 3, 4]),
                                           "b": np.array([10.0, 20, 30, 40])})
     assert point == np.mean([3, 4, 10, 20]) and low < point < high
     # Resampled within each env, two constant envs keep their share: no spread at all (a
     # bootstrap over the pooled runs would mix them and spread).
-    assert plot.iqm_interval({"a": np.ones(3), "b": np.full(3, 2.0)}) == (1.5, 1.5, 1.5)
-    assert math.isnan(plot.iqm_interval({"a": np.ones(1), "b": np.ones(3)})[1])
+    assert report.iqm_interval({"a": np.ones(3), "b": np.full(3, 2.0)}) == (1.5, 1.5, 1.5)
+    assert math.isnan(report.iqm_interval({"a": np.ones(1), "b": np.ones(3)})[1])
 
 
 def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(tmp_path):
@@ -901,7 +896,7 @@ def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(t
 
 
 def test_the_committed_random_scores_cover_the_suite_and_are_what_the_script_makes():
-    import random_scores
+    from experiments import random_scores
     committed = json.loads(plot.RANDOM_SCORES.read_text())["scores"]
     assert list(committed) == list(reproduce.SUITE)
     returns, lengths = random_scores.random_returns("InvertedPendulum-v5")  # 100 short ones
@@ -909,7 +904,7 @@ def test_the_committed_random_scores_cover_the_suite_and_are_what_the_script_mak
 
 
 def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(tmp_path):
-    decl = {**json.loads(plot.Path(reproduce.DEFAULTS).read_text()), "envs": ["A-v5", "B-v5"],
+    decl = {**json.loads(Path(reproduce.DEFAULTS).read_text()), "envs": ["A-v5", "B-v5"],
             "candidates": {"big": ["--x", "1"], "same": ["--y", "2", "--z", "3"],
                            "safe": ["--y", "1"]}}  # "same" first: the tie is not file order
     (tmp_path / "decl.json").write_text(json.dumps(decl))
@@ -925,7 +920,7 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
             for env, v in (("A-v5", a), ("B-v5", b)) for k in range(3)]
     # The noise is over every v1 run (here also seed 9, of no group), the means over 0-2.
     runs += [run("A-v5", "trpo", 9, 1010), run("B-v5", "trpo", 9, 110)]
-    envs, rows, noise, peer, choice, missing = plot.defaults_rule(runs, tmp_path / "decl.json",
+    envs, rows, noise, peer, choice, missing = report.defaults_rule(runs, tmp_path / "decl.json",
                                                                   recorded="")
     assert envs == ["A-v5", "B-v5"] and missing == 0 and peer["B-v5"] == 110
     assert noise == {"A-v5": np.std([1000, 1010, 1020, 1010], ddof=1)} | {
@@ -939,18 +934,18 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
     # Exactly one noise below v1 is still eligible; a recorded noise replaces the computed.
     (tmp_path / "rec.json").write_text(json.dumps({"noise": {"A-v5": {"sd": 10.0},
                                                              "B-v5": {"sd": 15.0}}}))
-    rows = plot.defaults_rule(runs, tmp_path / "decl.json", recorded=tmp_path / "rec.json")[1]
+    rows = report.defaults_rule(runs, tmp_path / "decl.json", recorded=tmp_path / "rec.json")[1]
     assert {s: ok for s, _, _, ok, _ in rows}["big"]
     # One run still training: the rule does not choose yet.
     runs[-3] = run("B-v5", "same", 2, 120, in_progress=True)  # the last of the grid
-    assert plot.defaults_rule(runs, tmp_path / "decl.json", recorded="")[4:] == (None, 1)
+    assert report.defaults_rule(runs, tmp_path / "decl.json", recorded="")[4:] == (None, 1)
 
 
 def test_the_defaults_are_the_committed_rules_choice():
-    runs = [r for r in plot.load_runs(plot.Path(__file__).parent / "results")
+    runs = [r for r in plot.load_runs(Path(HERE, "results"))
             if not r.in_progress]
-    choice = plot.defaults_rule(runs)[4]
-    record = plot.Path(reproduce.DEFAULTS_CHOICE)
+    choice = report.defaults_rule(runs)[4]
+    record = Path(reproduce.DEFAULTS_CHOICE)
     if not record.exists():  # before the rule has chosen, only the study's set exists
         assert list(trpo_ou.DEFAULTS) == ["v1"] and trpo_ou.Config.defaults == "v1"
         return
@@ -979,7 +974,7 @@ def test_a_v2_setting_runs_its_flags_at_the_v2_defaults_once_they_exist(tmp_path
 
 @pytest.mark.filterwarnings("ignore:Precision loss")  # scipy, on the side without spread
 def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_path):
-    decl = json.loads(plot.Path(reproduce.SUITE_OU).read_text())
+    decl = json.loads(Path(reproduce.SUITE_OU).read_text())
     (tmp_path / "decl.json").write_text(json.dumps(decl))
 
     def run(env, setting, seed, final):
@@ -989,30 +984,30 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     shift = {"trpo_v2": 0, "trpo_ou_v2": -2000, "start_p0.25_v2": 30}
     runs = [run(env, s, k, 3000 + 100 * k + d) for env in decl["envs"]
             for s, d in shift.items() for k in decl["seeds"]]
-    _, finals, tests = plot.suite_ou_tests(runs[1:], tmp_path / "decl.json")
+    _, finals, tests = report.suite_ou_tests(runs[1:], tmp_path / "decl.json")
     assert tests is None and len(finals[decl["envs"][0], "trpo"]) == 4
-    assert "4 of 5" in "\n".join(plot.suite_ou_block(runs[1:], tmp_path / "decl.json"))
-    _, _, tests = plot.suite_ou_tests(runs, tmp_path / "decl.json")
+    assert "4 of 5" in "\n".join(report.suite_ou_block(runs[1:], tmp_path / "decl.json"))
+    _, _, tests = report.suite_ou_tests(runs, tmp_path / "decl.json")
     assert len(tests) == 12 and [t[:2] for t in tests[:2]] == [("Hopper-v5", "trpo_ou"),
                                                               ("Hopper-v5", "start_p0.25")]
     p = [t[5] for t in tests]
-    assert np.allclose([t[6] for t in tests], plot.holm(p)) and min(p) < 0.001
+    assert np.allclose([t[6] for t in tests], report.holm(p)) and min(p) < 0.001
     assert {t[1]: t[7] for t in tests} == {"trpo_ou": "hurts", "start_p0.25": "level"}
     assert all(math.isclose(t[2], -2000 if t[1] == "trpo_ou" else 30) for t in tests)
-    answer = plot.ou_answer_block(runs, tmp_path / "decl.json")
+    answer = report.ou_answer_block(runs, tmp_path / "decl.json")
     hopper = next(r for r in answer if r.startswith("| Hopper-v5 |"))
     assert hopper.startswith("| Hopper-v5 | **hurts**: -2000, Holm p < 0.001 | **level**: +30,")
     assert hopper.endswith("| - | - |")  # no v1 runs: no answer at v1, and no comparison
     # The study's answer at v1 beside it: on Walker2d-v5 the paper group (here: level)
-    paper = plot.cells_of(reproduce.paper())
+    paper = report.cells_of(reproduce.paper())
     v1 = [run("Walker2d-v5", s, k, 4000 + 100 * (k % 3)) for s in ("trpo", "trpo_ou")
           for k in paper["Walker2d-v5", s]]
-    answer = plot.ou_answer_block(runs + v1, tmp_path / "decl.json")
+    answer = report.ou_answer_block(runs + v1, tmp_path / "decl.json")
     walker = next(r for r in answer if r.startswith("| Walker2d-v5 |"))
     assert "| **level**: +0, p 1.000 (paper group, 10 seeds) | - |" in walker
     assert answer[-1] == ("The answer differs between the v1 and v2 defaults for TRPO + OU on "
                           "Walker2d-v5 (level at v1, hurts at v2).")
-    assert "Not yet: 89 of its 90" in plot.ou_answer_block(runs[1:], tmp_path / "decl.json")[0]
+    assert "Not yet: 89 of its 90" in report.ou_answer_block(runs[1:], tmp_path / "decl.json")[0]
     figure = tmp_path / "f.png"
     plot.plot_suite_ou(runs[1:], figure, tmp_path / "decl.json")  # not before all are in
     assert not figure.exists()
@@ -1022,11 +1017,11 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     # 12 (the declared size), not 11.
     flat = [run(env, s, k, 3000) if env == "Ant-v5" and s != "trpo_ou_v2" else r
             for r, (env, s, k) in zip(runs, ((r.env, r.setting, r.seed) for r in runs))]
-    tests = plot.suite_ou_tests(flat, tmp_path / "decl.json")[2]
+    tests = report.suite_ou_tests(flat, tmp_path / "decl.json")[2]
     p = [t[5] for t in tests]
     assert sum(map(math.isnan, p)) == 1
-    assert np.allclose([t[6] for t in tests], plot.holm(p, family=12), equal_nan=True)
-    assert not np.allclose([t[6] for t in tests], plot.holm(p), equal_nan=True)
+    assert np.allclose([t[6] for t in tests], report.holm(p, family=12), equal_nan=True)
+    assert not np.allclose([t[6] for t in tests], report.holm(p), equal_nan=True)
 
 
 def test_the_suite_table_compares_v2_with_v1_and_the_peer():
@@ -1036,19 +1031,19 @@ def test_the_suite_table_compares_v2_with_v1_and_the_peer():
                         steps, np.ones(3))
     runs = [run("Swimmer-v5", "trpo_v2", k, 97 + k) for k in range(3, 8)] + \
         [run("Swimmer-v5", reproduce.PEER, k, 50 + 2 * k) for k in range(3)]
-    row = next(line for line in plot.suite_block(runs, 3) if line.startswith("| Swimmer-v5"))
-    diff, low, high, p = plot.welch([50, 52, 54], [100, 101, 102, 103, 104])
-    assert f"| +50 [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} |" in row and diff == 50
+    row = next(line for line in report.suite_block(runs, 3) if line.startswith("| Swimmer-v5"))
+    diff, low, high, p = report.welch([50, 52, 54], [100, 101, 102, 103, 104])
+    assert f"| +50 [{low:+.0f}, {high:+.0f}] | {report.fmt_p(p)} |" in row and diff == 50
     assert "| 102 [100, 104] | 102 | 5 | not run yet | 0 |" in row
     assert "| 102 / - / 52 |" in row  # Tianshou's metric: v2 / v1 / peer
     # v2 against v1 on an env with both (v1's runs: seeds 0-2, the suite-v1 group's)
     hopper = [run("Hopper-v5", "trpo_v2", k, 3000 + 10 * k) for k in range(3, 8)] + \
         [run("Hopper-v5", "trpo", k, 2000 + 100 * k) for k in range(3)]
-    row = next(line for line in plot.suite_block(hopper, 3) if line.startswith("| Hopper-v5"))
-    diff, low, high, p = plot.welch([2000, 2100, 2200], [3030, 3040, 3050, 3060, 3070])
-    assert (f"| 2100 [1852, 2348] | 3 | +950 [{low:+.0f}, {high:+.0f}] | {plot.fmt_p(p)} "
+    row = next(line for line in report.suite_block(hopper, 3) if line.startswith("| Hopper-v5"))
+    diff, low, high, p = report.welch([2000, 2100, 2200], [3030, 3040, 3050, 3060, 3070])
+    assert (f"| 2100 [1852, 2348] | 3 | +950 [{low:+.0f}, {high:+.0f}] | {report.fmt_p(p)} "
             "| not run yet | 0 |  |  |") in row and diff == 950
-    aggregate = "\n".join(plot.aggregate_block(runs, 3))
+    aggregate = "\n".join(report.aggregate_block(runs, 3))
     assert "| v2 | Swimmer-v5 | 5 |" in aggregate and "| v1 |" not in aggregate
 
 
@@ -1057,7 +1052,7 @@ def test_every_committed_run_is_what_reproduce_py_would_run_today():
     reproduce.py gives its cell today makes the Config its config.json records (a default
     changed for v2 without its v1 value in DEFAULTS["v1"] fails here)."""
     parser, checked = trpo_ou.build_parser(), 0
-    for path in sorted(plot.Path(HERE, "results").glob("*/*/seed*/config.json")):
+    for path in sorted(Path(HERE, "results").glob("*/*/seed*/config.json")):
         recorded = json.loads(path.read_text())
         env, setting, seed = path.parts[-4], path.parts[-3], int(path.parts[-2][len("seed"):])
         if setting == reproduce.PEER:
@@ -1071,30 +1066,33 @@ def test_every_committed_run_is_what_reproduce_py_would_run_today():
     assert checked >= 160  # the runs of every group so far
 
 
-def test_plot_refuses_empty_or_damaged_inputs_before_it_writes(tmp_path, monkeypatch):
+def test_the_report_and_plot_refuse_empty_or_damaged_inputs_before_they_write(tmp_path,
+                                                                            monkeypatch):
     root, results, figures = tmp_path / "root", tmp_path / "results", tmp_path / "figures"
     root.mkdir()  # a stand-in for the repository: --docs rewrites its README.md, not ours
-    monkeypatch.setattr(plot, "__file__", str(root / "plot.py"))
+    monkeypatch.setattr(report, "__file__", str(root / "experiments" / "report.py"))
     readme = "Prose.\n<!-- BEGIN replication -->\n| kept |\n<!-- END replication -->\n"
     (root / "README.md").write_text(readme)
     results.mkdir()
-    with pytest.raises(SystemExit, match="^plot.py: error: no finished run under .*: --docs "
+    with pytest.raises(SystemExit, match="^report.py: error: no finished run under .*: --docs "
                        "would empty every table of README.md and docs/$"):
-        plot.main(["--docs", "--results", str(results)])
+        report.main(["--docs", "--results", str(results)])
     fake_run(results, "Walker2d-v5", "trpo", 0, 4000)
     monkeypatch.chdir(tmp_path)  # --results relative to where it runs, not to the repository
     damaged = tmp_path / "replication.json"
     damaged.write_text('{"env": "Walker2d-v5", ')
     monkeypatch.setattr(reproduce, "REPLICATION", str(damaged))
-    with pytest.raises(SystemExit, match=f"^plot.py: error: {damaged} is damaged: "):
-        plot.main(["--docs", "--results", "results"])
+    with pytest.raises(SystemExit, match=f"^report.py: error: {damaged} is damaged: "):
+        report.main(["--docs", "--results", "results"])
     assert (root / "README.md").read_text() == readme and os.listdir(results) == ["Walker2d-v5"]
     monkeypatch.undo()  # the committed replication.json, and back where the tests run
-    monkeypatch.setattr(plot, "__file__", str(root / "plot.py"))
+    monkeypatch.setattr(report, "__file__", str(root / "experiments" / "report.py"))
     monkeypatch.chdir(tmp_path)
-    plot.main(["--docs", "--results", "results"])  # ./results, not the repository's
+    report.main(["--docs", "--results", "results"])  # ./results, not the repository's
     assert "| trpo | 0 of 30 |" in (root / "README.md").read_text()
     assert (results / "PROVENANCE.md").exists()
+    with pytest.raises(SystemExit, match=r"^report.py: error: --docs writes the committed"):
+        report.main(["--docs", "--last", "5"])  # the docs say 3; nothing is written
     (results / "start_states.csv").write_text("env,setting,starts\nWalker2d-v5,plain\n")
     with pytest.raises(SystemExit, match="^plot.py: error: .*start_states.csv is damaged"):
         plot.main(["--results", "results", "--figures", str(figures)])
@@ -1135,26 +1133,24 @@ def test_plot_on_a_full_disk_is_one_line_and_keeps_the_old_files(tmp_path, monke
     assert (figures / "fig2_gaussian_noise.png").read_bytes() == b"the old figure"
     with pytest.raises(SystemExit, match=r"^plot.py: error: --results .* is not a folder"):
         plot.main(["--results", str(tmp_path / "none"), "--figures", str(figures)])
-    with pytest.raises(SystemExit, match=r"^plot.py: error: --docs writes the committed"):
-        plot.main(["--docs", "--last", "5"])  # the docs say 3; nothing is written
 
 
 def test_the_defaults_table_says_what_changed_from_v1_and_why():
     import dataclasses as dc
     newest = {f.name: f.default for f in dc.fields(trpo_ou.Config)}
-    rows = plot.defaults_table({**newest, "log_std_init": -1.0}, {"log_std_init": 0.0}, "v2")
+    rows = report.defaults_table({**newest, "log_std_init": -1.0}, {"log_std_init": 0.0}, "v2")
     assert rows[0].startswith("| setting | default (v2) | v1 (the study) |")
     row = next(r for r in rows if r.startswith("| `--log-std-init`"))
-    why = json.loads(plot.Path(reproduce.DEFAULTS).read_text())["why"]["cand_logstd-1"]
+    why = json.loads(Path(reproduce.DEFAULTS).read_text())["why"]["cand_logstd-1"]
     assert row.startswith(f"| `--log-std-init` | -1.0 | 0.0 | {why} |")
     assert next(r for r in rows if r.startswith("| `--gamma`")).startswith(
         "| `--gamma` | 0.99 | the same |  |")
     assert any(r.startswith("| `--norm-obs / --no-norm-obs` | True |") for r in rows)
-    assert f"| default ({trpo_ou.Config.defaults}) |" in plot.defaults_table()[0]  # its own
-    both = plot.defaults_table({**newest, "log_std_init": -0.5, "vf_epochs": 20,
+    assert f"| default ({trpo_ou.Config.defaults}) |" in report.defaults_table()[0]  # its own
+    both = report.defaults_table({**newest, "log_std_init": -0.5, "vf_epochs": 20,
                                 "vf_minibatch": 128},
                                {"log_std_init": 0.0, "vf_epochs": 10, "vf_minibatch": 256}, "v2")
-    why = json.loads(plot.Path(reproduce.DEFAULTS).read_text())["why"]
+    why = json.loads(Path(reproduce.DEFAULTS).read_text())["why"]
     changed = [r for r in both if f"| {why['cand_logstd-0.5_critic20x128']} |" in r]
     assert len(changed) == 3 and changed[1].startswith("| `--vf-epochs` | 20 | 10 |")
 
@@ -1162,7 +1158,7 @@ def test_the_defaults_table_says_what_changed_from_v1_and_why():
 def study_only(source):
     """trpo_ou.py's ``source`` as it was before a second set of defaults (v1 alone), so that
     choose_defaults.apply can be tested on it after the switch as before."""
-    import choose_defaults
+    from experiments import choose_defaults
     if "v2" not in trpo_ou.DEFAULTS:
         return source
     lines = source.splitlines(keepends=True)
@@ -1180,11 +1176,11 @@ def study_only(source):
 
 
 def test_the_switch_to_v2_is_what_choose_defaults_makes(tmp_path):
-    record = plot.Path(reproduce.DEFAULTS_CHOICE)
+    record = Path(reproduce.DEFAULTS_CHOICE)
     if not record.exists():
         return  # before the choice: nothing switched yet
-    import choose_defaults
-    today = plot.Path(trpo_ou.__file__).read_text()
+    from experiments import choose_defaults
+    today = Path(trpo_ou.__file__).read_text()
     (tmp_path / "trpo_ou.py").write_text(study_only(today))
     choose_defaults.apply(json.loads(record.read_text())["flags"], str(tmp_path / "trpo_ou.py"))
     assert (tmp_path / "trpo_ou.py").read_text() == today  # the committed switch, exactly
@@ -1192,11 +1188,11 @@ def test_the_switch_to_v2_is_what_choose_defaults_makes(tmp_path):
 
 def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, monkeypatch,
                                                                       capsys):
-    import choose_defaults
+    from experiments import choose_defaults
     monkeypatch.setattr(reproduce, "DEFAULTS_CHOICE", str(tmp_path / "choice.json"))
     source = tmp_path / "code" / "trpo_ou.py"  # --write makes the choice its defaults
     source.parent.mkdir()
-    source.write_text(study_only(plot.Path(trpo_ou.__file__).read_text()))
+    source.write_text(study_only(Path(trpo_ou.__file__).read_text()))
     monkeypatch.setattr(choose_defaults, "TRPO_OU", str(source))
     with pytest.raises(SystemExit, match="runs of the rule have not finished"):
         choose_defaults.main(["--results", str(tmp_path), "--write"])  # no runs at all
@@ -1210,10 +1206,10 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
     assert 'DEFAULTS = {"v1": {}, "v2": {}}' in source.read_text()
     with pytest.raises(ValueError, match="already switched"):  # once only
         choose_defaults.apply([], str(source))
-    source.write_text(study_only(plot.Path(trpo_ou.__file__).read_text()))  # recorded, not made
+    source.write_text(study_only(Path(trpo_ou.__file__).read_text()))  # recorded, not made
     choose_defaults.main(["--results", str(tmp_path), "--write"])
     assert 'DEFAULTS = {"v1": {}, "v2": {}}' in source.read_text()
-    source.write_text(study_only(plot.Path(trpo_ou.__file__).read_text()))
+    source.write_text(study_only(Path(trpo_ou.__file__).read_text()))
     choose_defaults.apply(["--log-std-init", "-0.5", "--vf-epochs", "20"], str(source))
     spec = importlib.util.spec_from_file_location("switched", source)  # as Python reads it
     new = importlib.util.module_from_spec(spec)
@@ -1224,7 +1220,7 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
     v1 = trpo_ou.config_of({"defaults": "v1"})
     assert new.config_of({"defaults": "v1"}).__dict__ == v1.__dict__
     changed = set(source.read_text().splitlines()) - set(
-        study_only(plot.Path(trpo_ou.__file__).read_text()).splitlines())
+        study_only(Path(trpo_ou.__file__).read_text()).splitlines())
     assert len(changed) == 6  # the DEFAULTS line (and its comment), defaults, two fields
     monkeypatch.setattr(choose_defaults, "record", lambda results: (0, {"choice": "other"}))
     with pytest.raises(SystemExit, match="exists: the choice stands"):
@@ -1238,7 +1234,7 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
     with pytest.raises(SystemExit, match="already has v2 defaults, but .*choice.json is missing"):
         choose_defaults.main(["--results", str(tmp_path), "--write"])
     assert not (tmp_path / "choice.json").exists()
-    source.write_text(study_only(plot.Path(trpo_ou.__file__).read_text()))  # before the switch
+    source.write_text(study_only(Path(trpo_ou.__file__).read_text()))  # before the switch
 
     def full(path, write, mode="w"):
         raise OSError(errno.ENOSPC, "No space left on device")
