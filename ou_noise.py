@@ -144,3 +144,22 @@ class WhiteNoise:
 
     def load_state_dict(self, s):
         self.rng.bit_generator.state = s["rng"]
+
+
+class ZeroNoise:
+    """No noise, with OUNoise's interface: ``sample`` returns 0.0 (a part switched off)."""
+
+    def __init__(self, size=None):
+        self.shape = size
+
+    def reset(self):
+        pass
+
+    def sample(self):
+        return 0.0
+
+    def state_dict(self):
+        return None
+
+    def load_state_dict(self, s):
+        pass

@@ -13,7 +13,6 @@ import json
 import math
 import os
 import pickle
-import shutil
 import signal
 import subprocess
 import sys
@@ -154,9 +153,11 @@ def test_gae_against_a_plain_loop_with_termination_and_truncation():
 def test_line_search_accepts_only_valid_steps():
     x0, step = torch.zeros(2), torch.tensor([1.0, 0.0])
     # KL grows as |x|^2: the full step (KL 1) and the first backtracks violate max_kl 0.3.
-    x, kl, k, ok = trpo_ou.line_search(lambda x: (x[0].item(), (x ** 2).sum().item()), x0, step,
-                                       max_kl=0.3, backtrack_coef=0.8, max_backtracks=10)
+    x, kl, k, ok, surr = trpo_ou.line_search(lambda x: (x[0].item(), (x ** 2).sum().item()), x0,
+                                             step, 0.0, max_kl=0.3, backtrack_coef=0.8,
+                                             max_backtracks=10)
     assert ok and kl <= 0.3 and k == 3 and torch.allclose(x, 0.8 ** 3 * step)
+    assert surr == pytest.approx(0.8 ** 3)  # the surrogate of the step taken
 
 
 @pytest.mark.parametrize("evaluate", [
@@ -167,9 +168,10 @@ def test_line_search_accepts_only_valid_steps():
 ])
 def test_line_search_rejects_and_returns_x0(evaluate):
     x0 = torch.tensor([0.5, -0.5])
-    x, kl, k, ok = trpo_ou.line_search(lambda x: evaluate(x - x0), x0, torch.tensor([1.0, 0.0]),
-                                       max_kl=0.1, max_backtracks=5)
-    assert not ok and kl == 0.0 and k == 5 and torch.equal(x, x0)
+    x, kl, k, ok, surr = trpo_ou.line_search(lambda x: evaluate(x - x0), x0,
+                                             torch.tensor([1.0, 0.0]), 0.0, max_kl=0.1,
+                                             max_backtracks=5)
+    assert not ok and kl == 0.0 and k == 5 and torch.equal(x, x0) and surr == 0.0
 
 
 def _policy_batch(seed=0, n=64):
@@ -180,6 +182,11 @@ def _policy_batch(seed=0, n=64):
         mean, log_std = policy(obs)
         actions = mean + log_std.exp() * torch.randn(n, 2)
     return policy, obs, actions
+
+
+def settings(cfg):  # trpo_update's keyword arguments, from a Config
+    return {"max_kl": cfg.max_kl, "damping": cfg.damping, "cg_iters": cfg.cg_iters,
+            "backtrack_iters": cfg.backtrack_iters, "backtrack_coef": cfg.backtrack_coef}
 
 
 def _kl_and_ratio(policy, obs, actions, old):
@@ -199,11 +206,12 @@ def test_trpo_update_takes_the_full_natural_step_to_the_trust_region_edge():
     cfg = trpo_ou.Config(max_kl=1e-4, damping=1e-4, cg_iters=50)
     with torch.no_grad():
         old = tuple(t.clone() for t in policy(obs))
-    stats = trpo_ou.trpo_update(policy, obs, actions, adv, cfg)
+    stats = trpo_ou.trpo_update(policy, obs, actions, adv, **settings(cfg))
     kl, ratio = _kl_and_ratio(policy, obs, actions, old)
-    assert stats["nonfinite"] == 0 and stats["backtracks"] == 0
+    assert stats["nonfinite"] == 0 and stats["backtracks"] == 0 and stats["accepted"] == 1
     assert 0.9 * cfg.max_kl < kl <= cfg.max_kl and math.isclose(stats["kl"], kl, rel_tol=1e-4)
-    assert (ratio * adv).mean().item() > adv.mean().item()  # the surrogate improved
+    gain = (ratio * adv).mean().item() - adv.mean().item()  # the surrogate improved by this
+    assert gain > 0 and math.isclose(stats["improvement"], gain, rel_tol=1e-3)
     assert not torch.equal(policy.log_std, old[1])  # log_std is inside the trust region
 
 
@@ -219,7 +227,7 @@ def test_trpo_update_backtracks_when_the_full_step_overshoots():
     policy, obs, actions, adv, cfg = _overshooting_problem()
     with torch.no_grad():
         old = tuple(t.clone() for t in policy(obs))
-    stats = trpo_ou.trpo_update(policy, obs, actions, adv, cfg)
+    stats = trpo_ou.trpo_update(policy, obs, actions, adv, **settings(cfg))
     kl, _ = _kl_and_ratio(policy, obs, actions, old)
     assert stats["backtracks"] >= 1 and 0 < kl <= cfg.max_kl
 
@@ -234,9 +242,10 @@ def test_trpo_update_leaves_parameters_when_no_step_is_accepted(bad):
         policy, obs, actions, adv, cfg = _overshooting_problem()
         cfg.backtrack_iters = 1
     before = [p.detach().clone() for p in policy.parameters()]
-    stats = trpo_ou.trpo_update(policy, obs, actions, adv, cfg)
+    stats = trpo_ou.trpo_update(policy, obs, actions, adv, **settings(cfg))
     assert stats["kl"] == 0.0 and stats["nonfinite"] == (bad == "nan")
     assert stats["backtracks"] == cfg.backtrack_iters
+    assert stats["accepted"] == 0 and stats["improvement"] == 0.0
     assert all(torch.equal(b, p) for b, p in zip(before, policy.parameters()))
 
 
@@ -482,13 +491,13 @@ def test_observation_statistics_are_frozen_during_a_batch(monkeypatch):
     monkeypatch.setattr(trainer.policy, "numpy_mean", recording_numpy_mean)
     original = trpo_ou.trpo_update
 
-    def recording_update(policy, obs, *args):
+    def recording_update(policy, obs, *args, **kwargs):
         updated_on.append(obs.clone())
-        return original(policy, obs, *args)
+        return original(policy, obs, *args, **kwargs)
     monkeypatch.setattr(trpo_ou, "trpo_update", recording_update)
     for _ in range(2):
         acted_on.append([])
-        trainer.iterate()
+        next(trainer.run())
     for seen, used in zip(acted_on, updated_on):
         torch.testing.assert_close(torch.as_tensor(np.array(seen[:400]), dtype=torch.float32),
                                    used, rtol=0, atol=0)
@@ -518,7 +527,7 @@ def test_reward_scaling_against_a_plain_loop(monkeypatch):
     monkeypatch.setattr(trainer.sampler, "collect",
                         lambda *a: (seen.append(collect(*a)), seen[-1])[1])
     monkeypatch.setattr(trpo_ou, "compute_gae", lambda r, *a: (seen.append(r), gae(r, *a))[1])
-    trainer.iterate()
+    next(trainer.run())
     (batch, returns, _), scaled = seen
     assert len(returns) > 3  # several episodes in the batch: the running return restarts
     running, expected = 0.0, []
@@ -549,7 +558,7 @@ def test_evaluation_uses_neither_part_of_the_strategy(monkeypatch):
     draws = []
     sample = trainer.sampler.explore.sample
     monkeypatch.setattr(trainer.sampler.explore, "sample", lambda: (draws.append(1), sample())[1])
-    row = trainer.iterate()
+    row = next(trainer.run())
     warmup_steps, explore_draws = trainer.sampler.warmup_steps_taken, len(draws)
     assert row["eval_return"] != "" and explore_draws == 1000  # the training steps only
     expected, _ = trpo_ou.evaluate(trpo_ou.make_env("Pendulum-v1"), trainer.policy,
@@ -627,7 +636,7 @@ def test_a_run_of_the_older_code_resumes_and_evaluates(tmp_path):
     later = read_rows(os.path.join(whole, "progress.csv"), drop=set())[3]  # row 4
     with open(os.path.join(cut, "progress.csv"), "a", newline="") as f:
         csv.DictWriter(f, trpo_ou.COLUMNS).writerow(later)
-    ckpt = torch.load(os.path.join(cut, "checkpoint.pt"), weights_only=False)
+    ckpt = trpo_ou.load_checkpoint(os.path.join(cut, "checkpoint.pt"))[0]
     ckpt["config"].update(checkpoint_every=10, total_steps=2000)
     torch.save(ckpt, os.path.join(cut, "checkpoint.pt"))
     with open(os.path.join(cut, "config.json")) as f:
@@ -656,13 +665,13 @@ def test_sigterm_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGTERM
     assert "--resume" in err and "Traceback" not in err
-    ckpt = torch.load(run / "checkpoint.pt", weights_only=False)
+    ckpt = trpo_ou.load_checkpoint(run / "checkpoint.pt")[0]
     assert ckpt["counters"][0] == len(read_rows(run / "progress.csv"))
 
 
 def test_a_nan_batch_is_rejected_and_the_run_goes_on(monkeypatch):
     trainer = trpo_ou.Trainer(tiny_config())
-    trainer.iterate()
+    next(trainer.run())
     original = trpo_ou.compute_gae
 
     def poisoned(rewards, *args):
@@ -671,12 +680,12 @@ def test_a_nan_batch_is_rejected_and_the_run_goes_on(monkeypatch):
         return original(rewards, *args)
     monkeypatch.setattr(trpo_ou, "compute_gae", poisoned)
     before = [p.detach().clone() for p in [*trainer.policy.parameters(), *trainer.value.parameters()]]
-    row = trainer.iterate()
+    row = next(trainer.run())
     after = [*trainer.policy.parameters(), *trainer.value.parameters()]
     assert row["nonfinite"] == 2 and row["kl"] == 0.0  # the policy step and the critic fit
     assert all(torch.equal(b, a) for b, a in zip(before, after))
     monkeypatch.setattr(trpo_ou, "compute_gae", original)
-    row = trainer.iterate()
+    row = next(trainer.run())
     assert row["nonfinite"] == 0 and row["kl"] > 0
     assert all(torch.isfinite(p).all() for p in trainer.policy.parameters())
 
@@ -693,7 +702,8 @@ def test_kill_9_leaves_a_resumable_run(tmp_path):
     proc.kill()  # SIGKILL: no handler runs; it may leave checkpoint.pt.tmp, never half a .pt
     proc.wait(timeout=30)
     assert run_main("--resume", run, "--quiet").returncode == 0
-    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]
+    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv",
+                                    "run.lock"]
     rows = read_rows(run / "progress.csv")
     assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
 
@@ -770,16 +780,16 @@ def test_bad_input_through_the_real_command_line():
 def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
     run = str(tmp_path / "run")
     trpo_ou.train(tiny_config(seed=1), run, quiet=True)
-    original = trpo_ou.Trainer.iterate
+    original = trpo_ou.Sampler.collect
 
-    def stop_at_once(self):
+    def stop_at_once(self, *args):
         raise KeyboardInterrupt
-    trpo_ou.Trainer.iterate = stop_at_once
+    trpo_ou.Sampler.collect = stop_at_once
     try:
         with pytest.raises(KeyboardInterrupt):
             trpo_ou.train(tiny_config(seed=2), run, overwrite=True, quiet=True)
     finally:
-        trpo_ou.Trainer.iterate = original
+        trpo_ou.Sampler.collect = original
     assert not os.path.exists(os.path.join(run, "checkpoint.pt"))  # no stale run to resume
     out = run_main("--resume", run, "--quiet")
     assert out.returncode == 1 and "stopped in its first iteration" in out.stderr
@@ -787,12 +797,12 @@ def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
     whole = str(tmp_path / "whole")
     trpo_ou.train(tiny_config(), whole, quiet=True)
     expected = read_rows(os.path.join(whole, "progress.csv"))
-    ckpt = torch.load(os.path.join(whole, "checkpoint.pt"), weights_only=False)
+    ckpt = trpo_ou.load_checkpoint(os.path.join(whole, "checkpoint.pt"))[0]
     cut = str(tmp_path / "cut")
     trpo_ou.train(tiny_config(total_steps=1200), cut, quiet=True)
     with open(os.path.join(cut, "progress.csv"), "a") as f:
         f.write("4,1600,0,8,-1200.5,20")  # half a row, no newline
-    ckpt = torch.load(os.path.join(cut, "checkpoint.pt"), weights_only=False)
+    ckpt = trpo_ou.load_checkpoint(os.path.join(cut, "checkpoint.pt"))[0]
     ckpt["config"]["total_steps"] = 2000  # continue the same run to the longer budget
     torch.save(ckpt, os.path.join(cut, "checkpoint.pt"))
     trpo_ou.train(None, cut, resume=True, quiet=True)
@@ -815,7 +825,7 @@ def test_env_without_time_limit_trains_with_the_strategy():
         env, gym.wrappers.TimeLimit)
     trainer = trpo_ou.Trainer(tiny_config(env="NoLimit-v0", ou_start=True, ou_explore=True,
                                           eval_every=0))
-    row = trainer.iterate()
+    row = next(trainer.run())
     assert row["warmup_steps"] == 10 and row["env_steps"] == 410  # no episode ends: one warm-up
     state = trpo_ou.get_env_state(trainer.sampler.env)
     assert state["elapsed"] is None and state["warmup"]["counts"] == (10, 0)  # no TimeLimit
@@ -970,7 +980,8 @@ def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     assert "checkpoint.pt holds its last whole iteration; continue with" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
     assert (run / "checkpoint.pt").read_bytes() == before["checkpoint.pt"]  # the last good one
-    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv"]  # no .tmp
+    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv",
+                                    "run.lock"]  # no .tmp
     # Row 3 was written before its checkpoint failed; a resume redoes it.
     assert len(read_rows(run / "progress.csv")) == 3
     # A new run whose config.json cannot be written leaves no empty run directory behind.
@@ -1040,9 +1051,9 @@ def test_learns_inverted_pendulum():
     cfg = trpo_ou.Config(env="InvertedPendulum-v5", total_steps=25_000, batch_steps=1000,
                          eval_every=0, eval_episodes=5)
     trainer = trpo_ou.Trainer(cfg)
-    first = trainer.iterate()["train_return"]  # 1000 steps of InvertedPendulum: many episodes
+    first = next(trainer.run())["train_return"]  # 1000 steps of InvertedPendulum: many episodes
     while trainer.env_steps < cfg.total_steps:
-        row = trainer.iterate()
+        row = next(trainer.run())
     assert first < 50 and row["eval_return"] >= 500
 
 
@@ -1090,15 +1101,15 @@ def test_a_run_stopped_in_its_first_iteration_starts_again_with_overwrite(tmp_pa
                                                                           monkeypatch):
     cfg = tiny_config(total_steps=1200)
     trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
-    original = trpo_ou.Trainer.iterate
+    original = trpo_ou.Sampler.collect
 
-    def killed(self):  # like kill -9 during the first iteration
+    def killed(self, *args):  # like kill -9 during the first iteration
         raise KeyboardInterrupt
-    monkeypatch.setattr(trpo_ou.Trainer, "iterate", killed)
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", killed)
     with pytest.raises(KeyboardInterrupt):
         trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True)
-    monkeypatch.setattr(trpo_ou.Trainer, "iterate", original)
-    assert sorted(os.listdir(tmp_path / "cut")) == ["config.json", "progress.csv"]
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", original)
+    assert sorted(os.listdir(tmp_path / "cut")) == ["config.json", "progress.csv", "run.lock"]
     again = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "cut")
     assert again.returncode == 1 and "stopped in its first iteration; pass --overwrite" in \
         again.stderr
@@ -1111,16 +1122,17 @@ def test_a_run_stopped_in_its_first_iteration_starts_again_with_overwrite(tmp_pa
 
 
 def test_every_iteration_is_checkpointed(tmp_path, monkeypatch):
-    original = trpo_ou.Trainer.iterate
+    original, calls = trpo_ou.Sampler.collect, []
 
-    def killed_in_third(self):
-        if self.iteration == 2:
+    def killed_in_third(self, *args):
+        calls.append(1)
+        if len(calls) == 3:
             raise KeyboardInterrupt
-        return original(self)
-    monkeypatch.setattr(trpo_ou.Trainer, "iterate", killed_in_third)
+        return original(self, *args)
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", killed_in_third)
     with pytest.raises(KeyboardInterrupt):
         trpo_ou.train(tiny_config(), str(tmp_path / "run"), quiet=True)
-    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["counters"][0] == 2
+    assert trpo_ou.load_checkpoint(tmp_path / "run" / "checkpoint.pt")[0]["counters"][0] == 2
 
 
 def test_a_stop_in_the_middle_of_an_iteration_keeps_the_last_whole_one(tmp_path, monkeypatch):
@@ -1141,7 +1153,7 @@ def test_a_stop_in_the_middle_of_an_iteration_keeps_the_last_whole_one(tmp_path,
         trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True)
     monkeypatch.setattr(trpo_ou.Sampler, "collect", original)
     assert stopped.value.code == 128 + signal.SIGTERM
-    assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["counters"][0] == 3
+    assert trpo_ou.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")[0]["counters"][0] == 3
     trpo_ou.train(None, str(tmp_path / "cut"), resume=True, quiet=True)
     assert read_rows(tmp_path / "cut" / "progress.csv") == \
         read_rows(tmp_path / "whole" / "progress.csv")
@@ -1205,3 +1217,193 @@ def test_evaluate_scores_the_mean_action_from_plain_resets(tmp_path):
     np.testing.assert_allclose(returns, expected, rtol=1e-12)
 
 
+# ---------------------------------------------------------------- plot.py
+# plot.py's own mode: the learning curves of the runs of trpo_ou.py (the study's figures
+# and tables are tested in experiments/).
+import shutil  # this section's own imports
+
+import plot
+
+
+def plot_main(*args):
+    """plot.main(args) here, as (exit status, stdout, stderr); sys.exit(msg) to stderr."""
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            plot.main([str(a) for a in args])
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else 1
+            if isinstance(e.code, str):
+                print(e.code, file=err)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def user_runs(tmp_path_factory):
+    """runs/: TRPO on seeds 0 and 1, TRPO + OU on seed 0, as a user makes them."""
+    runs = tmp_path_factory.mktemp("plot") / "runs"
+    for name, kw in [("trpo0", {}), ("trpo1", {"seed": 1}),
+                     ("ou0", {"ou_start": True, "ou_explore": True})]:
+        trpo_ou.train(trpo_ou.Config(env="Pendulum-v1", total_steps=800, batch_steps=200,
+                                     hidden="16,16", vf_epochs=1, eval_every=400,
+                                     eval_episodes=1, **kw), str(runs / name), quiet=True)
+    return runs
+
+
+def test_plot_draws_a_users_runs_a_figure_per_env_seeds_pooled(user_runs, tmp_path):
+    runs = tmp_path / "runs"
+    shutil.copytree(user_runs, runs)
+    pooled = {r.where: r.setting for r in plot.load_run_dirs([runs])}
+    assert sorted(pooled.values()) == ["trpo", "trpo", "trpo_ou"]  # the seed is no setting
+    code, out, err = plot_main(runs / "trpo0", runs / "ou0")  # two run directories
+    figure = runs / "figures" / "curves_Pendulum-v1.png"  # beside them
+    assert code == 0 and out == f"wrote {figure}\n" and figure.stat().st_size > 10_000, err
+    # A run of another setting (max_kl), one of another env, one from before the accepted
+    # and improvement columns: each its own line or figure.
+    for name, change in [("kl", {"max_kl": 0.02}), ("other", {"env": "Other-v0"})]:
+        shutil.copytree(runs / "trpo0", runs / name)
+        config = json.loads((runs / name / "config.json").read_text())
+        (runs / name / "config.json").write_text(json.dumps({**config, **change}))
+    old = runs / "old"
+    shutil.copytree(runs / "trpo1", old)
+    with open(runs / "trpo1" / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    with open(old / "progress.csv", "w", newline="") as f:
+        columns = [c for c in rows[0] if c not in ("accepted", "improvement")]
+        writer = csv.DictWriter(f, columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    settings = {os.path.basename(r.where): (r.env, r.setting) for r in plot.load_run_dirs([runs])}
+    assert settings["kl"] == ("Pendulum-v1", "trpo, max_kl=0.02")
+    assert settings["trpo0"] == settings["old"] == ("Pendulum-v1", "trpo, max_kl=0.01")
+    assert settings["other"] == ("Other-v0", "trpo")
+    code, out, err = plot_main(runs, "--figures", tmp_path / "out")
+    assert code == 0 and sorted(out.splitlines()) == [
+        f"wrote {tmp_path / 'out' / 'curves_Other-v0.png'}",
+        f"wrote {tmp_path / 'out' / 'curves_Pendulum-v1.png'}"]
+    assert "the runs are of 2 envs (Other-v0, Pendulum-v1): one figure per env" in err
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("empty folder", "no run in it (a run directory of trpo_ou.py holds config.json"),
+    ("no config.json", "no config.json (not a run directory of trpo_ou.py?)"),
+    ("config.json not JSON", "config.json is damaged: "),
+    ("progress.csv empty", "progress.csv is damaged or empty: no header with env_steps"),
+    ("progress.csv not a number", "progress.csv, line 3 is damaged (could not convert"),
+    ("progress.csv torn", "progress.csv, line 4 is damaged (3 cells, the header has"),
+    ("no such folder", "no such folder (pass a run directory or a folder of them)"),
+])
+def test_plot_refuses_a_bad_run_directory_in_one_line_and_writes_nothing(
+        user_runs, tmp_path, damage, message):
+    run = tmp_path / "runs" / "run"
+    shutil.copytree(user_runs / "trpo0", run)
+    progress = run / "progress.csv"
+    lines = progress.read_text().splitlines(keepends=True)
+    if damage == "empty folder":
+        shutil.rmtree(run)
+        run.mkdir()
+    elif damage == "no config.json":
+        (run / "config.json").unlink()
+    elif damage == "config.json not JSON":
+        (run / "config.json").write_text('{"env": ')
+    elif damage == "progress.csv empty":
+        progress.write_text("")
+    elif damage == "progress.csv not a number":
+        progress.write_text("".join(lines[:2] + [lines[2].replace(",", ",x", 1)] + lines[3:]))
+    elif damage == "progress.csv torn":
+        progress.write_text("".join(lines[:3]) + "4,800,0\n")
+    elif damage == "no such folder":
+        run = tmp_path / "nowhere"
+    code, out, err = plot_main(run)
+    assert code == 1 and out == "" and err.startswith("plot.py: error: ") and message in err, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "runs" / "figures").exists()  # nothing made, not even the folder
+
+
+def test_plot_of_the_study_needs_its_results_folder_and_refuses_a_mix(tmp_path, user_runs):
+    code, _, err = plot_main(user_runs, "--results", tmp_path)
+    assert code == 1 and "RUN_DIR and --results do not go together" in err
+    code, _, err = plot_main("--docs")
+    assert code == 1 and "moved: python experiments/report.py --docs" in err
+    code, _, err = plot_main("--results", tmp_path / "none")
+    assert code == 1 and err == f"plot.py: error: --results {tmp_path / 'none'} is not a folder\n"
+
+
+def test_the_command_line_plots_runs_without_scipy(user_runs, tmp_path):
+    # plot.py needs only requirements.txt: a scipy that cannot be imported changes nothing.
+    (tmp_path / "scipy").mkdir()
+    (tmp_path / "scipy" / "__init__.py").write_text("raise ImportError('no scipy here')\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    out = subprocess.run([sys.executable, os.path.join(HERE, "plot.py"), str(user_runs),
+                          "--figures", str(tmp_path / "f")], capture_output=True, text=True,
+                         env=env, timeout=120, check=False)
+    assert out.returncode == 0 and (tmp_path / "f" / "curves_Pendulum-v1.png").exists(), out.stderr
+
+
+def fake_study_run(results, env, setting, seed, final, total=1_000_000):
+    """A run of the study's layout, 10 rows to 1M steps, its last three evaluations `final`."""
+    run = results / env / setting / f"seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"env": env, "total_steps": total}))
+    lines = ["env_steps,train_return,eval_return"]
+    lines += [f"{(i + 1) * 100_000},{final / 2},{final if i >= 7 else 0}" for i in range(10)]
+    (run / "progress.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_a_run_short_of_the_studys_budget_is_not_finished(tmp_path, capsys):
+    fake_study_run(tmp_path, "Walker2d-v5", "trpo", 0, 4000)  # 1M steps: finished
+    fake_study_run(tmp_path, "Walker2d-v5", "trpo", 1, 4000)
+    (tmp_path / "Walker2d-v5" / "trpo" / "seed1" / "config.json").unlink()  # still 1M steps
+    quick = tmp_path / "Walker2d-v5" / "trpo" / "seed2"  # a quick check at its own budget
+    quick.mkdir()
+    (quick / "config.json").write_text(json.dumps({"env": "Walker2d-v5", "total_steps": 4096}))
+    (quick / "progress.csv").write_text("env_steps,train_return,eval_return\n4096,1,9999\n")
+    fake_study_run(tmp_path, "Walker2d-v5", "trpo", 3, 4000)
+    (tmp_path / "Walker2d-v5" / "trpo" / "seed3" / "config.json").write_text(
+        json.dumps({"total_steps": "1e6"}))  # not a number: as if there were none
+    runs = {r.seed: r.in_progress for r in plot.load_runs(tmp_path)}
+    assert runs == {0: False, 1: False, 2: True, 3: False}
+    err = capsys.readouterr().err
+    assert "budget below the study's 1,000,000 steps, so they count as unfinished: " \
+        "Walker2d-v5/trpo/seed2" in err and "seed1 has no readable config.json" in err
+
+
+def test_seeds_text_joins_runs_of_seeds():
+    assert plot.seeds_text([12, 10, 11, 14]) == "10-12, 14"
+    assert plot.seeds_text([3]) == "3" and plot.seeds_text([]) == ""
+
+
+def test_t_interval_is_the_student_t_interval():
+    a = [4100, 4500, 3900, 4700, 4300]
+    mean, low, high = plot.t_interval(a)
+    half = 2.7764451051977934 * np.std(a, ddof=1) / math.sqrt(5)  # t_{0.975, 4}
+    assert (mean, low, high) == (4300, 4300 - half, 4300 + half)
+    assert all(math.isnan(v) for v in plot.t_interval([1.0])[1:])
+    assert plot.t975(61) < plot.t975(60) and abs(plot.t975(10**6) - plot.Z975) < 1e-5
+
+
+def test_plot_on_a_full_disk_is_one_line_and_keeps_the_old_files(tmp_path, monkeypatch):
+    import matplotlib.figure
+    figures, results = tmp_path / "figures", tmp_path / "results"
+    figures.mkdir()
+    results.mkdir()
+    (figures / "fig2_gaussian_noise.png").write_bytes(b"the old figure")
+
+    def full_disk(fig, f, **kw):
+        f.write(b"half a png")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    with pytest.raises(SystemExit, match="^plot.py: error: no run with evaluations under"):
+        plot.main(["--results", str(results), "--figures", str(figures)])  # writes nothing
+    assert (figures / "fig2_gaussian_noise.png").read_bytes() == b"the old figure"
+    with pytest.raises(SystemExit, match=r"^plot.py: error: --figures .* is not a folder$"):
+        plot.main(["--results", str(results), "--figures", str(figures / "fig2_gaussian_noise.png")])
+    monkeypatch.setattr(plot, "load_runs", lambda results: ["a run"])  # the figures come first
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", full_disk)
+    with pytest.raises(SystemExit) as e:
+        plot.main(["--results", str(results), "--figures", str(figures)])
+    assert str(e.value).startswith("plot.py: error: No space left on device")
+    assert os.listdir(figures) == ["fig2_gaussian_noise.png"]  # no temporary, no half file
+    assert (figures / "fig2_gaussian_noise.png").read_bytes() == b"the old figure"
+    with pytest.raises(SystemExit, match=r"^plot.py: error: --results .* is not a folder"):
+        plot.main(["--results", str(tmp_path / "none"), "--figures", str(figures)])

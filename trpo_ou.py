@@ -1,42 +1,34 @@
 """TRPO with the Ornstein-Uhlenbeck (OU) sampling strategy, in one file.
 
-Implements "Better Sampling Strategy for Locomotion Control Tasks" on top of TRPO
-(Schulman et al. 2015) with GAE (Schulman et al. 2016). The strategy changes only how
-samples are collected; every line that does so carries the tag ``[OU]``
-(``grep -n "\\[OU\\]" trpo_ou.py`` shows the whole strategy):
+The algorithm comes first, in reading order; nothing in it calls the PLUMBING below it:
+  settings        ``Config``: every setting, its default and its check
+  networks        the Gaussian policy and the value net (tanh MLPs)
+  Gaussian maths  log-density, KL and entropy of a diagonal Gaussian
+  the TRPO step   conjugate gradient, Fisher-vector product, line search, ``trpo_update``
+  advantages      GAE, the critic's fit, running normalisers
+  start states    [OU] part 1: the ``OUStartStates`` wrapper, and ``make_env``
+  rollout         the noise sources and ``Sampler.collect``, where [OU] part 2 acts
+  evaluation      deterministic returns from the task's own start states
+  training loop   ``Trainer.run``: collect, normalise, GAE, TRPO step, critic, evaluate
+The PLUMBING: guards, exact resume, checkpoints, the run lock, run directories, the CLI.
 
-1. start states (paper section "OU Process Sampling Strategy", eq. 4): at each training
-   episode start, drive the robot for T steps with actions a_0 + x_t, a_0 = 0 and x an OU
-   process, and begin the episode from the state reached (``OUStartStates``);
-2. exploration (eq. 5): the env receives a_t + x_t instead of the policy's a_t
-   (``Sampler.collect``). The noise is treated as part of the environment: the batch
-   stores a_t, and TRPO's likelihood ratios pi_new(a_t|s) / pi_old(a_t|s) stay exact.
+It implements "Better Sampling Strategy for Locomotion Control Tasks" on TRPO (Schulman
+et al. 2015) with GAE (2016). The strategy changes only how samples are collected; each line
+that does so carries the tag ``[OU]``: 1. start states (eq. 4): at each training episode
+start, drive the robot T steps with actions a_0 + x_t, a_0 = 0, x an OU process, and begin
+the episode there; 2. exploration (eq. 5): the env receives a_t + x_t, not the policy's a_t;
+the batch stores a_t, so TRPO's ratios stay exact. The OU process (eq. 6-7, and the typo in
+eq. 4 and 7) is ``ou_noise.py``. Settings marked "ours" are not the paper's.
 
-The OU process itself (eq. 6-7, and the typo in eq. 4 and 7) lives in ``ou_noise.py``.
-Settings marked "ours" are not in the paper: they exist to test where the strategy helps.
-
-Run:
-    python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy, 1M steps (minutes)
+    python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy, 1M steps
     python trpo_ou.py --env Walker2d-v5               # plain TRPO
     python trpo_ou.py --resume runs/RUN_DIR           # continue a stopped run
     python trpo_ou.py --eval runs/RUN_DIR --video walker.gif
 """
 
-import argparse
-import contextlib
-import copy
-import csv
 import dataclasses
-import functools
-import importlib.metadata
 import itertools
-import json
 import math
-import os
-import pickle
-import signal
-import subprocess
-import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -48,7 +40,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from ou_noise import OUNoise, WhiteNoise
+from ou_noise import OUNoise, WhiteNoise, ZeroNoise
 
 
 # ============================================================================ settings
@@ -60,10 +52,8 @@ def arg(default, help, choices=None):
     return field(default=default, metadata={"help": help, "choices": choices})
 
 
-# Named sets of defaults. Config's field defaults are the newest set; an older set lists
-# the values in which it differs, so that its runs keep reproducing (--defaults v1).
-# v1: the study's settings (the paper comparison, ablation, screening); v2: the choice
-# of experiments/defaults.json's rule (experiments/defaults_choice.json)
+# Named sets of defaults: Config's are the newest (v2, experiments/defaults_choice.json);
+# an older set lists where it differs, so its runs keep reproducing (v1: the study's).
 DEFAULTS = {"v1": {"log_std_init": 0.0}, "v2": {}}
 
 
@@ -114,8 +104,7 @@ class Config:
     eval_seed: int = arg(1_000_000, "env seed of the first evaluation episode (then +1, ...)")
 
     def validate(self):
-        """Raise UserError naming the first bad setting. The tests are true for good values,
-        so that NaN fails them."""
+        """Raise UserError naming the first bad setting (each test fails on NaN)."""
         rules = [  # (settings, test, what a good value is)
             ("total_steps max_kl cg_iters backtrack_iters vf_lr vf_minibatch", lambda v: v > 0,
              "> 0"),
@@ -142,7 +131,6 @@ class Config:
                 if not ok(getattr(self, name)):
                     raise UserError(f"--{name.replace('_', '-')} must be {good}, "
                                     f"got {getattr(self, name)!r}")
-        check_bounds(self)  # seeds, caps, budget: in the plumbing
 
     @property
     def hidden_sizes(self):
@@ -180,8 +168,8 @@ class GaussianPolicy(nn.Module):
         return self.mean(obs), self.log_std
 
     def numpy_mean(self):
-        """A speed copy of the mean network's forward pass, in float64 numpy, for acting one
-        step at a time (benchmarks/micro.py: 4.4 us against torch's 32.8 us)."""
+        """The mean net's forward pass in float64 numpy, for acting a step at a time (faster:
+        benchmarks/micro.py measured 4.4 us against torch's 32.8 us)."""
         layers = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy())
                   for m in self.mean if isinstance(m, nn.Linear)]
 
@@ -193,6 +181,7 @@ class GaussianPolicy(nn.Module):
         return mean
 
 
+# ====================================================================== Gaussian maths
 LOG_2PI = math.log(2 * math.pi)
 
 
@@ -243,25 +232,33 @@ def fisher_vector_product(kl, params, damping):
     return fvp
 
 
-def line_search(surrogate_and_kl_at, params0, full_step, max_kl, backtrack_coef=0.8,
+def line_search(surrogate_and_kl_at, params0, full_step, surr0, max_kl, backtrack_coef=0.8,
                 max_backtracks=10):
-    """Backtracking along ``full_step`` from the flat parameters ``params0``, given
-    ``surrogate_and_kl_at(params) -> (surrogate, kl)``: accepts the first params0 + coef^k
-    full_step whose surrogate and KL are finite, KL <= max_kl and surrogate > surrogate(params0).
-    Returns (params, kl, backtracks, accepted), params0 when nothing is accepted."""
-    surr0, _ = surrogate_and_kl_at(params0)
+    """Backtracking from the flat parameters ``params0`` (surrogate ``surr0``) along ``full_step``,
+    given ``surrogate_and_kl_at(params) -> (surrogate, kl)``: the first params0 + coef^k
+    full_step with finite values, KL <= max_kl and surrogate > surr0 is accepted. Returns
+    (params, kl, backtracks, accepted, surrogate): params0 and surr0 if none is."""
     for k in range(max_backtracks):
         params = params0 + backtrack_coef ** k * full_step
         surr, kl = surrogate_and_kl_at(params)
         if math.isfinite(surr) and math.isfinite(kl) and kl <= max_kl and surr > surr0:
-            return params, kl, k, True
-    return params0, 0.0, max_backtracks, False
+            return params, kl, k, True, surr
+    return params0, 0.0, max_backtracks, False, surr0
 
 
-def trpo_update(policy, obs, actions, advantages, cfg):
-    """One natural-gradient step with line search on the policy. Tensors: obs (n, obs_dim),
-    actions (n, act_dim) the policy samples a_t, advantages (n,). Returns a stats dict;
-    the parameters are untouched unless a step is accepted."""
+def trpo_update(policy, obs, actions, advantages, *, max_kl=0.01, damping=0.1, cg_iters=10,
+                backtrack_iters=10, backtrack_coef=0.8):
+    """One TRPO step on ``policy``: the natural gradient by conjugate gradient, scaled to the
+    trust region's edge, then a backtracking line search. Sets nothing globally.
+
+    policy: ``policy(obs)`` returns (mean (n, d), log_std (d,)), like ``GaussianPolicy``.
+    obs: (n, obs_dim) float32, as the policy saw them. actions: (n, d), the policy's own
+      samples a_t ~ pi_old(.|s_t), in its Gaussian's space (here [-1, 1]^d before clipping
+      and scaling to the env; without exploration noise added after the policy).
+    advantages: (n,), normalised by the caller if wanted (this function does not).
+    Returns kl (of the step taken), backtracks, accepted (1/0), improvement (the
+    surrogate's gain, 0 when rejected) and nonfinite (1 when gradient or step was not
+    finite). The parameters change only when a step is accepted."""
     assert advantages.shape == (obs.shape[0],) and actions.shape[0] == obs.shape[0]
     params = list(policy.parameters())
     with torch.no_grad():  # clone: forward returns the log_std parameter itself
@@ -275,35 +272,37 @@ def trpo_update(policy, obs, actions, advantages, cfg):
 
     surr, kl = surrogate_and_kl()
     g = flat_grad(surr, params, retain_graph=True)
-    fvp = fisher_vector_product(kl, params, cfg.damping)
-    step_dir = conjugate_gradient(fvp, g, cfg.cg_iters)  # x ~ F^-1 g
-    curvature = step_dir @ fvp(step_dir)  # x^T F x
+    fvp = fisher_vector_product(kl, params, damping)
+    step_dir = conjugate_gradient(fvp, g, cg_iters)  # x ~ (F + damping I)^-1 g
+    curvature = step_dir @ fvp(step_dir)  # x^T (F + damping I) x
     if not (torch.isfinite(step_dir).all() and torch.isfinite(curvature)):  # NaN g ends here too
-        return {"kl": 0.0, "backtracks": cfg.backtrack_iters, "nonfinite": 1}
-    # The largest step along x whose quadratic KL model 1/2 s^T F s equals max_kl.
-    full_step = torch.sqrt(2 * cfg.max_kl / torch.clamp(curvature, min=1e-8)) * step_dir
+        return {"kl": 0.0, "backtracks": backtrack_iters, "accepted": 0, "improvement": 0.0,
+                "nonfinite": 1}
+    # The step s = beta x whose quadratic KL model 1/2 s^T (F + damping I) s equals max_kl
+    # (the damping makes the model a little larger than KL's own: the step a little shorter).
+    full_step = torch.sqrt(2 * max_kl / torch.clamp(curvature, min=1e-8)) * step_dir
 
     def surrogate_and_kl_at(flat):
         vector_to_parameters(flat, params)
         with torch.no_grad():
             surr, kl = surrogate_and_kl()
         return surr.item(), kl.item()
-    flat, kl, backtracks, _ = line_search(surrogate_and_kl_at,
-                                          parameters_to_vector(params).detach(), full_step,
-                                          cfg.max_kl, cfg.backtrack_coef, cfg.backtrack_iters)
+    flat, kl, backtracks, accepted, new_surr = line_search(
+        surrogate_and_kl_at, parameters_to_vector(params).detach(), full_step, surr.item(),
+        max_kl, backtrack_coef, backtrack_iters)
     vector_to_parameters(flat, params)
-    return {"kl": kl, "backtracks": backtracks, "nonfinite": 0}
+    return {"kl": kl, "backtracks": backtracks, "accepted": int(accepted),
+            "improvement": new_surr - surr.item(), "nonfinite": 0}
 
 
-# ================================================================== advantages, critic
+# ========================================================================== advantages
 def compute_gae(rewards, values, next_values, terminated, episode_ends, gamma, lam):
     """GAE(gamma, lambda) over a batch of consecutive steps, numpy arrays of shape (n,).
 
-    next_values[t] = V(s_{t+1}), with s_{t+1} the true next state (the final observation
-    on truncation); it is ignored where terminated[t] (a death is worth 0). episode_ends[t]
-    marks the last step of an episode segment (terminated, truncated, or end of batch):
-    advantages never flow across it. Returns (advantages, returns = advantages + values).
-    """
+    next_values[t] = V(s_{t+1}), s_{t+1} the true next state (the final observation on
+    truncation), is ignored where terminated[t] (a death is worth 0). episode_ends[t] marks
+    an episode segment's last step (terminated, truncated, or end of batch): advantages
+    never flow across it. Returns (advantages, returns = advantages + values)."""
     n = len(rewards)
     assert all(a.shape == (n,) for a in (values, next_values, terminated, episode_ends))
     deltas = rewards + gamma * next_values * (1.0 - terminated) - values
@@ -328,10 +327,9 @@ def fit_value(value_net, optimizer, obs, returns, epochs, minibatch, rng):
 
 
 class RunningNorm:
-    """Running mean and variance over batches (Chan et al.'s parallel update), float64.
-    ``norm(x)`` standardises and clips to +-limit. As observation normaliser, its statistics
-    are frozen while a batch is collected and updated after it, so the stored observations
-    are exactly what the policy saw."""
+    """Running mean and variance over batches (Chan et al.'s parallel update), float64;
+    ``norm(x)`` standardises and clips to +-limit. Updated after each batch, not during it,
+    so that the stored observations are exactly what the policy saw."""
 
     def __init__(self, shape=(), limit=np.inf, enabled=True):
         self.limit, self.enabled = limit, enabled
@@ -362,49 +360,6 @@ def clip(x, low, high):
 
 
 # ============================================================ the env, [OU] start states
-class OUStartStates(gym.Wrapper):
-    """[OU] part 1: reset, then T steps of actions clip(a_0 + scale x_t), a_0 = 0 (eq. 4).
-
-    Sits under the TimeLimit, so the agent still gets its full episode. A warm-up that
-    ends the episode (the robot fell) resets again, at most ``retries`` times, then falls
-    back to a plain reset. ``prob`` < 1 (ours) gives only that share of episodes a warm-up.
-    ``steps_taken`` counts every warm-up simulator step. ``scale`` is the action half-range,
-    so sigma is relative to it; ``ou`` holds OUNoise's theta, sigma, dt, x0.
-    """
-
-    def __init__(self, env, steps, scale, retries=10, prob=1.0, rng=None, **ou):
-        super().__init__(env)
-        self.noise = OUNoise(env.action_space.shape, rng=rng, **ou)
-        self.steps, self.scale, self.retries, self.prob = steps, scale, retries, prob
-        self.low, self.high = env.action_space.low, env.action_space.high
-        self.a0 = np.clip(np.zeros(self.low.shape), self.low, self.high)
-        self.steps_taken, self.falls = 0, 0
-
-    def reset(self, *, seed=None, options=None):
-        if self.prob < 1 and self.noise.rng.random() >= self.prob:  # [OU] ours: no warm-up
-            return self.env.reset(seed=seed, options=options)
-        for attempt in range(self.retries + 1):
-            obs, info = self.env.reset(seed=seed if attempt == 0 else None, options=options)
-            self.noise.reset()
-            for _ in range(self.steps):
-                action = np.clip(self.a0 + self.scale * self.noise.sample(), self.low, self.high)
-                obs, _, terminated, truncated, info = self.env.step(action)
-                self.steps_taken += 1
-                if terminated or truncated:
-                    self.falls += 1
-                    break
-            else:
-                return obs, info
-        return self.env.reset(options=options)
-
-    def state_dict(self):
-        return {"noise": self.noise.state_dict(), "counts": (self.steps_taken, self.falls)}
-
-    def load_state_dict(self, state):
-        self.noise.load_state_dict(state["noise"])
-        self.steps_taken, self.falls = state["counts"]
-
-
 def action_map(space):
     """The affine map from the policy's box [-1, 1]^d to the env's action box, as
     (mid, scale, bound): env_action = mid + scale * clip(u, -bound, bound).
@@ -415,15 +370,70 @@ def action_map(space):
     return mid, scale, np.where(finite, 1.0, np.inf)
 
 
+def find_wrapper(env, kind):
+    """The outermost wrapper of type ``kind`` in the stack of ``env``, or None."""
+    while isinstance(env, gym.Wrapper) and not isinstance(env, kind):
+        env = env.env
+    return env if isinstance(env, kind) else None
+
+
+class OUStartStates(gym.Wrapper):
+    """[OU] part 1: reset, then T = ``steps`` steps of actions clip(a_0 + scale x_t), a_0 = 0
+    and x an OU process (eq. 4; ``ou``: OUNoise's theta, sigma, dt, x0; ``scale``: the
+    action box's half-range unless given). The agent keeps its full episode: wrap an env
+    without a time limit and add it outside, TimeLimit(OUStartStates(env)), or wrap
+    ``gym.make(id)`` itself, whose outermost TimeLimit then does not count the warm-up. A
+    warm-up that ends the episode (a fall) resets again, ``retries`` times at most, then
+    falls back to a plain reset. ``prob`` < 1 (ours): only that share of episodes warms up.
+    ``steps_taken`` counts the warm-up's simulator steps; ``rng``: seed or Generator."""
+
+    def __init__(self, env, steps=10, scale=None, retries=10, prob=1.0, rng=None, **ou):
+        super().__init__(env)
+        self.limit = env if isinstance(env, gym.wrappers.TimeLimit) else None
+        if self.limit is None and find_wrapper(env, gym.wrappers.TimeLimit) is not None:
+            raise ValueError("OUStartStates would count its warm-up inside the env's time "
+                             "limit: wrap gym.make(...) itself (its TimeLimit outermost), or "
+                             "gym.make(id, max_episode_steps=-1) and add TimeLimit outside")
+        self.noise = OUNoise(env.action_space.shape, rng=rng, **ou)
+        self.steps, self.retries, self.prob = steps, retries, prob
+        self.scale = action_map(env.action_space)[1] if scale is None else scale
+        self.low, self.high = env.action_space.low, env.action_space.high
+        self.a0 = np.clip(np.zeros(self.low.shape), self.low, self.high)
+        self.steps_taken, self.falls = 0, 0
+
+    def reset(self, *, seed=None, options=None):
+        if self.prob < 1 and self.noise.rng.random() >= self.prob:  # [OU] ours: no warm-up
+            return self.env.reset(seed=seed, options=options)
+        for attempt in range(self.retries + 1):
+            obs, info = self.env.reset(seed=seed if attempt == 0 else None, options=options)
+            stood, obs, info = self.warm_up(obs, info)
+            if stood:
+                return obs, info
+        return self.env.reset(options=options)
+
+    def warm_up(self, obs, info):
+        """T steps of OU actions from the state just reset; (stood up, obs, info)."""
+        self.noise.reset()
+        inner = self.limit.env if self.limit else self.env  # under the time limit
+        for _ in range(self.steps):
+            action = np.clip(self.a0 + self.scale * self.noise.sample(), self.low, self.high)
+            obs, _, terminated, truncated, info = inner.step(action)
+            self.steps_taken += 1
+            if terminated or truncated:
+                self.falls += 1
+                return False, obs, info
+        return True, obs, info
+
+
 def make_env(env_id, start_states=None, render_mode=None):
-    """Build an env with flat Box spaces. ``start_states``, a dict of OUStartStates arguments,
-    gives the stack TimeLimit(OUStartStates(env)), so warm-up does not eat the episode."""
+    """An env with flat Box spaces; ``start_states`` (OUStartStates' arguments) gives the
+    stack TimeLimit(OUStartStates(env)), so that the warm-up does not eat the episode."""
     try:
         with warnings.catch_warnings():  # old versions warn, then fail: keep it to one line
             warnings.simplefilter("ignore")
-            spec = gym.spec(env_id)
+            spec = gym.spec(env_id)  # a typo fails here
             env = gym.make(env_id, max_episode_steps=-1, disable_env_checker=True,
-                           render_mode=render_mode)
+                           render_mode=render_mode)  # without its TimeLimit: see below
     except (gym.error.Error, ImportError, OSError, ValueError, TypeError, AttributeError,
             RuntimeError) as e:
         v5 = env_id.split("/")[-1].rsplit("-v", 1)[0] + "-v5"  # where an old version fails
@@ -436,7 +446,7 @@ def make_env(env_id, start_states=None, render_mode=None):
         raise UserError(f"{env_id} has {obs_space} observations and {act_space} actions; "
                         "TRPO-OU needs flat Box spaces for both")
     if start_states is not None:
-        env = OUStartStates(env, scale=action_map(act_space)[1], **start_states)  # [OU]
+        env = OUStartStates(env, **start_states)  # [OU]
     if spec.max_episode_steps is not None:
         env = gym.wrappers.TimeLimit(env, spec.max_episode_steps)
     return env
@@ -454,6 +464,32 @@ class Batch(NamedTuple):
     discounted_returns: np.ndarray  # (n,) running discounted return, for reward scaling
 
 
+class PolicyNoise:
+    """The policy's noise eps_t ~ N(0, I) in a_t = mean(s_t) + std eps_t, drawn a batch at a
+    time (cheaper than per step): i.i.d., or ([OU] ours, --policy-noise-rho) eps_t = rho
+    eps_{t-1} + sqrt(1 - rho^2) n_t within an episode, which starts from a fresh draw.
+
+    With rho > 0 TRPO still uses the marginal density N(mean(s_t), std^2) of a_t, not the
+    behaviour policy's (its a_t depends on eps_{t-1}, which moved the robot to s_t): the ratios
+    are the deployed fresh-noise policy's, and the batch is a little off-policy for it."""
+
+    def __init__(self, rng, dim, rho=0.0):
+        self.rng, self.dim, self.rho, self.eps = rng, dim, rho, None  # eps: the last eps_t
+
+    def draw(self, n):  # an iterator over the batch's n draws, (dim,) each
+        draws = iter(self.rng.standard_normal((n, self.dim)))
+        return self.correlated(draws) if self.rho else draws
+
+    def correlated(self, draws):  # [OU] ours
+        for x in draws:
+            self.eps = x.copy() if self.eps is None else (
+                self.rho * self.eps + math.sqrt(1 - self.rho ** 2) * x)
+            yield self.eps
+
+    def reset(self):  # at an episode's end
+        self.eps = None
+
+
 def ou_settings(cfg, part):
     """[OU] OUNoise's settings for part 1 (the warm-up) or part 2 (exploration): --ou-sigma,
     --ou-dt, --ou-x0, except where part 1 has its own (--warmup-sigma, -dt, -x0)."""
@@ -464,14 +500,24 @@ def ou_settings(cfg, part):
 
 
 def warmup_settings(cfg, rng):
-    """[OU] OUStartStates' arguments (but the env and the action scale) for part 1."""
+    """[OU] OUStartStates' arguments for part 1."""
     return {"steps": cfg.warmup_steps, "retries": cfg.warmup_retries, "prob": cfg.warmup_prob,
             "rng": rng, **ou_settings(cfg, 1)}
 
 
+def exploration_noise(cfg, shape, rng):
+    """[OU] Part 2's noise, in units of the action half-range: the OU process (eq. 5), the
+    white-noise control (i.i.d., the OU's stationary std), or none when part 2 is off."""
+    if not cfg.ou_explore:
+        return ZeroNoise(shape)
+    if cfg.explore_noise == "white":
+        return WhiteNoise(shape, cfg.ou_sigma / math.sqrt(2 * cfg.ou_theta), rng)
+    return OUNoise(shape, rng=rng, **ou_settings(cfg, 2))
+
+
 class Sampler:
-    """Owns the training env and the state that lives across batches: the current
-    observation, the episode in progress, the exploration noise and the RNG."""
+    """The training env and what lives across batches: the observation, the episode in
+    progress, the RNG and the noise sources, each knob of the study settled here, once."""
 
     def __init__(self, cfg, seed_seq):
         env_seed, start_seed, explore_seed, rng_seed = seed_seq.spawn(4)
@@ -480,16 +526,13 @@ class Sampler:
         self.env = make_env(cfg.env, start_states)
         self.warmup = find_wrapper(self.env, OUStartStates)  # [OU] None without part 1
         self.mid, self.scale, self.bound = action_map(self.env.action_space)
-        shape, explore_rng = self.env.action_space.shape, np.random.default_rng(explore_seed)
-        self.explore = (None if not cfg.ou_explore else  # [OU] part 2; white: the control,
-                        WhiteNoise(shape, cfg.ou_sigma / math.sqrt(2 * cfg.ou_theta), explore_rng)
-                        if cfg.explore_noise == "white" else  # no correlation, the same size
-                        OUNoise(shape, rng=explore_rng, **ou_settings(cfg, 2)))
+        act_dim = self.env.action_space.shape[0]
+        self.explore = exploration_noise(cfg, (act_dim,), np.random.default_rng(explore_seed))
         self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
-        self.gamma, self.rho = cfg.gamma, cfg.policy_noise_rho
+        self.policy_noise = PolicyNoise(self.rng, act_dim, cfg.policy_noise_rho)  # [OU] rho
+        self.gamma = cfg.gamma
         self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))
         self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
-        self.eps = None  # [OU] ours: the last policy noise draw, when rho > 0
 
     @property
     def warmup_steps_taken(self):
@@ -503,14 +546,10 @@ class Sampler:
         batch = Batch(np.zeros((n, obs_dim)), np.zeros((n, act_dim)), np.zeros(n),
                       np.zeros((n, obs_dim)), np.zeros(n), np.zeros(n), np.zeros(n))
         returns, lengths = [], []
-        eps = self.rng.standard_normal((n, act_dim))  # drawn at once: cheaper than per step
+        policy_noise = self.policy_noise.draw(n)
         for t in range(n):
-            if self.rho:  # [OU] ours: eps_t = rho eps_{t-1} + sqrt(1 - rho^2) n_t, N(0, 1) each
-                if self.episode_length > 0:  # an episode starts from a fresh N(0, 1) draw
-                    eps[t] = self.rho * self.eps + math.sqrt(1 - self.rho ** 2) * eps[t]
-                self.eps = eps[t].copy()
-            action = mean_fn(obs_norm(self.obs)) + std * eps[t]  # a_t ~ pi(.|s_t)
-            env_action = action + self.explore.sample() if self.explore else action  # [OU] eq. 5
+            action = mean_fn(obs_norm(self.obs)) + std * next(policy_noise)  # a_t ~ pi(.|s_t)
+            env_action = action + self.explore.sample()  # [OU] part 2, eq. 5: a_t + x_t
             next_obs, reward, terminated, truncated, _ = self.env.step(
                 self.mid + self.scale * clip(env_action, -self.bound, self.bound))
             batch.obs[t], batch.actions[t], batch.next_obs[t] = self.obs, action, next_obs
@@ -524,32 +563,19 @@ class Sampler:
                 returns.append(self.episode_return)
                 lengths.append(self.episode_length)
                 self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
-                next_obs, _ = self.env.reset()
-                if self.explore:
-                    self.explore.reset()  # [OU] fresh noise each episode
+                next_obs, _ = self.env.reset()  # [OU] part 1 runs inside, as a wrapper
+                self.explore.reset()  # [OU] fresh noise each episode
+                self.policy_noise.reset()
             self.obs = next_obs
         batch.episode_ends[n - 1] = 1.0  # the batch boundary: bootstrap V(s_n) there too
         return batch, returns, lengths
 
-    def state_dict(self):  # get_env_state: in the plumbing half, below
-        return {"env": get_env_state(self.env), "obs": self.obs, "eps": self.eps,
-                "rng": self.rng.bit_generator.state,
-                "episode": (self.episode_return, self.episode_length, self.discounted_return),
-                "explore": self.explore.state_dict() if self.explore else None}
 
-    def load_state_dict(self, state):
-        set_env_state(self.env, state["env"])
-        self.obs, self.rng.bit_generator.state = state["obs"], state["rng"]
-        self.eps = state.get("eps")  # absent from checkpoints older than --policy-noise-rho
-        self.episode_return, self.episode_length, self.discounted_return = state["episode"]
-        if self.explore:
-            self.explore.load_state_dict(state["explore"])
-
-
+# ========================================================================= evaluation
 def evaluate(env, policy, obs_norm, episodes, seed, on_step=None, max_length=100_000):
-    """Deterministic returns and lengths of ``episodes`` episodes from env seeds seed, seed+1,
-    ...: mean action, plain reset, no OU (neither part): the task's own start states.
-    ``on_step(episode, t)``, if given, runs before each step (to render a video)."""
+    """Returns and lengths of ``episodes`` episodes from env seeds seed, seed+1, ...: mean
+    action, plain resets, no OU: the task's own start states. ``on_step(episode, t)``, if
+    given, runs before each step (to render a video)."""
     mean_fn = policy.numpy_mean()
     mid, scale, bound = action_map(env.action_space)
     returns, lengths = [], []
@@ -570,23 +596,23 @@ def evaluate(env, policy, obs_norm, episodes, seed, on_step=None, max_length=100
 
 # ======================================================================= training loop
 COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return", "train_length",
-           "eval_return", "eval_std", "kl", "backtracks", "nonfinite", "value_loss", "entropy",
-           "explained_variance", "fps", "time_s"]
+           "eval_return", "eval_std", "kl", "backtracks", "accepted", "improvement", "nonfinite",
+           "value_loss", "entropy", "explained_variance", "fps", "time_s"]
 
 
 class Trainer:
-    """All training state and one ``iterate()`` = collect a batch, TRPO step, critic fit."""
-
-    STATE = ("policy", "value", "vf_optimizer", "obs_norm", "return_norm", "sampler")
+    """All training state; ``run()`` is the training loop. Globally it sets torch to one
+    thread (small networks: more threads make an iteration 10-15x slower, and its numbers
+    depend on their count) and seeds torch's RNG with cfg.seed (for the networks' init)."""
 
     def __init__(self, cfg):
         cfg.validate()
         self.cfg = cfg
-        torch.manual_seed(cfg.seed)  # network init; nothing later draws from torch's RNG
+        torch.set_num_threads(1)
+        torch.manual_seed(cfg.seed)
         self.sampler = Sampler(cfg, np.random.SeedSequence(cfg.seed))
         obs_dim = self.sampler.env.observation_space.shape[0]
         act_dim = self.sampler.env.action_space.shape[0]
-        check_memory(cfg, obs_dim, act_dim)  # before the networks and the first batch
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_init)
         self.value = mlp([obs_dim, *cfg.hidden_sizes, 1], out_gain=1.0)
         self.vf_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.vf_lr, fused=True)
@@ -601,102 +627,137 @@ class Trainer:
         """Simulator steps so far, the x-axis of every comparison: agent + [OU] warm-up."""
         return self.agent_steps + self.sampler.warmup_steps_taken
 
-    def iterate(self):
-        """One TRPO iteration; returns its row of progress.csv (a dict over COLUMNS)."""
-        cfg, t0, steps_before = self.cfg, time.perf_counter(), self.env_steps
-        batch, ep_returns, ep_lengths = self.sampler.collect(self.policy, self.obs_norm,
-                                                             cfg.batch_steps)
-        self.agent_steps += cfg.batch_steps
-        self.episodes += len(ep_returns)
-        self.iteration += 1
+    def run(self):
+        """The training loop, until the budget (one iteration at least: a first warm-up can
+        pass a tiny one). Yields each iteration's row of progress.csv (a dict over COLUMNS);
+        at each yield the state is whole, ready to be saved."""
+        cfg = self.cfg
+        while self.env_steps < cfg.total_steps or self.iteration == 0:
+            t0, steps_before = time.perf_counter(), self.env_steps
+            batch, ep_returns, ep_lengths = self.sampler.collect(  # 1. collect
+                self.policy, self.obs_norm, cfg.batch_steps)
+            self.agent_steps += cfg.batch_steps
+            self.episodes += len(ep_returns)
+            self.iteration += 1
+            obs, advantages, returns, values = self.targets(batch)  # 2-3. normalise, GAE
+            stats = trpo_update(  # 4. the TRPO step, on normalised advantages
+                self.policy, obs, torch.as_tensor(batch.actions, dtype=torch.float32),
+                torch.as_tensor((advantages - advantages.mean()) / (advantages.std() + 1e-8),
+                                dtype=torch.float32),
+                max_kl=cfg.max_kl, damping=cfg.damping, cg_iters=cfg.cg_iters,
+                backtrack_iters=cfg.backtrack_iters, backtrack_coef=cfg.backtrack_coef)
+            returns_t = torch.as_tensor(returns, dtype=torch.float32)
+            if torch.isfinite(returns_t).all():  # 5. the critic
+                fit_value(self.value, self.vf_optimizer, obs, returns_t, cfg.vf_epochs,
+                          cfg.vf_minibatch, self.sampler.rng)
+            else:
+                stats["nonfinite"] += 1
+            with torch.no_grad():
+                value_loss = ((self.value(obs).squeeze(-1) - returns_t) ** 2).mean().item()
+            row = {"iteration": self.iteration, "env_steps": self.env_steps,
+                   "warmup_steps": self.sampler.warmup_steps_taken, "episodes": self.episodes,
+                   "train_return": np.mean(ep_returns) if ep_returns else "",
+                   "train_length": np.mean(ep_lengths) if ep_lengths else "",
+                   "eval_return": "", "eval_std": "", **stats, "value_loss": value_loss,
+                   "entropy": gaussian_entropy(self.policy.log_std).item(),
+                   "explained_variance": 1 - np.var(returns - values) / max(np.var(returns),
+                                                                             1e-12)}
+            if self.env_steps >= cfg.total_steps or (cfg.eval_every and  # 6. evaluate
+                                                      self.env_steps >= self.next_eval):
+                eval_returns, _ = evaluate(self.eval_env, self.policy, self.obs_norm,
+                                           cfg.eval_episodes, cfg.eval_seed)
+                row["eval_return"], row["eval_std"] = eval_returns.mean(), eval_returns.std()
+                while cfg.eval_every and self.next_eval <= self.env_steps:
+                    self.next_eval += cfg.eval_every
+            elapsed = time.perf_counter() - t0
+            self.time_s += elapsed
+            row["fps"], row["time_s"] = (self.env_steps - steps_before) / elapsed, self.time_s
+            yield row
 
-        # Normalise with the statistics the policy acted on; only then update them.
+    def targets(self, batch):
+        """Normalise with the statistics the policy acted on (only then update them), scale
+        the rewards by the discounted return's std and run GAE: obs (n, obs_dim) float32,
+        then numpy (n,) advantages, the critic's targets (returns) and V(s_t)."""
         obs = torch.as_tensor(self.obs_norm(batch.obs), dtype=torch.float32)
         next_obs = torch.as_tensor(self.obs_norm(batch.next_obs), dtype=torch.float32)
-        if cfg.norm_obs:
+        if self.cfg.norm_obs:
             self.obs_norm.update(batch.obs)
         rewards = batch.rewards
-        if cfg.norm_reward:
+        if self.cfg.norm_reward:
             self.return_norm.update(batch.discounted_returns)
-            rewards = np.clip(rewards / self.return_norm.std, -cfg.reward_clip, cfg.reward_clip)
+            rewards = np.clip(rewards / self.return_norm.std, -self.cfg.reward_clip,
+                              self.cfg.reward_clip)
         with torch.no_grad():  # V(s_t) and V(s_{t+1}), shape (n,)
             values = self.value(obs).squeeze(-1).double().numpy()
             next_values = self.value(next_obs).squeeze(-1).double().numpy()
-            # Kept so that results stay bit-identical to the committed runs, which bootstrapped
-            # segment ends with a pass of their own (float32 results depend on the batch size).
+            # segment ends in a pass of their own, as the committed runs did (float32 differs)
             boot = np.flatnonzero(batch.episode_ends * (1 - batch.terminated))
             next_values[boot] = self.value(next_obs[boot]).squeeze(-1).double().numpy()
         advantages, returns = compute_gae(rewards, values, next_values, batch.terminated,
-                                          batch.episode_ends, cfg.gamma, cfg.gae_lambda)
-        explained_var = 1 - np.var(returns - values) / max(np.var(returns), 1e-12)
-        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-
-        stats = trpo_update(self.policy, obs, torch.as_tensor(batch.actions, dtype=torch.float32),
-                            torch.as_tensor(advantages, dtype=torch.float32), cfg)
-        returns_t = torch.as_tensor(returns, dtype=torch.float32)
-        if torch.isfinite(returns_t).all():
-            fit_value(self.value, self.vf_optimizer, obs, returns_t, cfg.vf_epochs,
-                      cfg.vf_minibatch, self.sampler.rng)
-        else:
-            stats["nonfinite"] += 1
-        with torch.no_grad():
-            value_loss = ((self.value(obs).squeeze(-1) - returns_t) ** 2).mean().item()
-
-        row = {"iteration": self.iteration, "env_steps": self.env_steps,
-               "warmup_steps": self.sampler.warmup_steps_taken, "episodes": self.episodes,
-               "train_return": np.mean(ep_returns) if ep_returns else "",
-               "train_length": np.mean(ep_lengths) if ep_lengths else "",
-               "eval_return": "", "eval_std": "", **stats, "value_loss": value_loss,
-               "entropy": gaussian_entropy(self.policy.log_std).item(),
-               "explained_variance": explained_var}
-        done = self.env_steps >= cfg.total_steps
-        if done or (cfg.eval_every and self.env_steps >= self.next_eval):
-            eval_returns, _ = evaluate(self.eval_env, self.policy, self.obs_norm,
-                                       cfg.eval_episodes, cfg.eval_seed)
-            row["eval_return"], row["eval_std"] = eval_returns.mean(), eval_returns.std()
-            while cfg.eval_every and self.next_eval <= self.env_steps:
-                self.next_eval += cfg.eval_every
-        elapsed = time.perf_counter() - t0
-        self.time_s += elapsed
-        row["fps"], row["time_s"] = (self.env_steps - steps_before) / elapsed, self.time_s
-        return row
-
-    def state_dict(self):
-        return {"config": dataclasses.asdict(self.cfg),
-                **{name: getattr(self, name).state_dict() for name in self.STATE},
-                "counters": (self.iteration, self.agent_steps, self.episodes, self.time_s,
-                             self.next_eval)}
-
-    def load_state_dict(self, state):
-        for name in self.STATE:
-            getattr(self, name).load_state_dict(state[name])
-        self.iteration, self.agent_steps, self.episodes, self.time_s, self.next_eval = \
-            state["counters"]
+                                          batch.episode_ends, self.cfg.gamma, self.cfg.gae_lambda)
+        return obs, advantages, returns, values
 
 
 # =====================================================================================
-# PLUMBING. Above: the algorithm, in reading order (settings, networks, Gaussian math, the
-# TRPO step, GAE, critic, rollout, training loop). Below: resource guards, run directories,
-# checkpoints and resume, watching a policy, the CLI.
+# PLUMBING: what a run needs around the algorithm above, which calls nothing below. Guards
+# applied around the Trainer, the training state for an exact resume, checkpoints (loaded
+# without running code from them), the one-writer lock, run directories and signals,
+# watching a policy, the CLI. Its imports are its own, here.
+import argparse
+import contextlib
+import copy
+import csv
+import functools
+import importlib.metadata
+import json
+import os
+import pickle
+import re
+import signal
+import subprocess
+import sys
 
-# ------------------------- what one iteration may take (Config.validate and Trainer ask)
+# ---------------------------------------------------- guards, applied around the Trainer
+# Beyond these one iteration takes hours or forever.
 CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
         "vf_epochs": 1_000, "eval_episodes": 10_000, "warmup_steps": 10_000,
         "warmup_retries": 1_000}
+# [OU] A part switched on with a setting that switches it off again would train something
+# else under the part's name: (part, the setting that does it at 0, what it then gives).
+SWITCHED_OFF = [("ou_explore", "ou_sigma", "--ou-sigma 0 gives part 2 (exploration) no noise"),
+                ("ou_start", "warmup_steps", "--warmup-steps 0 gives part 1 no warm-up"),
+                ("ou_start", "warmup_prob", "--warmup-prob 0 gives part 1 no warm-up")]
+
+
+PLAIN = {"trpo": "plain TRPO (no OU flag)", "trpo_ou_start": "--ou-start alone",
+         "trpo_ou_explore": "--ou-explore alone"}  # [OU] what a refused setting amounts to
 
 
 def check_bounds(cfg):
-    """Refuse seeds numpy or torch cannot take, unbounded iterations, a batch over budget."""
+    """Refuse seeds numpy or torch cannot take, unbounded iterations, a batch over budget,
+    and [OU] a part of the strategy switched on with a setting that switches it off."""
     if bad := next((n for n in ("seed", "eval_seed") if not 0 <= getattr(cfg, n) < 2 ** 32), 0):
         raise UserError(f"--{bad.replace('_', '-')} must be an integer in [0, 2^32 - 1], got "
                         f"{getattr(cfg, bad)}")
-    for name, cap in CAPS.items():  # beyond these one iteration takes hours or forever
+    for name, cap in CAPS.items():
         if getattr(cfg, name) > cap:
             raise UserError(f"--{name.replace('_', '-')} must be at most {cap:,}, got "
                             f"{getattr(cfg, name):,}")
     if cfg.batch_steps > cfg.total_steps:
         raise UserError(f"--batch-steps {cfg.batch_steps:,} is more than --total-steps "
                         f"{cfg.total_steps:,}: the first batch alone would pass the budget")
+    for part, name, why in SWITCHED_OFF:  # [OU] it would train something else under its name
+        if getattr(cfg, part) and getattr(cfg, name) == 0:
+            rest = dataclasses.replace(cfg, **{part: False}).variant
+            raise UserError(f"{why}: these settings amount to {PLAIN[rest]}; give that instead")
+
+
+def check_env_id(env_id):
+    """An env id that Gymnasium does not know is refused first, before the other settings."""
+    try:
+        gym.spec(env_id)
+    except gym.error.Error:
+        make_env(env_id)  # raises its one-line UserError, with a hint where it has one
 
 
 def check_memory(cfg, obs_dim, act_dim):
@@ -716,20 +777,26 @@ def check_memory(cfg, obs_dim, act_dim):
                         f"than half of this machine's {total / 2 ** 30:.1f} GiB")
 
 
-# --------------------------------------------------------- env state, for exact resume
-def find_wrapper(env, kind):
-    while isinstance(env, gym.Wrapper) and not isinstance(env, kind):
-        env = env.env
-    return env if isinstance(env, kind) else None
+def guarded_trainer(cfg):
+    """The Trainer of ``cfg``, once the guards above pass (before its first batch)."""
+    cfg.validate()
+    check_bounds(cfg)
+    env = make_env(cfg.env)  # its spaces size the networks: checked before they are made
+    check_memory(cfg, env.observation_space.shape[0], env.action_space.shape[0])
+    env.close()
+    return Trainer(cfg)
 
 
+# ------------------------------------------ the training state, for a bit-for-bit resume
 def get_env_state(env):
     """What continues the current episode bit for bit after a restart: the env's RNG, the
     wrappers' counters and, for MuJoCo, the whole MjData (derived quantities too)."""
     base, limit = env.unwrapped, find_wrapper(env, gym.wrappers.TimeLimit)
+    warmup = find_wrapper(env, OUStartStates)
     state = {"np_random": base.np_random.bit_generator.state,
              "elapsed": limit._elapsed_steps if limit else None,
-             "warmup": w.state_dict() if (w := find_wrapper(env, OUStartStates)) else None}
+             "warmup": warmup and {"noise": warmup.noise.state_dict(),
+                                   "counts": (warmup.steps_taken, warmup.falls)}}
     if hasattr(base, "model") and hasattr(base, "data"):
         state["mujoco"] = copy.copy(base.data)
     elif hasattr(base, "state"):  # classic control
@@ -743,12 +810,45 @@ def set_env_state(env, state):
     if limit:
         limit._elapsed_steps = state["elapsed"]
     if state["warmup"] is not None:
-        find_wrapper(env, OUStartStates).load_state_dict(state["warmup"])
+        warmup = find_wrapper(env, OUStartStates)
+        warmup.noise.load_state_dict(state["warmup"]["noise"])
+        warmup.steps_taken, warmup.falls = state["warmup"]["counts"]
     if "mujoco" in state:
         import mujoco
         mujoco.mj_copyData(base.data, base.model, state["mujoco"])
     elif "state" in state:
         base.state = copy.deepcopy(state["state"])
+
+
+STATE = ("policy", "value", "vf_optimizer", "obs_norm", "return_norm")  # their state_dict()s
+
+
+def state_of(trainer):
+    """What checkpoint.pt holds: all that continues the run bit for bit."""
+    s = trainer.sampler
+    return {"config": dataclasses.asdict(trainer.cfg),
+            **{name: getattr(trainer, name).state_dict() for name in STATE},
+            "sampler": {"env": get_env_state(s.env), "obs": s.obs, "eps": s.policy_noise.eps,
+                        "rng": s.rng.bit_generator.state, "explore": s.explore.state_dict(),
+                        "episode": (s.episode_return, s.episode_length, s.discounted_return)},
+            "counters": (trainer.iteration, trainer.agent_steps, trainer.episodes,
+                         trainer.time_s, trainer.next_eval)}
+
+
+def load_state(trainer, state):
+    """Put ``trainer`` back where ``state_of`` found it (KeyError, ... when it does not fit)."""
+    for name in STATE:
+        getattr(trainer, name).load_state_dict(state[name])
+    s, saved = trainer.sampler, state["sampler"]
+    set_env_state(s.env, saved["env"])
+    s.obs, s.rng.bit_generator.state = saved["obs"], saved["rng"]
+    s.episode_return, s.episode_length, s.discounted_return = saved["episode"]
+    # eps continues the episode in progress; older checkpoints lack it, or hold the last
+    # episode's when none is in progress
+    s.policy_noise.eps = saved.get("eps") if s.episode_length else None
+    s.explore.load_state_dict(saved["explore"])
+    (trainer.iteration, trainer.agent_steps, trainer.episodes, trainer.time_s,
+     trainer.next_eval) = state["counters"]
 
 
 # ----------------------------------------------------------- run directories, resume
@@ -782,13 +882,35 @@ def saved_config(saved):
     return Config(**{"defaults": "v1", **{k: v for k, v in saved.items() if k in names}})
 
 
+def checkpoint_types():
+    """What torch's safe loader may rebuild in a checkpoint beyond tensors, numbers, strings,
+    lists and dicts: numpy arrays and scalars (normaliser, noise and RNG states) and
+    MuJoCo's MjData (the simulator state). Each rebuilds data; none runs code."""
+    types = [np.ndarray, np.dtype, np._core.multiarray._reconstruct, np._core.multiarray.scalar,
+             *(type(np.dtype(c)) for c in "?bhilqBHILQefdg")]
+    with contextlib.suppress(ImportError):
+        import mujoco
+        types.append(mujoco.MjData)
+    return types
+
+
 def load_checkpoint(path):
-    """The checkpoint dict of a checkpoint file or run directory, and its Config."""
+    """The checkpoint dict of a checkpoint file or run directory, and its Config. It is read
+    by torch's safe loader (weights_only): a file that asks to build anything else, a
+    pickle payload that would run code among them, is refused and nothing of it runs."""
     path = os.path.join(path, "checkpoint.pt") if os.path.isdir(path) else path
     if not os.path.isfile(path):
         raise UserError(f"no checkpoint at {path}")
     try:
-        ckpt = torch.load(path, weights_only=False)  # our own file: it holds numpy RNG states
+        with torch.serialization.safe_globals(checkpoint_types()):
+            ckpt = torch.load(path, weights_only=True)
+    except CHECKPOINT_ERRORS as e:
+        if names := re.findall(r"GLOBAL (\S+)", str(e)):  # the safe loader's refusal
+            raise UserError(f"refused {path}: it asks to build {names[0]}, which no checkpoint "
+                            "holds (it may be code to run); nothing of it was run") from None
+        first = (str(e).strip() or "no message").splitlines()[0]
+        raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: {first}")
+    try:
         cfg = saved_config(ckpt["config"])
         ckpt["policy"], ckpt["obs_norm"], ckpt["counters"]  # present?
     except CHECKPOINT_ERRORS as e:
@@ -829,9 +951,9 @@ def resume_trainer(run_dir, total_steps=None):
     if config.get("env") != cfg.env:
         raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for "
                         f"{config.get('env')}")
-    trainer = Trainer(cfg)
+    trainer = guarded_trainer(cfg)
     try:
-        trainer.load_state_dict(ckpt)
+        load_state(trainer, ckpt)
     except CHECKPOINT_ERRORS as e:
         raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
     if total_steps is not None and total_steps != cfg.total_steps:  # its own: nothing to do
@@ -845,9 +967,45 @@ def resume_trainer(run_dir, total_steps=None):
                          and r["iteration"].isdigit() and int(r["iteration"]) <= trainer.iteration]
 
 
+def lock_run_dir(run_dir):
+    """Make ``run_dir`` this process's alone: an exclusive flock on run_dir/run.lock, which
+    names the writer's PID. The OS drops it when the process ends, kill -9 included, so it
+    is never stale. A run that experiments/reproduce.py starts gets that script's locked
+    open file as TRPO_OU_LOCK_FD, and takes the same lock again. Returns the open file (the
+    lock lasts while it is open), or None where there is no flock (Windows)."""
+    try:
+        import fcntl
+    except ImportError:  # one writer is then the user's care
+        return None
+    path, inherited = os.path.join(run_dir, "run.lock"), os.environ.get("TRPO_OU_LOCK_FD", "")
+    f = None
+    with contextlib.suppress(OSError, ValueError):  # not that file after all: lock afresh
+        if inherited.isdigit() and os.path.samestat(os.fstat(int(inherited)), os.stat(path)):
+            f = os.fdopen(int(inherited), "a+", closefd=False)
+    given, f = f is not None, f or open(path, "a+")  # noqa: SIM115 (open: the lock's life)
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        owner = f.read().strip() or "unknown"
+        f.close()
+        raise UserError(f"{run_dir} is in use by process {owner}: a run directory has one "
+                        "writer; wait for it to end, or stop it") from None
+    except OSError as e:  # a filesystem without flock (Lustre without -o flock), ...
+        f.close()
+        raise UserError(f"cannot lock {path}: {e.strerror or e}") from None
+    if not given:  # reproduce.py names its run's PID itself
+        with contextlib.suppress(OSError):  # best effort: the PID only names the holder
+            f.truncate(0)
+            f.write(f"{os.getpid()}\n")
+            f.flush()
+    return f
+
+
 def open_run(cfg, run_dir, resume, overwrite, total_steps):
     """Load the run in ``run_dir`` to resume it (``total_steps``: a new budget), or start a
-    new one there (config.json). Returns (trainer, the rows of progress.csv it keeps)."""
+    new one there (config.json), holding its lock. Returns (trainer, the rows of
+    progress.csv it keeps, the lock's open file)."""
     config_path, ckpt_path, progress = (os.path.join(run_dir, name) for name in
                                         ("config.json", "checkpoint.pt", "progress.csv"))
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
@@ -859,10 +1017,12 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
             raise UserError(f"no checkpoint.pt in {run_dir} to resume" + (
                 ": it stopped in its first iteration; start it again with its flags and "
                 "--overwrite" if os.path.exists(config_path) else ""))
-        return resume_trainer(run_dir, total_steps)
-    trainer = Trainer(cfg)  # validates the settings before anything is written
+        lock = lock_run_dir(run_dir)
+        return (*resume_trainer(run_dir, total_steps), lock)
+    trainer = guarded_trainer(cfg)  # the settings are checked before anything is written
     created = not os.path.isdir(run_dir)
     os.makedirs(run_dir, exist_ok=True)
+    lock = lock_run_dir(run_dir)
     old = [path for path in (ckpt_path, progress) if os.path.exists(path)]
     if old and not overwrite:
         raise UserError(f"{run_dir} already holds a run: " + (
@@ -876,11 +1036,14 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
         atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
     except OSError:  # a full disk, say: no empty run directory left behind (the .tmp is gone)
         if created:
+            if lock:
+                lock.close()
+                os.remove(os.path.join(run_dir, "run.lock"))
             os.rmdir(run_dir)
         raise
     print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
           f"steps into {run_dir}")
-    return trainer, []
+    return trainer, [], lock
 
 
 class StopRequested(Exception):
@@ -889,8 +1052,14 @@ class StopRequested(Exception):
 
 def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt after each iteration);
-    or with ``resume`` continue the run there, to ``total_steps`` if given. The Trainer."""
-    trainer, rows = open_run(cfg, run_dir, resume, overwrite, total_steps)
+    or with ``resume`` continue the run there, to ``total_steps`` if given. One process
+    writes a run directory at a time (``lock_run_dir``). Returns the Trainer."""
+    trainer, rows, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
+    with lock or contextlib.nullcontext():
+        return train_locked(trainer, rows, run_dir, quiet)
+
+
+def train_locked(trainer, rows, run_dir, quiet):
     cfg, steps, saved = trainer.cfg, trainer.env_steps, trainer.iteration  # saved: checkpointed
     if saved and steps >= cfg.total_steps:
         print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
@@ -926,30 +1095,31 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
         written(atomic_write, progress, lambda f: csv.DictWriter(f, COLUMNS).writerows(
             [dict(zip(COLUMNS, COLUMNS)), *rows]))  # the header, the kept rows: the rest is redone
         with open(progress, "a", newline="") as f:
-            writer = csv.DictWriter(f, COLUMNS)
-            # at least one iteration: a first warm-up (part 1) can exceed a tiny budget
-            while trainer.env_steps < cfg.total_steps or trainer.iteration == 0:
-                row = trainer.iterate()
+            writer, t0 = csv.DictWriter(f, COLUMNS), time.perf_counter()
+            for row in trainer.run():
                 written(lambda r: (writer.writerow(r), f.flush()), row)  # before its checkpoint
                 written(atomic_write, ckpt_path, functools.partial(torch.save,
-                                                                   trainer.state_dict()), "wb")
-                if not quiet:
-                    print(progress_line(row, cfg), flush=True)
+                                                                   state_of(trainer)), "wb")
+                if not quiet:  # the speed of the whole session, not of the last iteration
+                    rate = (trainer.env_steps - steps) / (time.perf_counter() - t0)
+                    print(progress_line(row, cfg, rate), flush=True)
     except StopRequested as e:
         print(f"stopped by signal {e.args[0]}; {kept()}", file=sys.stderr)
         raise SystemExit(128 + e.args[0])
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-    print(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f} "
-          f"({plural(cfg.eval_episodes, 'episode')}), {trainer.time_s / 60:.1f} min of training;"
-          f" watch it: python trpo_ou.py --eval {run_dir}")
+    print(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f}, the mean of "
+          f"{plural(cfg.eval_episodes, 'episode')} from eval seeds {cfg.eval_seed}+ (--eval "
+          f"scores 10 by default), {trainer.time_s / 60:.1f} min of training; watch it: "
+          f"python trpo_ou.py --eval {run_dir}")
     return trainer
 
 
-def progress_line(row, cfg):
+def progress_line(row, cfg, rate):
+    """One iteration's line; ``rate``: the steps per second the time left is estimated at."""
     fmt = lambda v: f"{v:8.1f}" if v != "" else "       -"
-    left = (cfg.total_steps - row["env_steps"]) / max(row["fps"], 1e-9)
+    left = (cfg.total_steps - row["env_steps"]) / max(rate, 1e-9)
     return (f"it {row['iteration']:4d}  steps {row['env_steps']:8d}  "
             f"train {fmt(row['train_return'])}  eval {fmt(row['eval_return'])}  "
             f"kl {row['kl']:.4f}  {row['fps']:6.0f} steps/s  left {max(left, 0) / 60:5.1f} min")
@@ -1115,7 +1285,9 @@ def config_of(given):
                                if f.name in given}})
     if "ou" in given:
         cfg.ou_start = cfg.ou_explore = True  # [OU]
+    check_env_id(cfg.env)  # a typo first: before the budget's checks
     cfg.validate()
+    check_bounds(cfg)
     return cfg
 
 
