@@ -455,11 +455,11 @@ def normalised_scores(runs, settings, last, random_path=None):
 # --------------------------------------------------------------------------- learning curves
 def plot_curves(env, runs, path, title):
     settings = ordered({r.setting for r in runs}, LABELS)
-    longest = max(r.last_step for r in runs)
-    short = [r.name for r in runs if r.last_step < 0.99 * longest]
-    if short:
-        warn(f"{path.name}: runs shorter than the others, curves cut at the shortest: "
-             + ", ".join(short))
+    longest = {s: max(r.last_step for r in runs if r.setting == s) for s in settings}
+    short = [r.name for r in runs if r.last_step < 0.99 * longest[r.setting]]
+    if short:  # a setting's band ends where its shortest run does
+        warn(f"{path.name}: runs shorter than the others of their setting, its curve cut at "
+             "the shortest: " + ", ".join(short))
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), sharex=True)
     panels = [("evaluation return (mean action, plain resets)",
                lambda r: (r.eval_steps, r.eval_return)),

@@ -33,7 +33,12 @@ folder must be one that every worker sees). --print-commands prints one self-con
 line per run still to do, for GNU parallel or a Slurm array (experiments/slurm_array.sh).
 Every path calls this script's --run mode, which does one run exactly as the local pool does.
 
-    python experiments/reproduce.py                          # groups paper and ablation
+The committed results/ holds every run of the study, finished: to run them again (on a
+fresh clone, say), pass a fresh --results folder; the figures and the report read it with
+``python plot.py --results NEW`` and ``python experiments/report.py --results NEW``.
+
+    python experiments/reproduce.py --results new            # groups paper and ablation
+    python experiments/reproduce.py --groups paper --print-commands --results new
     python experiments/reproduce.py --groups screen --seeds 0 --jobs 2
     python experiments/reproduce.py --groups paper --envs Walker2d-v5 --settings trpo_ou
     python experiments/reproduce.py --groups screen --scheduler tcp://HOST:8786
@@ -591,9 +596,11 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescript
 
 
 EXAMPLES = """examples:
-  python experiments/reproduce.py --groups screen --seeds 0 --jobs 2
+  python experiments/reproduce.py --groups screen --seeds 0 --jobs 2 --results new
   python experiments/reproduce.py --groups screen --scheduler tcp://HOST:8786 \\
       --results /shared/trpo-ou/results      # a folder every worker sees
+
+results/ holds the study's runs, all finished: pass a fresh --results folder to redo them.
 """
 
 
@@ -682,12 +689,16 @@ def grid(argv):
         os.path.join(run_dir_of(results, *r), "checkpoint.pt"))]
     if bare:
         print(f"note: {len(bare)} runs at their budget have no checkpoint.pt (a fresh clone?): "
-              "counted as finished; delete a run's directory to redo it", file=sys.stderr)
+              "counted as finished; pass a fresh --results folder to redo them", file=sys.stderr)
     if defaults_missing({s for _, s, _ in todo}):
         sys.exit(f"reproduce.py: error: {defaults_missing({s for _, s, _ in todo})}")
     fresh = {s for e, s, k in todo if starts_afresh(run_dir_of(results, e, s, k), args.total_steps)}
     if error := fresh_run_error(fresh, trpo_flags, args.total_steps):
         p.error(error)
+    if not todo:  # on stdout, the answer; a shell comment, which `| parallel` or sh skips
+        print(f"# all {len(runs)} runs of groups {' '.join(args.groups)} are done in "
+              f"{shown(results)}; pass a fresh --results folder to redo them", flush=True)
+        return
     if args.print_commands:
         script = shown(os.path.abspath(__file__))
         extra = ["--trpo-flags", args.trpo_flags] if trpo_flags else []

@@ -10,7 +10,8 @@
 # `reproduce.py --print-commands`, the list is written to a file of its own,
 # runs/slurm_commands_<time>_<pid>.txt (git-ignored, on the shared filesystem; a later
 # submission never rewrites the list of an array still pending), and an array of one task
-# per line is submitted. A listing that fails or finds nothing to do leaves no file.
+# per line is submitted. A listing that fails or finds nothing to do leaves no file
+# (it says so: pass a fresh --results folder to redo the runs of results/).
 # Inside a task, line $SLURM_ARRAY_TASK_ID of the list is run; every line is a
 # `reproduce.py --run ENV SETTING SEED` call, which resumes or skips a run as needed.
 #SBATCH --job-name=trpo-ou
@@ -26,8 +27,8 @@ if [ -z "${SLURM_ARRAY_TASK_ID:-}" ]; then
     list="runs/slurm_commands_$(date +%Y%m%d-%H%M%S)_$$.txt"
     trap 'rm -f "$list.tmp"' EXIT
     python experiments/reproduce.py --print-commands "$@" > "$list.tmp"
-    n=$(wc -l < "$list.tmp")
-    [ "$n" -gt 0 ] || { echo "nothing to do"; exit 0; }
+    n=$(grep -vc '^#' "$list.tmp" || true)  # a '# all N runs ... are done' line runs nothing
+    [ "$n" -gt 0 ] || { grep '^#' "$list.tmp" || echo "nothing to do"; exit 0; }
     mv "$list.tmp" "$list"
     code=0
     sbatch --array=1-"$n" "$0" "$list" || code=$?

@@ -91,7 +91,7 @@ for seed in 0 1; do
     last=$(tail -1 "$work/results/Pendulum-v1/trpo/seed$seed/progress.csv" | cut -d, -f2)
     [ "$last" -ge 2000 ] || { echo "FAIL: seed $seed stopped at $last steps" >&2; exit 1; }
 done
-left=$(python experiments/reproduce.py --print-commands "${grid[@]}")
+left=$(python experiments/reproduce.py --print-commands "${grid[@]}" | grep -v '^#' || true)
 [ -z "$left" ] || { echo "FAIL: runs left to do: $left" >&2; exit 1; }
 rm -f runs/slurm-"$job"_*.out "$(echo "$submitted" | awk '/listed in/ { print $NF }')"
 echo "OK: both runs finished through the Slurm array, nothing left to do"
