@@ -64,9 +64,9 @@ def switched(source, flags):
         name = line.split(":")[0].strip()
         if line.startswith(NAMED):
             old = {k: getattr(v1, k) for k in changes}
-            lines[i] = ('# v1: the study\'s settings (the paper comparison, ablation, screening); v2: '
-                        "the choice\n# of experiments/defaults.json's rule "
-                        "(experiments/defaults_choice.json)\n"
+            lines[i] = ("# Named sets of defaults: Config's are the newest (v2, "
+                        "experiments/defaults_choice.json);\n# an older set lists where it "
+                        "differs, so its runs keep reproducing (v1: the study's).\n"
                         f'DEFAULTS = {{"v1": {json.dumps(old)}, "v2": {{}}}}\n')
         elif line.startswith(NEWEST):
             lines[i] = line.replace('arg("v1",', 'arg("v2",')
