@@ -8,11 +8,13 @@ import contextlib
 import csv
 import dataclasses
 import errno
+import glob
 import io
 import json
 import math
 import os
 import pickle
+import re
 import signal
 import subprocess
 import sys
@@ -390,6 +392,22 @@ def test_warmup_sits_under_the_time_limit():
         _, _, terminated, truncated, _ = env.step(env.action_space.sample())
         length, done = length + 1, terminated or truncated
     assert length == 200 and env.env.steps_taken == 10  # the agent keeps its full 200 steps
+
+
+def test_warmup_over_gym_make_keeps_the_full_episode_and_a_deeper_limit_is_refused():
+    # The obvious way to wrap: over gym.make's TimeLimit, which then does not count the warm-up.
+    env = trpo_ou.OUStartStates(gym.make("Pendulum-v1"), steps=10, rng=0)
+    np.testing.assert_array_equal(env.scale, [2.0])  # the action box's half-range, by default
+    for episode in range(2):
+        env.reset(seed=episode)
+        length, done = 0, False
+        while not done:
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            length, done = length + 1, terminated or truncated
+        assert length == 200 and env.steps_taken == 10 * (episode + 1)
+    deeper = gym.wrappers.RecordEpisodeStatistics(gym.make("Pendulum-v1"))  # limit inside
+    with pytest.raises(ValueError, match="would count its warm-up inside the env's time limit"):
+        trpo_ou.OUStartStates(deeper)
 
 
 def test_exploration_noise_reaches_the_env_but_not_the_batch():
@@ -1068,6 +1086,16 @@ def test_learns_inverted_pendulum():
     (["--eval-episodes", "1e9"], "--eval-episodes must be at most 10,000"),
     (["--ou-start", "--warmup-retries", "1e9"], "--warmup-retries must be at most 1,000"),
     (["--hidden", "100000,100000"], "GiB for one iteration on Pendulum-v1, more than half"),
+    # [OU] a part switched on, and off again by another setting: it would train something else
+    (["--ou-explore", "--ou-sigma", "0"], ("--ou-sigma 0 gives part 2 (exploration) no noise: "
+                                           "these settings amount to plain TRPO (no OU flag); "
+                                           "give that instead")),
+    (["--ou", "--ou-sigma", "0"], "amount to --ou-start alone"),
+    (["--ou-start", "--warmup-steps", "0"], "--warmup-steps 0 gives part 1 no warm-up"),
+    (["--ou", "--warmup-prob", "0"], "amount to --ou-explore alone"),
+    # an env id's typo is named before the budget's checks
+    (["--env", "Walker2d-v9", "--batch-steps", "5000", "--total-steps", "1000"],
+     "cannot make Walker2d-v9"),
 ])
 def test_bad_settings_are_refused_in_one_line_before_anything_is_made(tmp_path, args, says):
     out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "run", *args)
@@ -1077,6 +1105,128 @@ def test_bad_settings_are_refused_in_one_line_before_anything_is_made(tmp_path, 
 
 def test_a_zero_action_warm_up_is_not_refused():  # --ou-start --ou-sigma 0: the study's start_sigma0
     trpo_ou.Config(ou_start=True, ou_sigma=0.0).validate()
+    trpo_ou.check_bounds(trpo_ou.Config(ou_start=True, ou_sigma=0.0))
+
+
+def test_trainer_from_a_script_runs_on_one_thread():
+    torch.set_num_threads(2)
+    try:
+        trpo_ou.Trainer(tiny_config())
+        assert torch.get_num_threads() == 1  # as the command line: 10-15x faster here
+    finally:
+        torch.set_num_threads(1)
+
+
+def wait_for_rows(run, n, deadline=60):
+    stop = time.time() + deadline
+    while time.time() < stop and (not (run / "progress.csv").exists()
+                                  or len(read_rows(run / "progress.csv")) < n):
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("second", ["resume", "new"])
+def test_a_run_directory_in_use_is_refused_naming_its_writer(tmp_path, second):
+    run = tmp_path / "run"
+    first = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
+                              "Pendulum-v1", "--total-steps", "8000", "--batch-steps", "200",
+                              "--hidden", "16,16", "--vf-epochs", "1", "--eval-every", "0",
+                              "--logdir", str(run), "--quiet"], cwd=HERE,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_rows(run, 3)
+        args = (["--resume", run] if second == "resume" else
+                ["--env", "Pendulum-v1", "--logdir", run, "--overwrite"])
+        out = run_main(*args)
+        assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+        assert f"{run} is in use by process {first.pid}: a run directory has one writer" in \
+            out.stderr
+        assert first.poll() is None  # the first run goes on
+        first.kill()  # kill -9: the OS drops its lock with it
+        first.wait(timeout=30)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    # its files are whole: a row per checkpointed iteration, and a second writer may now go on
+    iterations = trpo_ou.load_checkpoint(str(run))[0]["counters"][0]
+    assert [int(r["iteration"]) for r in read_rows(run / "progress.csv")][:iterations] == \
+        list(range(1, iterations + 1))
+    assert run_main("--resume", run, "--quiet").returncode == 0
+    assert [int(r["iteration"]) for r in read_rows(run / "progress.csv")] == list(range(1, 41))
+
+
+def test_the_lock_is_shared_with_the_holder_that_passes_its_open_file(tmp_path, monkeypatch):
+    # experiments/reproduce.py locks run.lock, then starts trpo_ou.py with that open file
+    import fcntl
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / "run.lock", "a+") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        out = run_main("--env", "Pendulum-v1", "--logdir", run, *TINY_FLAGS.split(),
+                       "--total-steps", "200")
+        assert out.returncode == 1 and "is in use by process" in out.stderr  # another file
+        monkeypatch.setenv("TRPO_OU_LOCK_FD", str(held.fileno()))
+        out = run_main("--env", "Pendulum-v1", "--logdir", run, *TINY_FLAGS.split(),
+                       "--total-steps", "200")
+        assert out.returncode == 0, out.stderr  # the same open file: its own lock
+
+
+class Payload:
+    """Unpickling it runs code: it writes the file ``marker``."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (exec, (f"open({str(self.marker)!r}, 'w').write('ran')",))
+
+
+@pytest.mark.parametrize("how", ["eval", "resume"])
+def test_a_checkpoint_with_a_pickle_payload_is_refused_and_does_not_run(tmp_path, how):
+    run, marker = tmp_path / "run", tmp_path / "marker"
+    trpo_ou.train(tiny_config(total_steps=400), str(run), quiet=True)
+    ckpt = trpo_ou.load_checkpoint(str(run))[0]
+    torch.save({**ckpt, "policy": Payload(marker)}, run / "checkpoint.pt")
+    out = run_main("--eval", run) if how == "eval" else run_main("--resume", run,
+                                                                  "--total-steps", 800)
+    assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "refused" in out.stderr and "it asks to build exec, which no checkpoint holds" in \
+        out.stderr
+    assert "nothing of it was run" in out.stderr and not marker.exists()
+
+
+def python_blocks(path):
+    """The ```python blocks of a Markdown file, as printed."""
+    with open(path) as f:
+        return re.findall(r"^```python\n(.*?)^```$", f.read(), re.DOTALL | re.MULTILINE)
+
+
+def test_the_reuse_snippets_run_as_printed(tmp_path):
+    # each as its own __main__, from a folder outside the checkout, as a user with the
+    # project installed would (one interpreter for all: torch's import takes seconds)
+    blocks = python_blocks(os.path.join(HERE, "docs", "reuse.md"))
+    blocks += python_blocks(os.path.join(HERE, "README.md"))
+    assert len(blocks) == 5
+    for i, code in enumerate(blocks):
+        (tmp_path / f"snippet{i}.py").write_text(code)
+    runner = ("import runpy, sys\nfor p in sys.argv[1:]:\n    print('== ' + p, flush=True)\n"
+              "    runpy.run_path(p, run_name='__main__')")
+    out = subprocess.run([sys.executable, "-c", runner, *(f"snippet{i}.py" for i in range(5))],
+                         cwd=tmp_path, timeout=120, capture_output=True, text=True, check=False,
+                         env={**os.environ, "PYTHONPATH": HERE})
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr
+    assert out.stdout.count("== snippet") == 5
+    assert "episode of" in out.stdout and "'accepted'" in out.stdout
+
+
+def test_every_committed_policy_loads_safely_and_one_scores_as_committed():
+    paths = sorted(glob.glob(os.path.join(HERE, "results", "*", "*", "policy_seed0.pt")))
+    assert len(paths) >= 50
+    for path in paths:  # numpy arrays, RNG states and MuJoCo's MjData: all safe to rebuild
+        ckpt, cfg = trpo_ou.load_checkpoint(path)
+        assert ckpt["config"]["env"] == cfg.env and cfg.env in path
+    out = run_main("--eval", os.path.join(HERE, "results", "InvertedPendulum-v5", "trpo",
+                                          "policy_seed0.pt"), "--episodes", "1")
+    assert out.returncode == 0 and "InvertedPendulum-v5: 1 episode, return 1000.0" in out.stdout
 
 
 def test_ou_noise_takes_the_command_line_words_for_x0():
