@@ -38,7 +38,8 @@ Usage::
     x = noise.sample()     # advance one step, returns an array of shape (6,)
 
 ``WhiteNoise`` has the same interface and draws i.i.d. N(0, std^2): with std set to the OU's
-stationary std it is the control that tells what the OU's correlation does.
+stationary std it is the control that tells what the OU's correlation does. ``ZeroNoise``
+has it too and adds nothing: its ``sample`` is the scalar 0.0 (a part switched off).
 """
 
 import math
@@ -147,7 +148,8 @@ class WhiteNoise:
 
 
 class ZeroNoise:
-    """No noise, with OUNoise's interface: ``sample`` returns 0.0 (a part switched off)."""
+    """No noise, with OUNoise's interface: ``sample`` returns the scalar 0.0, which adds
+    nothing to an array of any shape (``size`` is taken for the interface's sake)."""
 
     def __init__(self, size=None):
         self.shape = size

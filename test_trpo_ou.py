@@ -46,20 +46,24 @@ def read_rows(path, drop=TIMING):
         return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
 
 
-def run_main(*args):
-    """trpo_ou.main(args) in this process, as a CompletedProcess: the same code path as the
-    command line without the seconds of a fresh interpreter. The message of sys.exit(msg),
-    which the interpreter would print, goes to stderr."""
+def call_main(main, *args):
+    """main(args) in this process, as a CompletedProcess: the same code path as the command
+    line without the seconds of a fresh interpreter. The message of sys.exit(msg), which the
+    interpreter would print, goes to stderr."""
     out, err = io.StringIO(), io.StringIO()
     code = 0
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
-            trpo_ou.main([str(a) for a in args])
+            main([str(a) for a in args])
         except SystemExit as e:
             code = e.code if isinstance(e.code, int) else 1
             if isinstance(e.code, str):
                 print(e.code, file=err)
     return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
+def run_main(*args):
+    return call_main(trpo_ou.main, *args)
 
 
 def run_cli(*args, timeout=120):
@@ -406,7 +410,7 @@ def test_warmup_over_gym_make_keeps_the_full_episode_and_a_deeper_limit_is_refus
             length, done = length + 1, terminated or truncated
         assert length == 200 and env.steps_taken == 10 * (episode + 1)
     deeper = gym.wrappers.RecordEpisodeStatistics(gym.make("Pendulum-v1"))  # limit inside
-    with pytest.raises(ValueError, match="would count its warm-up inside the env's time limit"):
+    with pytest.raises(ValueError, match="must wrap the TimeLimit itself, or the limit counts"):
         trpo_ou.OUStartStates(deeper)
 
 
@@ -706,24 +710,6 @@ def test_a_nan_batch_is_rejected_and_the_run_goes_on(monkeypatch):
     row = next(trainer.run())
     assert row["nonfinite"] == 0 and row["kl"] > 0
     assert all(torch.isfinite(p).all() for p in trainer.policy.parameters())
-
-
-def test_kill_9_leaves_a_resumable_run(tmp_path):
-    run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
-                             "Pendulum-v1", "--total-steps", "6000", "--batch-steps", "200",
-                             "--logdir", str(run), "--quiet"], cwd=HERE)
-    deadline = time.time() + 60
-    while time.time() < deadline and (not (run / "progress.csv").exists()
-                                      or len(read_rows(run / "progress.csv")) < 5):
-        time.sleep(0.05)
-    proc.kill()  # SIGKILL: no handler runs; it may leave checkpoint.pt.tmp, never half a .pt
-    proc.wait(timeout=30)
-    assert run_main("--resume", run, "--quiet").returncode == 0
-    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv",
-                                    "run.lock"]
-    rows = read_rows(run / "progress.csv")
-    assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
 
 
 def test_a_budget_below_the_first_warm_up_still_trains_one_iteration(tmp_path):
@@ -1124,8 +1110,7 @@ def wait_for_rows(run, n, deadline=60):
         time.sleep(0.05)
 
 
-@pytest.mark.parametrize("second", ["resume", "new"])
-def test_a_run_directory_in_use_is_refused_naming_its_writer(tmp_path, second):
+def test_a_run_directory_in_use_is_refused_and_kill_9_leaves_a_resumable_run(tmp_path):
     run = tmp_path / "run"
     first = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
                               "Pendulum-v1", "--total-steps", "8000", "--batch-steps", "200",
@@ -1134,24 +1119,26 @@ def test_a_run_directory_in_use_is_refused_naming_its_writer(tmp_path, second):
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         wait_for_rows(run, 3)
-        args = (["--resume", run] if second == "resume" else
-                ["--env", "Pendulum-v1", "--logdir", run, "--overwrite"])
-        out = run_main(*args)
-        assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1, out.stderr
-        assert f"{run} is in use by process {first.pid}: a run directory has one writer" in \
-            out.stderr
-        assert first.poll() is None  # the first run goes on
-        first.kill()  # kill -9: the OS drops its lock with it
+        first.send_signal(signal.SIGSTOP)  # held still, lock and all: it cannot finish meanwhile
+        for second in (["--resume", run], ["--env", "Pendulum-v1", "--logdir", run, "--overwrite"]):
+            out = run_main(*second)
+            assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+            assert f"{run} is in use by process {first.pid}: a run directory has one writer" in \
+                out.stderr
+        assert first.poll() is None  # the first run is still there
+        first.kill()  # SIGKILL: no handler runs; the OS drops its lock with it
         first.wait(timeout=30)
     finally:
         if first.poll() is None:
             first.kill()
-    # its files are whole: a row per checkpointed iteration, and a second writer may now go on
+    # its files are whole (it may leave checkpoint.pt.tmp, never half a .pt): a row per
+    # checkpointed iteration, and a new writer may now go on
     iterations = trpo_ou.load_checkpoint(str(run))[0]["counters"][0]
     assert [int(r["iteration"]) for r in read_rows(run / "progress.csv")][:iterations] == \
         list(range(1, iterations + 1))
     assert run_main("--resume", run, "--quiet").returncode == 0
     assert [int(r["iteration"]) for r in read_rows(run / "progress.csv")] == list(range(1, 41))
+    assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv", "run.lock"]
 
 
 def test_the_lock_is_shared_with_the_holder_that_passes_its_open_file(tmp_path, monkeypatch):
@@ -1192,6 +1179,85 @@ def test_a_checkpoint_with_a_pickle_payload_is_refused_and_does_not_run(tmp_path
     assert "refused" in out.stderr and "it asks to build exec, which no checkpoint holds" in \
         out.stderr
     assert "nothing of it was run" in out.stderr and not marker.exists()
+
+
+class ObjectArray:
+    """Pickles as a numpy array of dtype object built from allowed types alone (no BUILD of
+    the dtype), which torch's safe loader lets through."""
+
+    def __init__(self, items):
+        self.items = items
+
+    def __reduce__(self):
+        rebuild, args, state = np.array([0.0]).__reduce__()
+        return rebuild, args, (state[0], (len(self.items),), ObjectDtype(), state[3],
+                               list(self.items))
+
+
+class ObjectDtype:
+    def __reduce__(self):
+        return np.dtype, ("O",)
+
+
+def test_a_checkpoint_with_bad_settings_or_object_arrays_is_one_line(tmp_path):
+    run = tmp_path / "run"
+    trpo_ou.train(tiny_config(total_steps=400), str(run), quiet=True)
+    good = trpo_ou.load_checkpoint(str(run))[0]
+    for name, ckpt, says in [
+            ("seed", {**good, "config": {**good["config"], "eval_seed": -1}},
+             "holds a bad setting: --eval-seed must be an integer in [0, 2^32 - 1], got -1"),
+            ("hidden", {**good, "config": {**good["config"], "hidden": 5}},
+             "damaged or foreign checkpoint"),
+            ("objects", {**good, "obs_norm": {**good["obs_norm"],  # torch.save's own form
+                                              "mean": np.array([1.0, 2.0, "x"], dtype=object)}},
+             "refused"),
+            ("crafted", {**good, "obs_norm": {**good["obs_norm"],  # past the loader's types
+                                              "mean": ObjectArray([1.0, 2.0, "x"])}},
+             "it holds a numpy array of dtype object")]:
+        torch.save(ckpt, tmp_path / f"{name}.pt")
+        out = run_main("--eval", tmp_path / f"{name}.pt")
+        assert out.returncode == 1 and says in out.stderr, (name, out.stderr)
+        assert len(out.stderr.strip().splitlines()) == 1, (name, out.stderr)
+    (tmp_path / "plain.pt").write_bytes(pickle.dumps({"config": {}}))  # not torch's format
+    out = run_main("--eval", tmp_path / "plain.pt")
+    assert out.returncode == 1 and "damaged or foreign checkpoint" in out.stderr
+    assert "weights_only" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_trpo_update_refuses_actions_that_would_broadcast():
+    policy, obs, actions = _policy_batch()  # act_dim 2; (n,) actions would broadcast to (n, n)
+    with pytest.raises(AssertionError):
+        trpo_ou.trpo_update(policy, obs, actions[:, 0], torch.randn(obs.shape[0]))
+
+
+def test_a_new_run_that_cannot_take_its_lock_leaves_nothing(tmp_path, monkeypatch):
+    import fcntl
+
+    def no_locks(*args):
+        raise OSError(errno.ENOLCK, os.strerror(errno.ENOLCK))
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "run", *TINY_FLAGS.split())
+    assert out.returncode == 1 and "cannot lock" in out.stderr and "No locks available" in \
+        out.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_algorithm_half_calls_nothing_below_the_plumbing_banner():
+    # The reading rule of STYLE.md: the first half stands alone, at most 700 lines.
+    import ast
+    with open(os.path.join(HERE, "trpo_ou.py")) as f:
+        source = f.read()
+    banner = source.index("\n# PLUMBING")
+    first = source[:banner].rsplit("\n", 1)[0]  # up to the ==== line above the banner
+    assert first.count("\n") <= 700
+    below = {node.name for node in ast.parse(source).body[0:]
+             if isinstance(node, (ast.FunctionDef, ast.ClassDef))
+             and node.lineno > first.count("\n") + 1}
+    below |= {t.id for node in ast.parse(source).body if isinstance(node, ast.Assign)
+              and node.lineno > first.count("\n") + 1 for t in node.targets
+              if isinstance(t, ast.Name)}
+    used = {n.id for n in ast.walk(ast.parse(first)) if isinstance(n, ast.Name)}
+    assert below and not used & below, sorted(used & below)
 
 
 def python_blocks(path):
@@ -1376,17 +1442,9 @@ import plot
 
 
 def plot_main(*args):
-    """plot.main(args) here, as (exit status, stdout, stderr); sys.exit(msg) to stderr."""
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            plot.main([str(a) for a in args])
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-            if isinstance(e.code, str):
-                print(e.code, file=err)
-    return code, out.getvalue(), err.getvalue()
+    """plot.main(args) here, as (exit status, stdout, stderr)."""
+    out = call_main(plot.main, *args)
+    return out.returncode, out.stdout, out.stderr
 
 
 @pytest.fixture(scope="module")

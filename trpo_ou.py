@@ -259,10 +259,10 @@ def trpo_update(policy, obs, actions, advantages, *, max_kl=0.01, damping=0.1, c
     Returns kl (of the step taken), backtracks, accepted (1/0), improvement (the
     surrogate's gain, 0 when rejected) and nonfinite (1 when gradient or step was not
     finite). The parameters change only when a step is accepted."""
-    assert advantages.shape == (obs.shape[0],) and actions.shape[0] == obs.shape[0]
     params = list(policy.parameters())
     with torch.no_grad():  # clone: forward returns the log_std parameter itself
         old_mean, old_log_std = (t.clone() for t in policy(obs))
+        assert actions.shape == old_mean.shape and advantages.shape == old_mean.shape[:1]
         old_logp = gaussian_log_prob(actions, old_mean, old_log_std)
 
     def surrogate_and_kl():  # L = mean(pi / pi_old A) and mean KL(old || new)
@@ -378,22 +378,22 @@ def find_wrapper(env, kind):
 
 
 class OUStartStates(gym.Wrapper):
-    """[OU] part 1: reset, then T = ``steps`` steps of actions clip(a_0 + scale x_t), a_0 = 0
-    and x an OU process (eq. 4; ``ou``: OUNoise's theta, sigma, dt, x0; ``scale``: the
-    action box's half-range unless given). The agent keeps its full episode: wrap an env
-    without a time limit and add it outside, TimeLimit(OUStartStates(env)), or wrap
-    ``gym.make(id)`` itself, whose outermost TimeLimit then does not count the warm-up. A
-    warm-up that ends the episode (a fall) resets again, ``retries`` times at most, then
-    falls back to a plain reset. ``prob`` < 1 (ours): only that share of episodes warms up.
-    ``steps_taken`` counts the warm-up's simulator steps; ``rng``: seed or Generator."""
+    """[OU] part 1: reset, then T = ``steps`` steps of actions clip(a_0 + scale x_t), a_0 = 0,
+    x an OU process (eq. 4; ``ou``: OUNoise's theta, sigma, dt, x0; ``scale``: the action
+    box's half-range unless given). The agent keeps its full episode: wrap ``gym.make(id)``
+    itself, whose TimeLimit then does not count the warm-up, or an env without a limit as
+    TimeLimit(OUStartStates(env)). A fall in the warm-up resets again, ``retries`` times at
+    most, then a plain reset. ``prob`` < 1 (ours): only that share of episodes warms up.
+    ``steps_taken`` counts warm-up steps. The noise (and ``prob``'s coin) draws from ``rng``
+    (seed or Generator) alone: ``reset(seed=...)`` seeds only the env."""
 
     def __init__(self, env, steps=10, scale=None, retries=10, prob=1.0, rng=None, **ou):
         super().__init__(env)
         self.limit = env if isinstance(env, gym.wrappers.TimeLimit) else None
         if self.limit is None and find_wrapper(env, gym.wrappers.TimeLimit) is not None:
-            raise ValueError("OUStartStates would count its warm-up inside the env's time "
-                             "limit: wrap gym.make(...) itself (its TimeLimit outermost), or "
-                             "gym.make(id, max_episode_steps=-1) and add TimeLimit outside")
+            raise ValueError("OUStartStates must wrap the TimeLimit itself, or the limit counts "
+                             "the warm-up: wrap gym.make(id) with no wrapper over its TimeLimit, "
+                             "or gym.make(id, max_episode_steps=-1) and add TimeLimit outside")
         self.noise = OUNoise(env.action_space.shape, rng=rng, **ou)
         self.steps, self.retries, self.prob = steps, retries, prob
         self.scale = action_map(env.action_space)[1] if scale is None else scale
@@ -601,9 +601,9 @@ COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return",
 
 
 class Trainer:
-    """All training state; ``run()`` is the training loop. Globally it sets torch to one
-    thread (small networks: more threads make an iteration 10-15x slower, and its numbers
-    depend on their count) and seeds torch's RNG with cfg.seed (for the networks' init)."""
+    """All training state; ``run()`` is the training loop. It sets torch to one thread (small
+    nets: more make it 10-15x slower) and seeds torch's RNG with cfg.seed. Only cfg.validate()
+    guards it: the CLI adds bounds, memory and [OU] parts-switched-off checks to it."""
 
     def __init__(self, cfg):
         cfg.validate()
@@ -727,18 +727,17 @@ CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
 SWITCHED_OFF = [("ou_explore", "ou_sigma", "--ou-sigma 0 gives part 2 (exploration) no noise"),
                 ("ou_start", "warmup_steps", "--warmup-steps 0 gives part 1 no warm-up"),
                 ("ou_start", "warmup_prob", "--warmup-prob 0 gives part 1 no warm-up")]
-
-
-PLAIN = {"trpo": "plain TRPO (no OU flag)", "trpo_ou_start": "--ou-start alone",
-         "trpo_ou_explore": "--ou-explore alone"}  # [OU] what a refused setting amounts to
+PLAIN = {"trpo": "plain TRPO (no OU flag)", "trpo_ou_start": "--ou-start alone (the rest as given)",
+         "trpo_ou_explore": "--ou-explore alone (the rest as given)"}  # [OU] what it amounts to
 
 
 def check_bounds(cfg):
     """Refuse seeds numpy or torch cannot take, unbounded iterations, a batch over budget,
     and [OU] a part of the strategy switched on with a setting that switches it off."""
-    if bad := next((n for n in ("seed", "eval_seed") if not 0 <= getattr(cfg, n) < 2 ** 32), 0):
-        raise UserError(f"--{bad.replace('_', '-')} must be an integer in [0, 2^32 - 1], got "
-                        f"{getattr(cfg, bad)}")
+    for name in ("seed", "eval_seed"):
+        if not 0 <= getattr(cfg, name) < 2 ** 32:
+            raise UserError(f"--{name.replace('_', '-')} must be an integer in [0, 2^32 - 1], "
+                            f"got {getattr(cfg, name)}")
     for name, cap in CAPS.items():
         if getattr(cfg, name) > cap:
             raise UserError(f"--{name.replace('_', '-')} must be at most {cap:,}, got "
@@ -882,16 +881,30 @@ def saved_config(saved):
     return Config(**{"defaults": "v1", **{k: v for k, v in saved.items() if k in names}})
 
 
+NUMERIC = "fiub"  # the dtype kinds a checkpoint's numpy arrays may have: no objects
+
+
 def checkpoint_types():
     """What torch's safe loader may rebuild in a checkpoint beyond tensors, numbers, strings,
-    lists and dicts: numpy arrays and scalars (normaliser, noise and RNG states) and
-    MuJoCo's MjData (the simulator state). Each rebuilds data; none runs code."""
+    lists and dicts: numpy arrays and scalars of float and integer dtypes (normaliser, noise
+    and RNG states) and MuJoCo's MjData (the simulator state, from bytes that MuJoCo's own
+    code parses). Each rebuilds data; none is a function to call."""
     types = [np.ndarray, np.dtype, np._core.multiarray._reconstruct, np._core.multiarray.scalar,
-             *(type(np.dtype(c)) for c in "?bhilqBHILQefdg")]
+             *(type(np.dtype(c)) for c in "fdqi")]
     with contextlib.suppress(ImportError):
         import mujoco
         types.append(mujoco.MjData)
     return types
+
+
+def non_numeric(x):
+    """The first numpy array or scalar in ``x`` (dicts, lists, tuples) whose dtype is not
+    numeric, e.g. an object array rebuilt by the safe loader; None if there is none."""
+    if isinstance(x, dict):
+        x = list(x.values())
+    if isinstance(x, (list, tuple)):
+        return next((bad for v in x if (bad := non_numeric(v)) is not None), None)
+    return x if isinstance(x, (np.ndarray, np.generic)) and x.dtype.kind not in NUMERIC else None
 
 
 def load_checkpoint(path):
@@ -902,19 +915,36 @@ def load_checkpoint(path):
     if not os.path.isfile(path):
         raise UserError(f"no checkpoint at {path}")
     try:
-        with torch.serialization.safe_globals(checkpoint_types()):
+        with torch.serialization.safe_globals(checkpoint_types()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's on foreign pickles: the error says it
             ckpt = torch.load(path, weights_only=True)
     except CHECKPOINT_ERRORS as e:
         if names := re.findall(r"GLOBAL (\S+)", str(e)):  # the safe loader's refusal
             raise UserError(f"refused {path}: it asks to build {names[0]}, which no checkpoint "
                             "holds (it may be code to run); nothing of it was run") from None
-        first = (str(e).strip() or "no message").splitlines()[0]
-        raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: {first}")
+        if "WeightsUnpickler error:" in str(e):  # the safe loader's refusal of another kind
+            why = str(e).split("WeightsUnpickler error:")[1].strip().splitlines()[0]
+            if "but got " in why:
+                raise UserError(f"refused {path}: it asks to build {why.split('but got ')[-1]}"
+                                ", which no checkpoint holds; nothing of it was run") from None
+            raise UserError(f"damaged or foreign checkpoint {path}: the safe loader refused it "
+                            f"({why.rstrip('.')}); nothing of it was run") from None
+        first = (str(e).strip() or type(e).__name__).splitlines()[0]
+        raise UserError(f"damaged or foreign checkpoint {path}: {first}") from None
+    if (bad := non_numeric(ckpt)) is not None:
+        raise UserError(f"refused {path}: it holds a numpy array of dtype {bad.dtype}, which no "
+                        "checkpoint holds")
     try:
         cfg = saved_config(ckpt["config"])
         ckpt["policy"], ckpt["obs_norm"], ckpt["counters"]  # present?
+        cfg.validate()  # the settings it would run with
+        check_bounds(cfg)
+    except UserError as e:
+        raise UserError(f"checkpoint {path} holds a bad setting: {e}") from None
     except CHECKPOINT_ERRORS as e:
-        raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: {e}")
+        first = (str(e).strip() or "no message").splitlines()[0]
+        raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: "
+                        f"{first}") from None
     return ckpt, cfg
 
 
@@ -972,17 +1002,25 @@ def lock_run_dir(run_dir):
     names the writer's PID. The OS drops it when the process ends, kill -9 included, so it
     is never stale. A run that experiments/reproduce.py starts gets that script's locked
     open file as TRPO_OU_LOCK_FD, and takes the same lock again. Returns the open file (the
-    lock lasts while it is open), or None where there is no flock (Windows)."""
+    lock lasts while it is open), or None where there is no flock (Windows: one writer is
+    then the user's care) or no run.lock can be made (a folder no one can write in)."""
     try:
         import fcntl
-    except ImportError:  # one writer is then the user's care
+    except ImportError:
         return None
     path, inherited = os.path.join(run_dir, "run.lock"), os.environ.get("TRPO_OU_LOCK_FD", "")
     f = None
     with contextlib.suppress(OSError, ValueError):  # not that file after all: lock afresh
         if inherited.isdigit() and os.path.samestat(os.fstat(int(inherited)), os.stat(path)):
             f = os.fdopen(int(inherited), "a+", closefd=False)
-    given, f = f is not None, f or open(path, "a+")  # noqa: SIM115 (open: the lock's life)
+    given = f is not None
+    for mode in ("r",) if given else ("a+", "r"):  # "r": a read-only folder's lock still locks
+        try:
+            f = f or open(path, mode)  # noqa: SIM115 (open: the lock's life)
+            break
+        except OSError:
+            if mode == "r":
+                return None
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -1013,33 +1051,44 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
     if resume:
         if not os.path.isdir(run_dir):
             raise UserError(f"no run directory {run_dir}")
-        if not os.path.exists(ckpt_path):
-            raise UserError(f"no checkpoint.pt in {run_dir} to resume" + (
-                ": it stopped in its first iteration; start it again with its flags and "
-                "--overwrite" if os.path.exists(config_path) else ""))
-        lock = lock_run_dir(run_dir)
-        return (*resume_trainer(run_dir, total_steps), lock)
+        # the lock first where a run is (in its first iteration it has no checkpoint yet);
+        # a folder without one is left as it was
+        has_run = os.path.exists(ckpt_path) or os.path.exists(config_path)
+        lock = lock_run_dir(run_dir) if has_run else None
+        try:
+            if not os.path.exists(ckpt_path):
+                raise UserError(f"no checkpoint.pt in {run_dir} to resume" + (
+                    ": it stopped in its first iteration; start it again with its flags and "
+                    "--overwrite" if os.path.exists(config_path) else ""))
+            return (*resume_trainer(run_dir, total_steps), lock)
+        except BaseException:
+            if lock:
+                lock.close()
+            raise
     trainer = guarded_trainer(cfg)  # the settings are checked before anything is written
     created = not os.path.isdir(run_dir)
     os.makedirs(run_dir, exist_ok=True)
-    lock = lock_run_dir(run_dir)
-    old = [path for path in (ckpt_path, progress) if os.path.exists(path)]
-    if old and not overwrite:
-        raise UserError(f"{run_dir} already holds a run: " + (
-            "--resume it, or pass --overwrite" if ckpt_path in old else
-            "it stopped in its first iteration; pass --overwrite to start it again"))
-    for path in old:  # --overwrite: none of the old run
-        os.remove(path)
-    config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
-              "code": code_version()}
+    lock = None
     try:
+        lock = lock_run_dir(run_dir)
+        old = [path for path in (ckpt_path, progress) if os.path.exists(path)]
+        if old and not overwrite:
+            raise UserError(f"{run_dir} already holds a run: " + (
+                "--resume it, or pass --overwrite" if ckpt_path in old else
+                "it stopped in its first iteration; pass --overwrite to start it again"))
+        for path in old:  # --overwrite: none of the old run
+            os.remove(path)
+        config = {**dataclasses.asdict(cfg), "variant": cfg.variant, "versions": versions(),
+                  "code": code_version()}
         atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
-    except OSError:  # a full disk, say: no empty run directory left behind (the .tmp is gone)
-        if created:
-            if lock:
-                lock.close()
+    except BaseException:  # a full disk, say: no empty run directory is left behind
+        if created:  # the lock file goes while still held: no one else can have taken it
+            with contextlib.suppress(OSError):
                 os.remove(os.path.join(run_dir, "run.lock"))
-            os.rmdir(run_dir)
+            with contextlib.suppress(OSError):
+                os.rmdir(run_dir)
+        if lock:
+            lock.close()
         raise
     print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
           f"steps into {run_dir}")
@@ -1138,7 +1187,8 @@ def load_policy(path):
         policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes)
         policy.load_state_dict(ckpt["policy"])
     except CHECKPOINT_ERRORS as e:
-        raise UserError(f"damaged policy in checkpoint {path}: {e}")
+        first = (str(e).strip() or type(e).__name__).splitlines()[0]
+        raise UserError(f"damaged policy in checkpoint {path}: {first}") from None
     obs_norm = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
     obs_norm.load_state_dict(ckpt["obs_norm"])
     return cfg, policy, obs_norm

@@ -1,6 +1,6 @@
 """Where one training iteration of trpo_ou spends its time, phase by phase.
 
-Wraps the phases of ``Trainer.iterate`` with timers (env.step inside the rollout, the
+Wraps the phases of an iteration of ``Trainer.run`` with timers (env.step inside the rollout, the
 rest of the rollout, GAE, the TRPO update, the critic fit) and prints milliseconds per
 iteration, medians over a few iterations, and the share of each.
 
@@ -46,7 +46,8 @@ def main(argv=None):
         trainer = trpo_ou.Trainer(cfg)
     except trpo_ou.UserError as e:
         p.error(str(e))
-    trainer.iterate()  # warm up allocators and caches
+    iterations = trainer.run()  # the training loop, an iteration per next()
+    next(iterations)  # warm up allocators and caches
     table = defaultdict(float)
     env = trainer.sampler.env
     env.step = timed(table, "env.step (rollout)", env.step)
@@ -58,7 +59,7 @@ def main(argv=None):
     for _ in range(args.iterations):
         table.clear()
         t0 = time.perf_counter()
-        trainer.iterate()
+        next(iterations)
         table["iteration total"] = time.perf_counter() - t0
         table["rollout overhead (policy, noise, normaliser, buffers)"] = (
             table["rollout total"] - table["env.step (rollout)"] - table["env.reset (with any warm-up)"])

@@ -51,8 +51,9 @@ def measure(kind, env_id, steps, batch):
                              ou_start=ou, ou_explore=ou)
         trainer = trpo_ou.Trainer(cfg)
         t0 = time.perf_counter()
-        while trainer.env_steps < steps:
-            trainer.iterate()
+        for _ in trainer.run():  # the training loop, to at least ``steps``
+            if trainer.env_steps >= steps:
+                break
         elapsed, steps = time.perf_counter() - t0, trainer.env_steps
     elif kind == "sb3":
         from sb3_contrib import TRPO

@@ -22,19 +22,10 @@ import torch
 import plot
 import trpo_ou
 from experiments import choose_confirmation, report, reproduce
+from test_trpo_ou import fake_study_run as fake_run  # a run of the study's layout
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
 torch.set_num_threads(1)
-
-
-def fake_run(results, env, setting, seed, final, total=1_000_000):
-    """A run of 10 rows to 1M steps whose last three evaluations are `final`."""
-    run = results / env / setting / f"seed{seed}"
-    run.mkdir(parents=True)
-    (run / "config.json").write_text(json.dumps({"env": env, "total_steps": total}))
-    lines = ["env_steps,train_return,eval_return"]
-    lines += [f"{(i + 1) * 100_000},{final / 2},{final if i >= 7 else 0}" for i in range(10)]
-    (run / "progress.csv").write_text("\n".join(lines) + "\n")
 
 
 def study_only(source):

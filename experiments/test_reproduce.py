@@ -9,7 +9,6 @@ import csv
 import dataclasses
 import errno
 import importlib.util
-import io
 import json
 import os
 import shutil
@@ -24,37 +23,10 @@ import torch
 
 import trpo_ou
 from experiments import reproduce
+from test_trpo_ou import read_rows, run_main, tiny_config  # the shared helpers
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
-TIMING = {"fps", "time_s"}  # wall-clock columns, the only ones allowed to differ between runs
 torch.set_num_threads(1)
-
-
-def tiny_config(**kw):
-    base = {"env": "Pendulum-v1", "total_steps": 2000, "batch_steps": 400, "hidden": "16,16",
-            "vf_epochs": 2, "eval_every": 1000, "eval_episodes": 1}
-    return trpo_ou.Config(**{**base, **kw})
-
-
-def read_rows(path, drop=TIMING):
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
-
-
-def run_main(*args):
-    """trpo_ou.main(args) in this process, as a CompletedProcess: the same code path as the
-    command line without the seconds of a fresh interpreter. The message of sys.exit(msg),
-    which the interpreter would print, goes to stderr."""
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            trpo_ou.main([str(a) for a in args])
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-            if isinstance(e.code, str):
-                print(e.code, file=err)
-    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
