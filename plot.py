@@ -3,26 +3,24 @@
 Two uses:
 
 * ``python plot.py RUN_DIR [RUN_DIR ...]``: the learning curves of runs that ``trpo_ou.py``
-  wrote (a run directory holds config.json and progress.csv, such as
-  ``runs/Walker2d-v5_trpo_ou_seed0_<time>/``; a folder is searched for them). One figure per
-  env, ``curves_<env>.png``: evaluation return (left) and training return (right) against
-  simulator steps, a line per setting. A setting is config.json's ``variant`` (trpo,
-  trpo_ou, ...) plus every setting in which the env's runs differ (``max_kl=0.02``, say);
-  its seeds are pooled into the mean and a 95% Student-t band (one seed: its curve). The
-  figures go to ``--figures`` (default: a ``figures`` folder beside the run directories).
-* ``python plot.py``: the study's figures from the runs that ``experiments/reproduce.py``
-  writes into ``results/<env>/<setting>/seed<k>/``, into ``figures/``:
-  ``fig6_walker2d.png`` and ``fig7_humanoid.png`` (Figures 6 and 7 of "Better Sampling
-  Strategy for Locomotion Control Tasks", with the peer sb3-contrib TRPO where present),
-  ``curves_<env>.png`` for the other envs; ``ablation_<env>.png`` (each part of the strategy
-  alone); ``sensitivity_<env>.png`` (the screened settings, a dot per seed, the mean and its
-  95% t-interval); ``confirmation_<env>.png`` and ``confirmation_final_<env>.png``;
-  ``suite_curves.png`` and ``suite_profile.png`` (the 9 MuJoCo tasks, and the performance
-  profile of final scores normalised between a random policy, 0, and the peer, 1);
+  wrote (a run directory holds config.json and progress.csv; a folder is searched for them),
+  a figure per env, ``curves_<env>.png``: evaluation (left) and training return (right)
+  against simulator steps, a line per setting. A setting is config.json's ``variant`` plus
+  every setting in which the env's runs differ (``max_kl=0.02``, say); its seeds are pooled
+  into the mean and a 95% Student-t band. Into ``--figures`` (default: a ``figures`` folder
+  beside the run directories).
+* ``python plot.py``: the study's figures, from the runs that ``experiments/reproduce.py``
+  writes into ``results/<env>/<setting>/seed<k>/``, into ``figures/``: ``fig6_walker2d.png``
+  and ``fig7_humanoid.png`` (Figures 6 and 7 of "Better Sampling Strategy for Locomotion
+  Control Tasks", with the peer sb3-contrib TRPO), ``curves_<env>.png`` for the other envs,
+  ``ablation_<env>.png`` (each part of the strategy alone), ``sensitivity_<env>.png`` (the
+  screened settings: a dot per seed, the mean and its 95% t-interval),
+  ``confirmation[_final]_<env>.png``, ``suite_curves.png`` and ``suite_profile.png`` (the 9
+  MuJoCo tasks; final scores normalised between a random policy, 0, and the peer, 1),
   ``suite_ou_final.png`` and ``replication_Walker2d-v5.png`` (the pre-declared comparisons,
-  once all their runs are in); ``start_states.png``; and ``fig2_gaussian_noise.png``,
-  ``fig3_ou_noise.png`` (Figures 2 and 3: a body pushed by white noise barely moves, one
-  pushed by OU noise of the same std travels far).
+  once all their runs are in), ``start_states.png``, and Figures 2 and 3,
+  ``fig2_gaussian_noise.png`` and ``fig3_ou_noise.png`` (a body pushed by white noise
+  barely moves, one pushed by OU noise of the same std travels far).
 
 The tables, the statistical tests and the README/docs blocks are the report's:
 ``python experiments/report.py`` (it imports this file; this file imports nothing of
@@ -114,7 +112,9 @@ def write_file(path, write, mode="w"):
 
 
 def save(fig, path):
+    """Lay the figure out and write it (write_file); it is closed either way."""
     try:
+        fig.tight_layout()
         write_file(path, lambda f: fig.savefig(f, format=Path(path).suffix[1:], **SAVE), "wb")
     finally:
         plt.close(fig)
@@ -222,7 +222,6 @@ def load_runs(results):
         if np.isnan(rows[:, 2]).all():
             no_eval.append(name)
             continue
-        total = None
         try:  # the budget tells a finished run from one still training
             total = json.loads((run_dir / "config.json").read_text())["total_steps"]
             if isinstance(total, bool) or not isinstance(total, (int, float)):
@@ -236,15 +235,13 @@ def load_runs(results):
         # finished: at its budget and at the study's; a shorter run is no final score of it
         runs.append(make_run(run_dir.parts[-3], run_dir.parts[-2], seed, rows,
                              max(total or 0, STUDY_STEPS)))
-    if no_eval:
-        warn(f"{len(no_eval)} runs have no evaluation yet, skipped: {', '.join(no_eval)}")
-    if short:
-        warn(f"{len(short)} runs have a budget below the study's {STUDY_STEPS:,} "
-             f"steps, so they count as unfinished: {', '.join(short)}")
     running = [r.name for r in runs if r.in_progress]
-    if running:
-        warn(f"{len(running)} runs are in progress (their 'final' values are not final): "
-             + ", ".join(running))
+    for names, what in ((no_eval, "have no evaluation yet, skipped"),
+                        (short, (f"have a budget below the study's {STUDY_STEPS:,} steps, "
+                                 "so they count as unfinished")),
+                        (running, "are in progress (their 'final' values are not final)")):
+        if names:
+            warn(f"{len(names)} runs {what}: {', '.join(names)}")
     return runs
 
 
@@ -276,10 +273,10 @@ def load_run_dirs(paths):
     its variant plus each config field in which the runs of its env differ."""
     configs, rows = {}, {}
     for run_dir in run_dirs(paths):
-        if not (run_dir / "config.json").is_file():
-            raise BadInput(f"{run_dir}: no config.json (not a run directory of trpo_ou.py?)")
-        if not (run_dir / "progress.csv").is_file():
-            raise BadInput(f"{run_dir}: no progress.csv (not a run directory of trpo_ou.py?)")
+        for name in ("config.json", "progress.csv"):
+            if not (run_dir / name).is_file():
+                raise BadInput(f"{run_dir}: no {name} (not a run directory of trpo_ou.py?)")
+
         config = read_json(run_dir / "config.json")
         if not isinstance(config, dict) or not isinstance(config.get("env"), str):
             raise BadInput(f"{run_dir / 'config.json'} is damaged: no env in it")
@@ -484,7 +481,6 @@ def plot_curves(env, runs, path, title):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper left", fontsize="small")
     fig.suptitle(f"{title}\nmean over seeds (n in the legends), 95% Student-t band")
-    fig.tight_layout()
     save(fig, path)
 
 
@@ -503,33 +499,30 @@ def plot_strips(runs, path, last, parts, title):
         by_setting.setdefault(r.setting, []).append(r)
     part_color = dict(zip([p for p, _ in parts], ["black", "tab:orange", "tab:green",
                                                    "tab:purple"]))  # the same with runs missing
-    parts = [(part, [s for s in names if s in by_setting]) for part, names in parts]
-    parts = [(part, names) for part, names in parts if names]
-    settings = [s for _, names in parts for s in names]
-    fig, axes = plt.subplots(2, 1, figsize=(max(7.0, 0.7 * len(settings) + 2), 8.5), sharex=True)
+    columns = [(part, s) for part, names in parts for s in names if s in by_setting]
+    starts = [x for x, (part, _) in enumerate(columns) if x == 0 or columns[x - 1][0] != part]
+    fig, axes = plt.subplots(2, 1, figsize=(max(7.0, 0.7 * len(columns) + 2), 8.5), sharex=True)
     metrics = [(f"final evaluation return\n(last {last} evals, plain resets)",
                 lambda r: final_eval(r, last)),
                ("final training return\n(last 10 iterations)", final_train)]
     cut = False
     for ax, (ylabel, metric) in zip(axes, metrics):
-        x, shown, reach = 0, [], []
-        for part, names in parts:
-            for s in names:
-                v = np.array([metric(r) for r in by_setting[s]])
-                v = v[~np.isnan(v)]
-                if len(v):
-                    jitter = np.linspace(-0.15, 0.15, len(v)) if len(v) > 1 else np.zeros(1)
-                    ax.scatter(x - 0.1 + jitter, v, s=16, alpha=0.6, color=part_color[part],
-                               zorder=3, linewidths=0)
-                    mean, low, high = t_interval(v)
-                    err = None if math.isnan(low) else [[mean - low], [high - mean]]
-                    ax.errorbar(x + 0.22, mean, yerr=err, fmt="D", ms=5, capsize=3,
-                                color=part_color[part], zorder=4)
-                    shown += list(v)
-                    reach += [low, high]
-                x += 1
-            if x < len(settings):
-                ax.axvline(x - 0.5, color="gray", linewidth=0.5)
+        shown, reach = [], []
+        for x, (part, s) in enumerate(columns):
+            v = np.array([metric(r) for r in by_setting[s]])
+            v = v[~np.isnan(v)]
+            if len(v):
+                jitter = np.linspace(-0.15, 0.15, len(v)) if len(v) > 1 else np.zeros(1)
+                ax.scatter(x - 0.1 + jitter, v, s=16, alpha=0.6, color=part_color[part],
+                           zorder=3, linewidths=0)
+                mean, low, high = t_interval(v)
+                err = None if math.isnan(low) else [[mean - low], [high - mean]]
+                ax.errorbar(x + 0.22, mean, yerr=err, fmt="D", ms=5, capsize=3,
+                            color=part_color[part], zorder=4)
+                shown += list(v)
+                reach += [low, high]
+        for x in starts[1:]:  # a line between two parts
+            ax.axvline(x - 0.5, color="gray", linewidth=0.5)
         trpo = [metric(r) for r in by_setting.get("trpo", [])]
         if trpo and not np.isnan(trpo).all():
             ax.axhline(np.nanmean(trpo), color="tab:blue", linestyle="--", linewidth=1,
@@ -542,20 +535,18 @@ def plot_strips(runs, path, last, parts, title):
         ax.grid(axis="y", alpha=0.3)
     axes[0].axhline(WALKS, color="gray", linestyle=":", linewidth=1, label=f"{WALKS:.0f}")
     axes[0].legend(loc="best", fontsize="small", framealpha=0.9)
-    x = 0
-    for part, names in parts:  # part names above the top panel
-        axes[0].text(x - 0.4, 1.02, part, transform=axes[0].get_xaxis_transform(),
-                     fontsize="small", color=part_color[part])
-        x += len(names)
-
-    def n_of(s):
+    for x in starts:  # part names above the top panel
+        axes[0].text(x - 0.4, 1.02, columns[x][0], transform=axes[0].get_xaxis_transform(),
+                     fontsize="small", color=part_color[columns[x][0]])
+    labels = []
+    for _, s in columns:
         running = sum(r.in_progress for r in by_setting[s])
-        return f"n={len(by_setting[s])}" + (f", {running} running" if running else "")
-    labels = [f"{label(s)} ({n_of(s)})" for s in settings]
-    axes[1].set_xticks(range(len(settings)), labels, rotation=40, ha="right", fontsize="small")
+        labels.append(f"{label(s)} (n={len(by_setting[s])}"
+                      + (f", {running} running)" if running else ")"))
+    axes[1].set_xticks(range(len(columns)), labels, rotation=40, ha="right", fontsize="small")
+
     fig.suptitle(f"{title}\ndots: seeds; diamonds: mean with 95% Student-t interval"
                  + (" (cut at the axes)" if cut else ""))
-    fig.tight_layout()
     save(fig, path)
 
 
@@ -582,7 +573,6 @@ def plot_suite(runs, figures, last):
             ax.legend(loc="upper left", fontsize="small")
     fig.suptitle("TRPO on the MuJoCo suite: mean eval return over seeds, shaded from the "
                  "lowest to the highest seed")
-    fig.tight_layout()
     save(fig, figures / "suite_curves.png")
     scores = {s: normalised_scores(runs, [s], last)[s] for s, _ in SUITE_SIDES[:2]}
     if not any(scores.values()):
@@ -600,7 +590,6 @@ def plot_suite(runs, figures, last):
     ax.axvline(1.0, color="0.5", linewidth=0.8)
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
-    fig.tight_layout()
     save(fig, figures / "suite_profile.png")
 
 
@@ -637,7 +626,6 @@ def plot_suite_ou(runs, path, decl_path=None):
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle("The OU strategy at the v2 defaults: final eval return per seed (a line per "
                  "seed), mean and 95% t-interval")
-    fig.tight_layout()
     save(fig, path)
 
 
@@ -690,7 +678,6 @@ def plot_noise_figures(figures, steps=1000, paths=5, theta=0.15, dt=0.01):
         bottom.set(xlabel="time step", ylabel="position of the body", ylim=(-pos_lim, pos_lim))
         for ax in (top, bottom):
             ax.grid(alpha=0.3)
-        fig.tight_layout()
         save(fig, Path(figures) / name)
 
 
@@ -736,8 +723,8 @@ def plot_start_states(rows, path):
                           if ax is speed_ax else [])
             ax.invert_yaxis()
             ax.grid(axis="x", alpha=0.3)
-    fig.tight_layout()
     save(fig, path)
+
 
 
 # --------------------------------------------------------------------------- main
