@@ -276,7 +276,6 @@ def load_run_dirs(paths):
         for name in ("config.json", "progress.csv"):
             if not (run_dir / name).is_file():
                 raise BadInput(f"{run_dir}: no {name} (not a run directory of trpo_ou.py?)")
-
         config = read_json(run_dir / "config.json")
         if not isinstance(config, dict) or not isinstance(config.get("env"), str):
             raise BadInput(f"{run_dir / 'config.json'} is damaged: no env in it")
@@ -544,7 +543,6 @@ def plot_strips(runs, path, last, parts, title):
         labels.append(f"{label(s)} (n={len(by_setting[s])}"
                       + (f", {running} running)" if running else ")"))
     axes[1].set_xticks(range(len(columns)), labels, rotation=40, ha="right", fontsize="small")
-
     fig.suptitle(f"{title}\ndots: seeds; diamonds: mean with 95% Student-t interval"
                  + (" (cut at the axes)" if cut else ""))
     save(fig, path)
@@ -726,7 +724,6 @@ def plot_start_states(rows, path):
     save(fig, path)
 
 
-
 # --------------------------------------------------------------------------- main
 def main(argv=None):
     p = argparse.ArgumentParser(
@@ -809,6 +806,7 @@ def draw_study(results, figures, last):
                        "progress.csv; train some first (python experiments/reproduce.py), "
                        "or pass your run directories (python plot.py RUN_DIR ...)")
     conf = load_confirmation()
+    conf_cells, chosen = confirm_cells(conf), list((conf or {}).get("settings", {}))
     figures = out_folder(figures)
     plot_noise_figures(figures)  # needs no results
     for env in ordered({r.env for r in runs}, PAPER_FIGURES):
@@ -829,9 +827,7 @@ def draw_study(results, figures, last):
                                         **ABLATION, **SCREEN_CELLS}),
                         figures / f"sensitivity_{env}.png", last, SCREEN_PARTS,
                         f"{env}: sensitivity of each part of the OU strategy")
-        conf_cells = confirm_cells(conf)
         conf_runs = pick(env_runs, conf_cells)
-        chosen = list((conf or {}).get("settings", {}))
         if any(r.setting in chosen for r in conf_runs):  # not TRPO alone
             plot_curves(env, conf_runs, figures / f"confirmation_{env}.png",
                         f"{env}: confirmation settings against TRPO, fresh seeds")
