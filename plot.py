@@ -339,7 +339,7 @@ def smooth(steps, values, window=5):
     """Trailing moving average over `window` iterations: training returns are noisy."""
     if not len(values):  # e.g. the peer, whose progress.csv may hold no training return
         return steps, values
-    window = max(1, min(window, len(values)))
+    window = max(1, min(window, len(values) // 2))  # a short run keeps half its points
     kernel = np.ones(window) / window
     return steps[window - 1:], np.convolve(values, kernel, mode="valid")
 
