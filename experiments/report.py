@@ -372,6 +372,18 @@ def suite_block(runs, last):
                   "its plots at 1M steps")], rows)
 
 
+def suite_short_block(runs, last):
+    """The README's short suite table: ours at v2 and the peer, final eval [95% t-CI] (the
+    max of the seed-mean eval curve), and Tianshou's published TRPO."""
+    rows = []
+    for env in reproduce.SUITE:
+        sides = [pick(runs, {(env, s): SUITE_CELLS.get((env, s), [])})
+                 for s in ("trpo_v2", reproduce.PEER)]
+        rows.append([env, *(f"{finals_text(rs, last)[0]} ({best_mean_eval(rs) or '-'})"
+                            for rs in sides), PUBLISHED["tianshou"]["scores"][env]])
+    return table(["env", "ours (v2)", "the peer", "Tianshou TRPO (max, +- std over seeds)"], rows)
+
+
 def replication_block(runs, path=None):
     """The pre-declared replication (experiments/replication.json): its runs so far, and its
     one Welch test once every run of both sides has finished (no look at the estimates
@@ -839,6 +851,7 @@ def docs_blocks(results, last, runs=None):
     blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
               for key, _, cells, refs in sections()}
     blocks.update({"suite": lambda: suite_block(runs, last),
+                   "suite_short": lambda: suite_short_block(runs, last),
                    "replication": lambda: replication_block(runs),
                    "aggregate": lambda: aggregate_block(runs, last),
                    "defaults_rule": lambda: defaults_block(runs),
