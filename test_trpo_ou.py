@@ -1098,7 +1098,7 @@ def test_trainer_from_a_script_runs_on_one_thread():
     torch.set_num_threads(2)
     try:
         trpo_ou.Trainer(tiny_config())
-        assert torch.get_num_threads() == 1  # as the command line: 10-15x faster here
+        assert torch.get_num_threads() == 1  # as the command line, and faster
     finally:
         torch.set_num_threads(1)
 

@@ -271,7 +271,7 @@ def trpo_update(policy, obs, actions, advantages, *, max_kl=0.01, damping=0.1, c
         return (ratio * advantages).mean(), gaussian_kl(old_mean, old_log_std, mean, log_std).mean()
 
     surr, kl = surrogate_and_kl()
-    g = flat_grad(surr, params, retain_graph=True)
+    g, surr0 = flat_grad(surr, params, retain_graph=True), surr.item()
     fvp = fisher_vector_product(kl, params, damping)
     step_dir = conjugate_gradient(fvp, g, cg_iters)  # x ~ (F + damping I)^-1 g
     curvature = step_dir @ fvp(step_dir)  # x^T (F + damping I) x
@@ -288,11 +288,11 @@ def trpo_update(policy, obs, actions, advantages, *, max_kl=0.01, damping=0.1, c
             surr, kl = surrogate_and_kl()
         return surr.item(), kl.item()
     flat, kl, backtracks, accepted, new_surr = line_search(
-        surrogate_and_kl_at, parameters_to_vector(params).detach(), full_step, surr.item(),
-        max_kl, backtrack_coef, backtrack_iters)
+        surrogate_and_kl_at, parameters_to_vector(params).detach(), full_step, surr0, max_kl,
+        backtrack_coef, backtrack_iters)
     vector_to_parameters(flat, params)
     return {"kl": kl, "backtracks": backtracks, "accepted": int(accepted),
-            "improvement": new_surr - surr.item(), "nonfinite": 0}
+            "improvement": new_surr - surr0, "nonfinite": 0}
 
 
 # ========================================================================== advantages
@@ -470,8 +470,8 @@ class PolicyNoise:
     eps_{t-1} + sqrt(1 - rho^2) n_t within an episode, which starts from a fresh draw.
 
     With rho > 0 TRPO still uses the marginal density N(mean(s_t), std^2) of a_t, not the
-    behaviour policy's (its a_t depends on eps_{t-1}, which moved the robot to s_t): the ratios
-    are the deployed fresh-noise policy's, and the batch is a little off-policy for it."""
+    behaviour policy's (its a_t depends on eps_{t-1}, which moved the robot to s_t): the
+    ratios are the deployed fresh-noise policy's; the batch is a little off-policy for it."""
 
     def __init__(self, rng, dim, rho=0.0):
         self.rng, self.dim, self.rho, self.eps = rng, dim, rho, None  # eps: the last eps_t
@@ -506,8 +506,7 @@ def warmup_settings(cfg, rng):
 
 
 def exploration_noise(cfg, shape, rng):
-    """[OU] Part 2's noise, in units of the action half-range: the OU process (eq. 5), the
-    white-noise control (i.i.d., the OU's stationary std), or none when part 2 is off."""
+    """[OU] Part 2's noise: the OU (eq. 5), the white control (its stationary std) or none."""
     if not cfg.ou_explore:
         return ZeroNoise(shape)
     if cfg.explore_noise == "white":
@@ -602,8 +601,7 @@ COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return",
 
 class Trainer:
     """All training state; ``run()`` is the training loop. It sets torch to one thread (small
-    nets: more make it 10-15x slower) and seeds torch's RNG with cfg.seed. Only cfg.validate()
-    guards it: the CLI adds bounds, memory and [OU] parts-switched-off checks to it."""
+    nets: more are slower) and seeds torch with cfg.seed. It checks only cfg.validate()."""
 
     def __init__(self, cfg):
         cfg.validate()
@@ -822,6 +820,11 @@ def set_env_state(env, state):
 STATE = ("policy", "value", "vf_optimizer", "obs_norm", "return_norm")  # their state_dict()s
 
 
+def first_line(e):
+    """An exception's message, cut to its first line (torch's run to many)."""
+    return (str(e).strip() or type(e).__name__).splitlines()[0]
+
+
 def state_of(trainer):
     """What checkpoint.pt holds: all that continues the run bit for bit."""
     s = trainer.sampler
@@ -929,8 +932,7 @@ def load_checkpoint(path):
                                 ", which no checkpoint holds; nothing of it was run") from None
             raise UserError(f"damaged or foreign checkpoint {path}: the safe loader refused it "
                             f"({why.rstrip('.')}); nothing of it was run") from None
-        first = (str(e).strip() or type(e).__name__).splitlines()[0]
-        raise UserError(f"damaged or foreign checkpoint {path}: {first}") from None
+        raise UserError(f"damaged or foreign checkpoint {path}: {first_line(e)}") from None
     if (bad := non_numeric(ckpt)) is not None:
         raise UserError(f"refused {path}: it holds a numpy array of dtype {bad.dtype}, which no "
                         "checkpoint holds")
@@ -942,9 +944,8 @@ def load_checkpoint(path):
     except UserError as e:
         raise UserError(f"checkpoint {path} holds a bad setting: {e}") from None
     except CHECKPOINT_ERRORS as e:
-        first = (str(e).strip() or "no message").splitlines()[0]
         raise UserError(f"damaged or foreign checkpoint {path}: {type(e).__name__}: "
-                        f"{first}") from None
+                        f"{first_line(e)}") from None
     return ckpt, cfg
 
 
@@ -1014,12 +1015,13 @@ def lock_run_dir(run_dir):
         if inherited.isdigit() and os.path.samestat(os.fstat(int(inherited)), os.stat(path)):
             f = os.fdopen(int(inherited), "a+", closefd=False)
     given = f is not None
-    for mode in ("r",) if given else ("a+", "r"):  # "r": a read-only folder's lock still locks
+    if not given:
         try:
-            f = f or open(path, mode)  # noqa: SIM115 (open: the lock's life)
-            break
-        except OSError:
-            if mode == "r":
+            f = open(path, "a+")  # noqa: SIM115 (open: the lock's life)
+        except OSError:  # a read-only folder: a run.lock there still locks, read-only
+            try:
+                f = open(path)  # noqa: SIM115
+            except OSError:
                 return None
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -1187,8 +1189,7 @@ def load_policy(path):
         policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes)
         policy.load_state_dict(ckpt["policy"])
     except CHECKPOINT_ERRORS as e:
-        first = (str(e).strip() or type(e).__name__).splitlines()[0]
-        raise UserError(f"damaged policy in checkpoint {path}: {first}") from None
+        raise UserError(f"damaged policy in checkpoint {path}: {first_line(e)}") from None
     obs_norm = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
     obs_norm.load_state_dict(ckpt["obs_norm"])
     return cfg, policy, obs_norm
