@@ -691,6 +691,25 @@ def test_sigterm_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     assert ckpt["counters"][0] == len(read_rows(run / "progress.csv"))
 
 
+def test_a_stop_signal_while_a_row_is_saved_waits_for_its_checkpoint(tmp_path, monkeypatch):
+    # The race CI once met: SIGTERM between a row and its checkpoint left one row more than
+    # the checkpoint held. Here the signal arrives while the second checkpoint is built.
+    state_of, calls = trpo_ou.state_of, []
+
+    def signalled_state_of(trainer):
+        calls.append(trainer.iteration)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return state_of(trainer)
+    monkeypatch.setattr(trpo_ou, "state_of", signalled_state_of)
+    run = tmp_path / "run"
+    with pytest.raises(SystemExit) as stopped:
+        trpo_ou.train(tiny_config(), str(run), quiet=True)
+    assert stopped.value.code == 128 + signal.SIGTERM and calls == [1, 2]
+    ckpt = trpo_ou.load_checkpoint(run / "checkpoint.pt")[0]
+    assert ckpt["counters"][0] == len(read_rows(run / "progress.csv")) == 2
+
+
 def test_a_nan_batch_is_rejected_and_the_run_goes_on(monkeypatch):
     trainer = trpo_ou.Trainer(tiny_config())
     next(trainer.run())

@@ -1133,14 +1133,28 @@ def train_locked(trainer, rows, run_dir, quiet):
             raise UserError(f"{e.strerror or e} while writing {e.filename or progress}; nothing "
                             f"already written is lost: free space; {kept()}") from None
 
-    # A stop signal ends the run at once, wherever it is (a second one then does nothing):
-    # checkpoint.pt holds the last whole iteration, and a resume drops the rows after it.
-    previous, stop = {}, []
+    # A stop signal ends the run at once, wherever it is (a second one then does nothing),
+    # but while a row and its checkpoint are being written it waits for both: progress.csv
+    # then has a row per checkpointed iteration. (After a kill -9 between the two, a resume
+    # drops the rows after the checkpoint.)
+    previous, stop, saving = {}, [], []
 
     def on_signal(signum, frame):
         if not stop:
             stop.append(signum)
-            raise StopRequested(signum)
+            if not saving:
+                raise StopRequested(signum)
+
+    def save(writer, f, row):  # the row, flushed before its checkpoint
+        saving.append(row)
+        try:
+            written(lambda r: (writer.writerow(r), f.flush()), row)
+            written(atomic_write, ckpt_path, functools.partial(torch.save, state_of(trainer)),
+                    "wb")
+        finally:
+            saving.clear()
+        if stop:
+            raise StopRequested(stop[0])
     try:
         previous.update((s, signal.signal(s, on_signal)) for s in (signal.SIGINT, signal.SIGTERM))
         written(atomic_write, progress, lambda f: csv.DictWriter(f, COLUMNS).writerows(
@@ -1148,9 +1162,7 @@ def train_locked(trainer, rows, run_dir, quiet):
         with open(progress, "a", newline="") as f:
             writer, t0 = csv.DictWriter(f, COLUMNS), time.perf_counter()
             for row in trainer.run():
-                written(lambda r: (writer.writerow(r), f.flush()), row)  # before its checkpoint
-                written(atomic_write, ckpt_path, functools.partial(torch.save,
-                                                                   state_of(trainer)), "wb")
+                save(writer, f, row)
                 if not quiet:  # the speed of the whole session, not of the last iteration
                     rate = (trainer.env_steps - steps) / (time.perf_counter() - t0)
                     print(progress_line(row, cfg, rate), flush=True)
