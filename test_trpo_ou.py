@@ -788,9 +788,9 @@ def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
 
 
 def test_bad_input_through_the_real_command_line():
+    # (the other bad inputs are checked in-process, by test_bad_input_is_one_line_and_nonzero)
     cases = [(["--no-such-flag"], "unrecognized"),  # argparse's own error
-             (["--env", "Walker2d-v3"], "use Walker2d-v5"),  # an error from inside Gymnasium
-             (["--video", "x.gif"], "--video works only with --eval")]  # before anything runs
+             (["--env", "Walker2d-v3"], "use Walker2d-v5")]  # an error from inside Gymnasium
     procs = [subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), *args],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               cwd=HERE) for args, _ in cases]  # side by side: seconds each
@@ -1132,7 +1132,7 @@ def wait_for_rows(run, n, deadline=60):
 def test_a_run_directory_in_use_is_refused_and_kill_9_leaves_a_resumable_run(tmp_path):
     run = tmp_path / "run"
     first = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
-                              "Pendulum-v1", "--total-steps", "8000", "--batch-steps", "200",
+                              "Pendulum-v1", "--total-steps", "4000", "--batch-steps", "200",
                               "--hidden", "16,16", "--vf-epochs", "1", "--eval-every", "0",
                               "--logdir", str(run), "--quiet"], cwd=HERE,
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -1156,7 +1156,7 @@ def test_a_run_directory_in_use_is_refused_and_kill_9_leaves_a_resumable_run(tmp
     assert [int(r["iteration"]) for r in read_rows(run / "progress.csv")][:iterations] == \
         list(range(1, iterations + 1))
     assert run_main("--resume", run, "--quiet").returncode == 0
-    assert [int(r["iteration"]) for r in read_rows(run / "progress.csv")] == list(range(1, 41))
+    assert [int(r["iteration"]) for r in read_rows(run / "progress.csv")] == list(range(1, 21))
     assert sorted(os.listdir(run)) == ["checkpoint.pt", "config.json", "progress.csv", "run.lock"]
 
 

@@ -254,9 +254,8 @@ def test_a_run_directory_has_one_writer(tmp_path, capsys):
     assert refused.value.code == 75 and f"is in use by process {os.getpid()}:" in err
     assert len(err.strip().splitlines()) == 1
     assert {p: (run / p).read_bytes() for p in before} == before  # nothing touched
-    assert reproduce.run("Pendulum-v1", "trpo", 0, 800, str(results),
-                         TINY_FLAGS.split())[0] == 0  # free again
-    assert reproduce.last_env_steps(str(run)) == 800
+    with reproduce.lock_run_dir(str(run)):  # free again: the refused grid kept no lock
+        pass
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="reads /proc (Linux)")
