@@ -1,41 +1,23 @@
 """Figures of TRPO with and without the OU sampling strategy: your runs, and the study's.
 
-Two uses:
+    python plot.py RUN_DIR [RUN_DIR ...]  # runs of trpo_ou.py (or folders of them)
+    python plot.py [--results results] [--figures figures] [--last 3]  # the study's
 
-* ``python plot.py RUN_DIR [RUN_DIR ...]``: the learning curves of runs that ``trpo_ou.py``
-  wrote (a run directory holds config.json and progress.csv; a folder is searched for them),
-  a figure per env, ``curves_<env>.png``: evaluation (left) and training return (right)
-  against simulator steps, a line per setting. A setting is config.json's ``variant`` plus
-  every setting in which the env's runs differ (``max_kl=0.02``, say); its seeds are pooled
-  into the mean and a 95% Student-t band. Into ``--figures`` (default: a ``figures`` folder
-  beside the run directories).
-* ``python plot.py``: the study's figures, from the runs that ``experiments/reproduce.py``
-  writes into ``results/<env>/<setting>/seed<k>/``, into ``figures/``: ``fig6_walker2d.png``
-  and ``fig7_humanoid.png`` (Figures 6 and 7 of "Better Sampling Strategy for Locomotion
-  Control Tasks", with the peer sb3-contrib TRPO), ``curves_<env>.png`` for the other envs,
-  ``ablation_<env>.png`` (each part of the strategy alone), ``sensitivity_<env>.png`` (the
-  screened settings: a dot per seed, the mean and its 95% t-interval),
-  ``confirmation[_final]_<env>.png``, ``suite_curves.png`` and ``suite_profile.png`` (the 9
-  MuJoCo tasks; final scores normalised between a random policy, 0, and the peer, 1),
-  ``suite_ou_final.png`` and ``replication_Walker2d-v5.png`` (the pre-declared comparisons,
-  once all their runs are in), ``start_states.png``, and Figures 2 and 3,
-  ``fig2_gaussian_noise.png`` and ``fig3_ou_noise.png`` (a body pushed by white noise
-  barely moves, one pushed by OU noise of the same std travels far).
+Your runs: curves_<env>.png, evaluation (left) and training return (right) against simulator
+steps, a line per setting (config.json's variant plus each field in which the env's runs
+differ): the mean of its seeds and a 95% Student-t band; into a figures folder beside the
+run directories, or --figures.
 
-The tables, the statistical tests and the README/docs blocks are the report's:
-``python experiments/report.py`` (it imports this file; this file imports nothing of
-experiments/, and reads only the declarations experiments/*.json as data).
+The study's, from results/<env>/<setting>/seed<k>/ (experiments/reproduce.py) into figures/:
+Figures 6 and 7 of the paper (fig6_walker2d.png, fig7_humanoid.png) and 2 and 3
+(fig2_gaussian_noise.png, fig3_ou_noise.png), curves_, ablation_, sensitivity_ and
+confirmation[_final]_<env>.png, suite_curves.png, suite_profile.png, suite_ou_final.png,
+replication_Walker2d-v5.png and start_states.png.
 
-The 95% bands take Student's t quantile t_{0.975, df} from a table (T975 below) for df 1 to
-60, computed once with scipy.stats.t.ppf and checked against it by experiments/test_report.py,
-and beyond that from its Cornish-Fisher expansion (relative error below 1e-9), so that the
-figures need no scipy. Every file is written whole or not at all (trpo_ou.atomic_write).
-
-    python plot.py runs/Walker2d-v5_trpo_seed0_* runs/Walker2d-v5_trpo_ou_seed0_*
-    python plot.py [--results results] [--figures figures] [--last 3]
-
-Sections: settings and labels; loading runs; per-run outcomes and bands; the study's groups;
-learning curves; strip plots; the suite's figures; Figures 2 and 3; start states; main.
+The tables and tests are experiments/report.py's; it imports this file, which imports nothing
+of experiments/ (it reads its *.json as data) and no scipy: t quantiles come from a table,
+experiments/t975.json (checked against scipy by experiments/test_report.py), and beyond it
+from the Cornish-Fisher expansion. Every file is written whole or not at all.
 """
 
 import argparse
@@ -76,23 +58,8 @@ PAPER_FIGURES = {"Walker2d-v5": "fig6_walker2d.png", "Humanoid-v5": "fig7_humano
 WALKS = 1000.0  # final eval return above this: the policy walks from a plain reset
 GRID = 200
 SAVE = {"dpi": 120, "metadata": {"Software": None}}  # no version stamp: reruns give equal files
-# t_{0.975, df} for df = 1..60, scipy.stats.t.ppf(0.975, df) as printed by repr().
-T975 = (
-    12.706204736174694, 4.302652729749462, 3.1824463052837078, 2.7764451051977934,
-    2.5705818356363146, 2.4469118511449786, 2.364624251592784, 2.306004135204166,
-    2.262157162798205, 2.228138851986274, 2.200985160091639, 2.1788128296672284,
-    2.1603686564627913, 2.144786687917804, 2.131449545559776, 2.1199052992212546,
-    2.1098155778333156, 2.1009220402410382, 2.0930240544083087, 2.085963447265864,
-    2.0796138447276795, 2.0738730679040254, 2.0686576104190486, 2.0638985616280245,
-    2.0595385527532972, 2.0555294386428735, 2.0518305164802846, 2.0484071417952454,
-    2.045229642132703, 2.0422724563012378, 2.039513446396408, 2.0369333434601016,
-    2.0345152974493383, 2.0322445093177186, 2.030107928250343, 2.0280940009804502,
-    2.0261924630291093, 2.0243941639119694, 2.022690920036761, 2.021075390306273,
-    2.019540970441376, 2.0180817028184443, 2.016692199227824, 2.0153675744437636,
-    2.014103388880846, 2.012895598919429, 2.0117405137297655, 2.010634757624232,
-    2.0095752371292392, 2.008559112100761, 2.007583770315836, 2.006646805061688,
-    2.0057459953178687, 2.0048792881880564, 2.0040447832891455, 2.003240718847872,
-    2.002465459291007, 2.0017174841452356, 2.000995378088267, 2.0002978220142604)
+# t_{0.975, df} for df = 1..60: scipy.stats.t.ppf's, computed once (experiments/test_report.py).
+T975 = tuple(json.loads((STUDY / "t975.json").read_text())["t975"])
 Z975 = 1.959963984540054  # the normal quantile, the limit of T975
 
 
@@ -173,9 +140,8 @@ class Run:
 def read_progress(path, strict=False):
     """(env_steps, train_return, eval_return) of each row of a progress.csv, NaN for empty
     cells or a missing column (the peer's has fewer columns than ours; older ones lack some).
-
-    ``strict``: a row that does not parse (cut short, or not a number) is a BadInput that
-    names its line; otherwise it is dropped (the study's runs may be being written)."""
+    A row that does not parse (cut short, or not a number) is dropped (the study's runs may be
+    being written), or with ``strict`` is a BadInput that names its line."""
     def num(row, col, name):
         text = row[col[name]].strip() if name in col else ""
         return float(text) if text else math.nan
