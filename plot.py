@@ -14,10 +14,10 @@ Figures 6 and 7 of the paper (fig6_walker2d.png, fig7_humanoid.png) and 2 and 3
 confirmation[_final]_<env>.png, suite_curves.png, suite_profile.png, suite_ou_final.png,
 replication_Walker2d-v5.png and start_states.png.
 
-The tables and tests are experiments/report.py's; it imports this file, which imports nothing
-of experiments/ (it reads its *.json as data) and no scipy: t quantiles come from a table,
-experiments/t975.json (checked against scipy by experiments/test_report.py), and beyond it
-from the Cornish-Fisher expansion. Every file is written whole or not at all.
+The tables and statistical tests are experiments/report.py's; it imports this file, which
+imports nothing of experiments/ (it reads its *.json as data) and no scipy: t quantiles come
+from a table, experiments/t975.json (checked against scipy by experiments/test_report.py),
+and beyond it from the Cornish-Fisher expansion. Every file is written whole or not at all.
 """
 
 import argparse
@@ -41,7 +41,7 @@ matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend
 
 # --------------------------------------------------------------------------- settings, labels
 ROOT = Path(__file__).resolve().parent
-STUDY = ROOT / "experiments"  # the declarations of the pre-declared groups (JSON, data only)
+STUDY = ROOT / "experiments"  # read as data only: its declarations (JSON) and t975.json
 STUDY_STEPS = 1_000_000  # the budget of every run of the study (experiments/reproduce.py's)
 ENVS = ("Walker2d-v5", "Humanoid-v5")
 SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
@@ -503,11 +503,9 @@ def plot_strips(runs, path, last, parts, title):
     for x in starts:  # part names above the top panel
         axes[0].text(x - 0.4, 1.02, columns[x][0], transform=axes[0].get_xaxis_transform(),
                      fontsize="small", color=part_color[columns[x][0]])
-    labels = []
-    for _, s in columns:
-        running = sum(r.in_progress for r in by_setting[s])
-        labels.append(f"{label(s)} (n={len(by_setting[s])}"
-                      + (f", {running} running)" if running else ")"))
+    running = {s: sum(r.in_progress for r in by_setting[s]) for _, s in columns}
+    labels = [f"{label(s)} (n={len(by_setting[s])}"
+              + (f", {running[s]} running)" if running[s] else ")") for _, s in columns]
     axes[1].set_xticks(range(len(columns)), labels, rotation=40, ha="right", fontsize="small")
     fig.suptitle(f"{title}\ndots: seeds; diamonds: mean with 95% Student-t interval"
                  + (" (cut at the axes)" if cut else ""))
@@ -598,8 +596,7 @@ def plot_replication(runs, path, decl_path=None):
     table: nothing shown before)."""
     decl, sides, finished, complete = replication_runs(runs, decl_path)
     if not complete:
-        warn(f"not every run of experiments/replication.json has finished: {path.name} not "
-             "drawn")
+        warn(f"not every run of experiments/replication.json has finished: {path.name} not drawn")
         return
     plot_strips(finished[sides[0]] + finished[sides[1]], path, decl["last_evals"],
                 [("baseline", [sides[0]]), ("declared setting", [sides[1]])],
