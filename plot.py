@@ -301,11 +301,17 @@ def final_train(run, last_train=10):
     return run.train_return[-last_train:].mean() if len(run.train_return) else math.nan
 
 
-def smooth(steps, values, window=5):
-    """Trailing moving average over `window` iterations: training returns are noisy."""
+def smooth_window(n, window=5):
+    """The iterations averaged in a run of ``n`` training returns: a short run keeps half
+    its points."""
+    return max(1, min(window, n // 2))
+
+
+def smooth(steps, values):
+    """Trailing moving average over smooth_window iterations: training returns are noisy."""
     if not len(values):  # e.g. the peer, whose progress.csv may hold no training return
         return steps, values
-    window = max(1, min(window, len(values) // 2))  # a short run keeps half its points
+    window = smooth_window(len(values))
     kernel = np.ones(window) / window
     return steps[window - 1:], np.convolve(values, kernel, mode="valid")
 
@@ -422,10 +428,13 @@ def plot_curves(env, runs, path, title):
     if short:  # a setting's band ends where its shortest run does
         warn(f"{path.name}: runs shorter than the others of their setting, its curve cut at "
              "the shortest: " + ", ".join(short))
+    windows = [smooth_window(len(r.train_return)) for r in runs if len(r.train_return)] or [5]
+    low, high = min(windows), max(windows)  # the title says what was averaged: "2-5", say
+    span = f"{low}" if low == high else f"{low}-{high}"
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), sharex=True)
     panels = [("evaluation return (mean action, plain resets)",
                lambda r: (r.eval_steps, r.eval_return)),
-              ("training return (smoothed, 5 iterations)",
+              ("training return" + ("" if span == "1" else f" (smoothed, {span} iterations)"),
                lambda r: smooth(r.train_steps, r.train_return))]
     others = iter(plt.get_cmap("tab10").colors[4:] * 4)  # colours for settings not in COLORS
     colors = {s: COLORS.get(s) or next(others) for s in settings}

@@ -1512,6 +1512,25 @@ def test_plot_draws_a_users_runs_a_figure_per_env_seeds_pooled(user_runs, tmp_pa
     assert "the runs are of 2 envs (Other-v0, Pendulum-v1): one figure per env" in err
 
 
+def test_the_training_panel_says_how_many_iterations_it_averages(user_runs, monkeypatch):
+    titles = []
+
+    def keep_titles(fig, path):
+        titles.append([ax.get_title() for ax in fig.axes])
+        plot.plt.close(fig)
+    monkeypatch.setattr(plot, "save", keep_titles)
+    runs = plot.load_run_dirs([user_runs])  # 4 iterations each: 2 averaged, not 5
+    plot.plot_curves("Pendulum-v1", runs, None, "")
+    one = dataclasses.replace(runs[0], train_steps=runs[0].train_steps[:3],
+                              train_return=runs[0].train_return[:3])  # 1 averaged
+    plot.plot_curves("Pendulum-v1", [one], None, "")
+    plot.plot_curves("Pendulum-v1", [one, *runs], None, "")
+    assert [t[1] for t in titles] == ["training return (smoothed, 2 iterations)",
+                                      "training return",
+                                      "training return (smoothed, 1-2 iterations)"]
+    assert plot.smooth_window(100) == 5 and plot.smooth_window(9) == 4  # the study's runs: 5
+
+
 @pytest.mark.parametrize("damage, message", [
     ("empty folder", "no run in it (a run directory of trpo_ou.py holds config.json"),
     ("no config.json", "no config.json (not a run directory of trpo_ou.py?)"),
