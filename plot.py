@@ -16,8 +16,8 @@ replication_Walker2d-v5.png and start_states.png.
 
 The tables and statistical tests are experiments/report.py's; it imports this file, which
 imports nothing of experiments/ (it reads its *.json as data) and no scipy: t quantiles come
-from a table, experiments/t975.json (checked against scipy by experiments/test_report.py),
-and beyond it from the Cornish-Fisher expansion. Every file is written whole or not at all.
+from a table, T975 (checked against scipy by experiments/test_report.py), and beyond it
+from the Cornish-Fisher expansion. Every file is written whole or not at all.
 """
 
 import argparse
@@ -41,7 +41,7 @@ matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend
 
 # --------------------------------------------------------------------------- settings, labels
 ROOT = Path(__file__).resolve().parent
-STUDY = ROOT / "experiments"  # read as data only: its declarations (JSON) and t975.json
+STUDY = ROOT / "experiments"  # read as data only: the declarations of its groups (JSON)
 STUDY_STEPS = 1_000_000  # the budget of every run of the study (experiments/reproduce.py's)
 ENVS = ("Walker2d-v5", "Humanoid-v5")
 SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
@@ -58,8 +58,23 @@ PAPER_FIGURES = {"Walker2d-v5": "fig6_walker2d.png", "Humanoid-v5": "fig7_humano
 WALKS = 1000.0  # final eval return above this: the policy walks from a plain reset
 GRID = 200
 SAVE = {"dpi": 120, "metadata": {"Software": None}}  # no version stamp: reruns give equal files
-# t_{0.975, df} for df = 1..60: scipy.stats.t.ppf's, computed once (experiments/test_report.py).
-T975 = tuple(json.loads((STUDY / "t975.json").read_text())["t975"])
+# t_{0.975, df} for df = 1..60, scipy.stats.t.ppf(0.975, df) as printed by repr().
+T975 = (
+    12.706204736174694, 4.302652729749462, 3.1824463052837078, 2.7764451051977934,
+    2.5705818356363146, 2.4469118511449786, 2.364624251592784, 2.306004135204166,
+    2.262157162798205, 2.228138851986274, 2.200985160091639, 2.1788128296672284,
+    2.1603686564627913, 2.144786687917804, 2.131449545559776, 2.1199052992212546,
+    2.1098155778333156, 2.1009220402410382, 2.0930240544083087, 2.085963447265864,
+    2.0796138447276795, 2.0738730679040254, 2.0686576104190486, 2.0638985616280245,
+    2.0595385527532972, 2.0555294386428735, 2.0518305164802846, 2.0484071417952454,
+    2.045229642132703, 2.0422724563012378, 2.039513446396408, 2.0369333434601016,
+    2.0345152974493383, 2.0322445093177186, 2.030107928250343, 2.0280940009804502,
+    2.0261924630291093, 2.0243941639119694, 2.022690920036761, 2.021075390306273,
+    2.019540970441376, 2.0180817028184443, 2.016692199227824, 2.0153675744437636,
+    2.014103388880846, 2.012895598919429, 2.0117405137297655, 2.010634757624232,
+    2.0095752371292392, 2.008559112100761, 2.007583770315836, 2.006646805061688,
+    2.0057459953178687, 2.0048792881880564, 2.0040447832891455, 2.003240718847872,
+    2.002465459291007, 2.0017174841452356, 2.000995378088267, 2.0002978220142604)
 Z975 = 1.959963984540054  # the normal quantile, the limit of T975
 
 
