@@ -627,8 +627,8 @@ def test_same_seed_gives_identical_progress(tmp_path):
 
 @pytest.mark.parametrize("env_id", ["Hopper-v5", "Humanoid-v5"])
 def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(tmp_path, monkeypatch, env_id):
-    cfg = tiny_config(env=env_id, ou_start=True, ou_explore=True, total_steps=3000,
-                      policy_noise_rho=0.5)  # its noise state crosses the checkpoint too
+    cfg = tiny_config(env=env_id, ou_start=True, ou_explore=True, total_steps=2000,
+                      batch_steps=200, policy_noise_rho=0.5)  # its noise crosses the checkpoint
     trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
     original, checkpoints = trpo_ou.atomic_write, []
 
