@@ -15,6 +15,7 @@ import math
 import os
 import pickle
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -868,6 +869,40 @@ def test_missing_mujoco_says_how_to_install_it(tmp_path):
     assert len(out.stderr.strip().splitlines()) == 1 and "pip install" in out.stderr
 
 
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("short") / "run"
+    trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)
+    return run
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("no iteration column", "is damaged or not trpo_ou.py's: its header has no iteration"),
+    ("random bytes", "is damaged or not trpo_ou.py's: its header has no iteration"),
+    ("a column of the user's", "it has columns trpo_ou.py does not write (note)"),
+    ("deleted", "No such file or directory): a resume needs its rows up to the checkpoint"),
+])
+def test_a_damaged_progress_csv_is_refused_on_resume_and_nothing_changes(
+        short_run, tmp_path, damage, message):
+    run = tmp_path / "run"
+    shutil.copytree(short_run, run)
+    progress = run / "progress.csv"
+    lines = progress.read_text().splitlines(keepends=True)
+    if damage == "no iteration column":
+        progress.write_text("".join(lines).replace("iteration,", "iter,", 1))
+    elif damage == "random bytes":
+        progress.write_bytes(np.random.default_rng(0).bytes(300).replace(b"\0", b"x"))
+    elif damage == "a column of the user's":
+        progress.write_text("".join(line.rstrip("\r\n") + ",note\r\n" for line in lines))
+    else:
+        progress.unlink()
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    out = run_main("--resume", run, "--total-steps", 800)  # config.json would change
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr, out.stderr
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+
+
 def test_damaged_checkpoint_and_existing_run_are_refused_without_damage(tmp_path):
     run = tmp_path / "run"
     assert run_main("--env", "Pendulum-v1", "--total-steps", "400", "--batch-steps", "200",
@@ -1455,7 +1490,6 @@ def test_evaluate_scores_the_mean_action_from_plain_resets(tmp_path):
 # ---------------------------------------------------------------- plot.py
 # plot.py's own mode: the learning curves of the runs of trpo_ou.py (the study's figures
 # and tables are tested in experiments/).
-import shutil  # this section's own imports
 
 import plot
 

@@ -987,15 +987,35 @@ def resume_trainer(run_dir, total_steps=None):
         load_state(trainer, ckpt)
     except CHECKPOINT_ERRORS as e:
         raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
+    rows = kept_rows(os.path.join(run_dir, "progress.csv"), trainer.iteration)
     if total_steps is not None and total_steps != cfg.total_steps:  # its own: nothing to do
         if total_steps <= trainer.env_steps:
             raise UserError(f"{run_dir} already has {trainer.env_steps:,} steps: "
                             "--total-steps must be more")
         cfg.total_steps = config["total_steps"] = total_steps  # the checkpoint gets it too
         atomic_write(os.path.join(run_dir, "config.json"), lambda f: json.dump(config, f, indent=2))
-    with open(os.path.join(run_dir, "progress.csv"), newline="", errors="replace") as f:
-        return trainer, [r for r in csv.DictReader(f) if None not in r.values() and None not in r
-                         and r["iteration"].isdigit() and int(r["iteration"]) <= trainer.iteration]
+    return trainer, rows
+
+
+def kept_rows(progress, iterations):
+    """The whole rows of ``progress`` (progress.csv) up to iteration ``iterations``, the
+    checkpoint's: a torn or later row is dropped, to be recomputed. A file that is not one
+    trpo_ou.py writes is refused, and left as it was."""
+    try:
+        with open(progress, newline="", errors="replace") as f:
+            reader = csv.DictReader(f)
+            header = reader.fieldnames or []
+            unknown = sorted(set(header) - set(COLUMNS))
+            if unknown or "iteration" not in header:
+                raise UserError(f"{progress} is damaged or not trpo_ou.py's: " + (
+                    "its header has no iteration column" if "iteration" not in header else
+                    f"it has columns trpo_ou.py does not write ({', '.join(unknown)})") +
+                    "; it is left as it was")
+            return [r for r in reader if None not in r.values() and None not in r
+                    and r["iteration"].isdigit() and int(r["iteration"]) <= iterations]
+    except (OSError, csv.Error) as e:
+        raise UserError(f"cannot read {progress} ({getattr(e, 'strerror', None) or e}): a "
+                        "resume needs its rows up to the checkpoint") from None
 
 
 def lock_run_dir(run_dir):
