@@ -970,6 +970,17 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
         pytest.skip(f"rendering unavailable here: {e}")
     assert len(returns) == 1  # with a video, only the filmed episode is played
     assert sorted(os.listdir(tmp_path)) == ["clip.gif", "run"]  # no temporary left
+    if sys.platform.startswith("linux"):  # an empty MUJOCO_GL is an unset one: egl
+        class Chosen(Exception):
+            pass
+
+        def chosen(*args, **kwargs):  # no filming: only the back end chosen is checked
+            raise Chosen(os.environ["MUJOCO_GL"])
+        with monkeypatch.context() as m:
+            m.setenv("MUJOCO_GL", "")
+            m.setattr(trpo_ou, "make_env", chosen)
+            with pytest.raises(Chosen, match="^egl$"):
+                trpo_ou.watch(str(tmp_path / "run"), video=str(tmp_path / "empty.gif"))
     with open(path, "rb") as f:
         assert f.read(6) in (b"GIF89a", b"GIF87a")
     from PIL import Image
@@ -997,16 +1008,19 @@ def test_a_renderer_that_fails_or_a_bad_mujoco_gl_is_one_line(tmp_path):
     trpo_ou.train(tiny_config(env="InvertedPendulum-v5", total_steps=400, batch_steps=200),
                   str(tmp_path / "run"), quiet=True)
     bad_gl = "trpo_ou.py: error: invalid value for environment variable MUJOCO_GL: bogus ("
-    for gl, message in (("glx", "trpo_ou.py: error: rendering failed (RuntimeError: "),
-                        ("bogus", bad_gl)):
-        # Gymnasium's renderer refuses glx on any machine; its half-made viewer's __del__
-        # fails in turn, which Python would print as a traceback.
-        out = subprocess.run([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--eval",
-                              str(tmp_path / "run"), "--video", str(tmp_path / "clip.gif")],
-                             capture_output=True, text=True, timeout=120, check=False,
-                             env={**os.environ, "MUJOCO_GL": gl})
-        assert out.returncode == 1 and out.stderr.startswith(message), (gl, out.stderr)
-        assert len(out.stderr.strip().splitlines()) == 1, (gl, out.stderr)
+    failed = "trpo_ou.py: error: rendering failed ("
+    # Gymnasium's renderer refuses glx on any machine; its half-made viewer's __del__ fails in
+    # turn, which Python would print as a traceback. GLFW without a display warns twice first.
+    cases = {"glx": failed + "RuntimeError: ", "bogus": bad_gl, "glfw": failed}
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    procs = {gl: subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--eval",
+                                   str(tmp_path / "run"), "--video", str(tmp_path / f"{gl}.gif")],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  env={**env, "MUJOCO_GL": gl}) for gl in cases}  # side by side
+    for gl, message in cases.items():
+        _, err = procs[gl].communicate(timeout=120)
+        assert procs[gl].returncode == 1 and err.startswith(message), (gl, err)
+        assert len(err.strip().splitlines()) == 1, (gl, err)
     assert sorted(os.listdir(tmp_path)) == ["run"]
 
 

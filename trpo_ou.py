@@ -1241,8 +1241,8 @@ def watch(path, episodes=None, video=None):
     if video and not os.access(folder, os.W_OK):  # a read-only mount too, even for root
         raise UserError(f"--video {video}: its folder cannot be written")
     cfg, policy, obs_norm = load_policy(path)
-    if video and sys.platform.startswith("linux"):
-        os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen: no display needed
+    if video and sys.platform.startswith("linux") and not os.environ.get("MUJOCO_GL"):
+        os.environ["MUJOCO_GL"] = "egl"  # off-screen: no display needed (unset or empty)
     env = make_env(cfg.env, render_mode="rgb_array" if video else None)
     if (env.observation_space.shape[0], env.action_space.shape[0]) != \
             (len(obs_norm.mean), len(policy.log_std)):
@@ -1259,8 +1259,10 @@ def watch(path, episodes=None, video=None):
         if episode == 0 and t % every == 0:
             frames.append(env.render())
     try:
-        returns, lengths = evaluate(env, policy, obs_norm, episodes, cfg.eval_seed,
-                                    film if video else None)
+        with warnings.catch_warnings():  # GLFW warns before it fails (no display): one line
+            warnings.filterwarnings("ignore", module="glfw")
+            returns, lengths = evaluate(env, policy, obs_norm, episodes, cfg.eval_seed,
+                                        film if video else None)
     except Exception as e:  # no EGL, no OSMesa, no pygame ...: with a video, rendering may fail
         if not video:
             raise
