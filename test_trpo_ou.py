@@ -1294,8 +1294,10 @@ def test_a_checkpoint_with_bad_settings_or_object_arrays_is_one_line(tmp_path):
 
 def test_trpo_update_refuses_actions_that_would_broadcast():
     policy, obs, actions = _policy_batch()  # act_dim 2; (n,) actions would broadcast to (n, n)
-    with pytest.raises(AssertionError):
-        trpo_ou.trpo_update(policy, obs, actions[:, 0], torch.randn(obs.shape[0]))
+    n = obs.shape[0]
+    for bad in [(actions[:, 0], torch.randn(n)), (actions, torch.randn(n, 1))]:  # a ValueError:
+        with pytest.raises(ValueError, match=r"trpo_update: actions \("):  # python -O keeps it
+            trpo_ou.trpo_update(policy, obs, *bad)
 
 
 def test_a_new_run_that_cannot_take_its_lock_leaves_nothing(tmp_path, monkeypatch):

@@ -262,7 +262,9 @@ def trpo_update(policy, obs, actions, advantages, *, max_kl=0.01, damping=0.1, c
     params = list(policy.parameters())
     with torch.no_grad():  # clone: forward returns the log_std parameter itself
         old_mean, old_log_std = (t.clone() for t in policy(obs))
-        assert actions.shape == old_mean.shape and advantages.shape == old_mean.shape[:1]
+        if actions.shape != old_mean.shape or advantages.shape != old_mean.shape[:1]:
+            raise ValueError(f"trpo_update: actions {tuple(actions.shape)} and advantages "
+                             f"{tuple(advantages.shape)} must be {tuple(old_mean.shape)} and (n,)")
         old_logp = gaussian_log_prob(actions, old_mean, old_log_std)
 
     def surrogate_and_kl():  # L = mean(pi / pi_old A) and mean KL(old || new)
