@@ -216,7 +216,7 @@ def load_runs(results):
         # finished: at its budget and at the study's; a shorter run is no final score of it
         runs.append(make_run(run_dir.parts[-3], run_dir.parts[-2], seed, rows,
                              max(total or 0, STUDY_STEPS)))
-    running = [r.name for r in runs if r.in_progress]
+    running = [r.name for r in runs if r.in_progress and r.name not in short]  # said once
     for names, what in ((no_eval, "have no evaluation yet, skipped"),
                         (short, (f"have a budget below the study's {STUDY_STEPS:,} steps, "
                                  "so they count as unfinished")),
@@ -776,8 +776,9 @@ def draw_runs(paths, figures=None):
         warn(f"the runs are of {len(envs)} envs ({', '.join(envs)}): one figure per env")
     for env in envs:
         rs = [r for r in runs if r.env == env]
+        n, k = len(rs), len({r.setting for r in rs})
         plot_curves(env, rs, figures / f"curves_{env}.png",
-                    f"{env}: {len(rs)} runs of {len({r.setting for r in rs})} settings")
+                    f"{env}: {n} run{'s' * (n > 1)} of {k} setting{'s' * (k > 1)}")
 
 
 def draw_study(results, figures, last):

@@ -1562,11 +1562,13 @@ def test_plot_draws_a_users_runs_a_figure_per_env_seeds_pooled(user_runs, tmp_pa
     assert "the runs are of 2 envs (Other-v0, Pendulum-v1): one figure per env" in err
 
 
-def test_the_training_panel_says_how_many_iterations_it_averages(user_runs, monkeypatch):
-    titles = []
+def test_the_training_panel_says_how_many_iterations_it_averages(user_runs, monkeypatch,
+                                                                 tmp_path):
+    titles, suptitles = [], []
 
     def keep_titles(fig, path):
         titles.append([ax.get_title() for ax in fig.axes])
+        suptitles.append(fig.get_suptitle())
         plot.plt.close(fig)
     monkeypatch.setattr(plot, "save", keep_titles)
     runs = plot.load_run_dirs([user_runs])  # 4 iterations each: 2 averaged, not 5
@@ -1579,6 +1581,10 @@ def test_the_training_panel_says_how_many_iterations_it_averages(user_runs, monk
                                       "training return",
                                       "training return (smoothed, 1-2 iterations)"]
     assert plot.smooth_window(100) == 5 and plot.smooth_window(9) == 4  # the study's runs: 5
+    plot.draw_runs([user_runs / "trpo0"], tmp_path)
+    plot.draw_runs([user_runs], tmp_path)
+    assert [t.split("\n")[0] for t in suptitles[-2:]] == ["Pendulum-v1: 1 run of 1 setting",
+                                                          "Pendulum-v1: 3 runs of 2 settings"]
 
 
 @pytest.mark.parametrize("damage, message", [
@@ -1663,6 +1669,7 @@ def test_a_run_short_of_the_studys_budget_is_not_finished(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "budget below the study's 1,000,000 steps, so they count as unfinished: " \
         "Walker2d-v5/trpo/seed2" in err and "seed1 has no readable config.json" in err
+    assert "in progress" not in err  # said once: a short run is not also "in progress"
 
 
 def test_seeds_text_joins_runs_of_seeds():
