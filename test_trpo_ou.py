@@ -1024,6 +1024,22 @@ def test_a_renderer_that_fails_or_a_bad_mujoco_gl_is_one_line(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["run"]
 
 
+def test_a_write_that_fails_otherwise_does_not_say_free_space(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    original = trpo_ou.atomic_write
+
+    def folder_gone(path, *args):  # the run directory deleted under a live run, say
+        if path.endswith("checkpoint.pt"):
+            raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), path)
+        return original(path, *args)
+    monkeypatch.setattr(trpo_ou, "atomic_write", folder_gone)
+    out = run_main("--env", "Pendulum-v1", "--logdir", run, *TINY_FLAGS.split(),
+                   "--total-steps", "200")
+    assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "No such file or directory while writing " in out.stderr
+    assert "free space" not in out.stderr and "start it again with --overwrite" in out.stderr
+
+
 def test_a_full_disk_is_one_line_and_loses_nothing(tmp_path, monkeypatch):
     run = tmp_path / "run"
     trpo_ou.train(tiny_config(total_steps=400, batch_steps=200), str(run), quiet=True)

@@ -707,6 +707,7 @@ import argparse
 import contextlib
 import copy
 import csv
+import errno
 import functools
 import importlib.metadata
 import json
@@ -1151,9 +1152,10 @@ def train_locked(trainer, rows, run_dir, quiet):
     def written(write, *args):  # a failed write (a full disk): one line, and what is kept
         try:
             write(*args)
-        except OSError as e:
+        except OSError as e:  # the fix: free space, or what the error says
+            fix = "free space; " if e.errno in (errno.ENOSPC, errno.EDQUOT) else ""
             raise UserError(f"{e.strerror or e} while writing {e.filename or progress}; nothing "
-                            f"already written is lost: free space; {kept()}") from None
+                            f"already written is lost: {fix}{kept()}") from None
 
     # A stop signal ends the run at once, wherever it is (a second one then does nothing),
     # but while a row and its checkpoint are being written it waits for both: progress.csv
