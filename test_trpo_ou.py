@@ -1132,6 +1132,11 @@ def test_eval_of_a_folder_without_checkpoint_is_one_line(tmp_path):
     assert out.returncode == 1 and "no checkpoint at" in out.stderr and out.stderr.count("\n") == 1
     out = run_main("--eval", str(tmp_path / "cell" / "policy_seed0.pt"), "--episodes", "1")
     assert out.returncode == 0 and "Pendulum-v1: 1 episode, return" in out.stdout
+    os.makedirs(tmp_path / "run" / "checkpoint.pt")  # a folder where the file should be
+    for args in (["--eval", tmp_path / "run"], ["--resume", tmp_path / "run"]):
+        out = run_main(*args)
+        assert out.returncode == 1 and out.stderr == f"trpo_ou.py: error: no checkpoint at " \
+            f"{tmp_path / 'run' / 'checkpoint.pt'}: it is a folder\n", out.stderr
 
 
 # ---------------------------------------------------------------- learning

@@ -917,9 +917,10 @@ def load_checkpoint(path):
     """The checkpoint dict of a checkpoint file or run directory, and its Config. It is read
     by torch's safe loader (weights_only): a file that asks to build anything else, a
     pickle payload that would run code among them, is refused and nothing of it runs."""
-    path = os.path.join(path, "checkpoint.pt") if os.path.isdir(path) else path
+    if os.path.isdir(path) and not os.path.normpath(path).endswith(".pt"):  # a run directory
+        path = os.path.join(path, "checkpoint.pt")
     if not os.path.isfile(path):
-        raise UserError(f"no checkpoint at {path}")
+        raise UserError(f"no checkpoint at {path}" + (": it is a folder" * os.path.isdir(path)))
     try:
         with torch.serialization.safe_globals(checkpoint_types()), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch's on foreign pickles: the error says it
