@@ -1024,6 +1024,20 @@ def test_a_renderer_that_fails_or_a_bad_mujoco_gl_is_one_line(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["run"]
 
 
+def test_a_run_that_never_steps_says_so_and_hints_name_the_command_used(tmp_path,
+                                                                        monkeypatch):
+    out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "a", *TINY_FLAGS.split(),
+                   "--total-steps", "200", "--log-std-init", "100")  # every step non-finite
+    assert out.returncode == 0 and "watch it: python trpo_ou.py --eval " in out.stdout
+    assert out.stderr == "note: no TRPO step of this session was accepted (its rows of " \
+        "progress.csv: accepted 0), so the policy did not change: check its settings\n"
+    monkeypatch.setattr(sys, "argv", ["/somewhere/bin/trpo-ou"])  # pip install .'s command
+    out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "b", *TINY_FLAGS.split(),
+                   "--total-steps", "200")
+    assert out.returncode == 0 and out.stderr == "", out.stderr  # its step was accepted
+    assert f"watch it: trpo-ou --eval {tmp_path / 'b'}\n" in out.stdout
+
+
 def test_a_write_that_fails_otherwise_does_not_say_free_space(tmp_path, monkeypatch):
     run = tmp_path / "run"
     original = trpo_ou.atomic_write

@@ -823,6 +823,12 @@ def set_env_state(env, state):
 STATE = ("policy", "value", "vf_optimizer", "obs_norm", "return_norm")  # their state_dict()s
 
 
+def command():
+    """How this file was started, for the commands it suggests: ``trpo-ou`` (pip install .)
+    or the script itself (also when another script calls train())."""
+    return "trpo-ou" if os.path.basename(sys.argv[0]) == "trpo-ou" else "python trpo_ou.py"
+
+
 def first_line(e):
     """An exception's message, cut to its first line (torch's run to many)."""
     return (str(e).strip() or type(e).__name__).splitlines()[0]
@@ -1146,8 +1152,8 @@ def train_locked(trainer, rows, run_dir, quiet):
     progress, ckpt_path = (os.path.join(run_dir, n) for n in ("progress.csv", "checkpoint.pt"))
 
     def kept():  # what a stopped run keeps, and how to go on
-        return (f"checkpoint.pt holds its last whole iteration; continue with: python "
-                f"trpo_ou.py --resume {run_dir}" if os.path.exists(ckpt_path) else
+        return (f"checkpoint.pt holds its last whole iteration; continue with: {command()} "
+                f"--resume {run_dir}" if os.path.exists(ckpt_path) else
                 "there is no checkpoint yet; start it again with --overwrite")
 
     def written(write, *args):  # a failed write (a full disk): one line, and what is kept
@@ -1185,9 +1191,10 @@ def train_locked(trainer, rows, run_dir, quiet):
         written(atomic_write, progress, lambda f: csv.DictWriter(f, COLUMNS).writerows(
             [dict(zip(COLUMNS, COLUMNS)), *rows]))  # the header, the kept rows: the rest is redone
         with open(progress, "a", newline="") as f:
-            writer, t0 = csv.DictWriter(f, COLUMNS), time.perf_counter()
+            writer, t0, accepted = csv.DictWriter(f, COLUMNS), time.perf_counter(), False
             for row in trainer.run():
                 save(writer, f, row)
+                accepted = accepted or row["accepted"]
                 if not quiet:  # the speed of the whole session, not of the last iteration
                     rate = (trainer.env_steps - steps) / (time.perf_counter() - t0)
                     print(progress_line(row, cfg, rate), flush=True)
@@ -1200,7 +1207,10 @@ def train_locked(trainer, rows, run_dir, quiet):
     print(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f}, the mean of "
           f"{plural(cfg.eval_episodes, 'episode')} from eval seeds {cfg.eval_seed}+ (--eval "
           f"scores 10 by default), {trainer.time_s / 60:.1f} min of training; watch it: "
-          f"python trpo_ou.py --eval {run_dir}")
+          f"{command()} --eval {run_dir}")
+    if not accepted:  # a policy that never changed: say so, beside the numbers
+        print("note: no TRPO step of this session was accepted (its rows of progress.csv: "
+              "accepted 0), so the policy did not change: check its settings", file=sys.stderr)
     return trainer
 
 
