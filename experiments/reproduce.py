@@ -119,6 +119,13 @@ class DamagedFile(ValueError):
     """A declaration (or another JSON file of the project) that does not parse; one line."""
 
 
+def step_count(text):
+    """A step count as trpo_ou.py reads one: 1000000, 1_000_000 or 1e6."""
+    sys.path.insert(0, ROOT)
+    import trpo_ou  # only here: it brings torch
+    return trpo_ou.count(text)
+
+
 def read_json(path):
     """The JSON of ``path``; one that does not parse is a DamagedFile that names it."""
     with open(path) as f:
@@ -622,7 +629,8 @@ def grid(argv):
                    "runs of Walker2d-v5)")
     p.add_argument("--seeds", nargs="+", type=int, help="the seeds to run for each selected "
                    "cell (default: the group's own), new ones included")
-    p.add_argument("--total-steps", type=int, default=TOTAL_STEPS, help="budget of each run")
+    p.add_argument("--total-steps", type=step_count, default=TOTAL_STEPS,
+                   help="budget of each run (1000000, 1_000_000 or 1e6)")
     p.add_argument("--results", default=os.path.join(ROOT, "results"),
                    help="folder of <env>/<setting>/seed<k>/ (default: results/ in the "
                         "repository); with --scheduler, one that every worker sees")

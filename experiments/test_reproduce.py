@@ -587,6 +587,10 @@ def test_print_commands_lists_the_runs_of_a_fresh_folder_and_says_when_all_are_d
                                   and line.endswith(f"--results {tmp_path / 'new'}")
                                   for line in out)
     assert not (tmp_path / "new").exists()  # printing makes nothing
+    reproduce.main(["--groups", "paper", "--print-commands", "--results", str(tmp_path / "new"),
+                    "--total-steps", "2e4"])  # step counts as trpo_ou.py reads them
+    assert capsys.readouterr().out.splitlines()[0].endswith(
+        f"trpo 0 --total-steps 20000 --results {tmp_path / 'new'}")
     done = ("# all 30 runs of groups paper are done in results; pass a fresh --results folder "
             "to redo them\n")
     reproduce.main(["--groups", "paper", "--print-commands"])  # the committed results/
