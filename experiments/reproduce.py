@@ -121,6 +121,8 @@ class DamagedFile(ValueError):
 
 def step_count(text):
     """A step count as trpo_ou.py reads one: 1000000, 1_000_000 or 1e6."""
+    if text.isdigit():  # as every --run of a grid passes it: no torch to import for it
+        return int(text)
     sys.path.insert(0, ROOT)
     import trpo_ou  # only here: it brings torch
     return trpo_ou.count(text)
