@@ -431,8 +431,7 @@ def make_env(env_id, start_states=None, render_mode=None):
     """An env with flat Box spaces; ``start_states`` (OUStartStates' arguments) gives the
     stack TimeLimit(OUStartStates(env)), so that the warm-up does not eat the episode."""
     try:
-        with warnings.catch_warnings():  # old versions warn, then fail: keep it to one line
-            warnings.simplefilter("ignore")
+        with warnings.catch_warnings(action="ignore"):  # old versions warn, then fail: one line
             spec = gym.spec(env_id)  # a typo fails here
             env = gym.make(env_id, max_episode_steps=-1, disable_env_checker=True,
                            render_mode=render_mode)  # without its TimeLimit: see below
@@ -660,8 +659,7 @@ class Trainer:
                    "train_length": np.mean(ep_lengths) if ep_lengths else "",
                    "eval_return": "", "eval_std": "", **stats, "value_loss": value_loss,
                    "entropy": gaussian_entropy(self.policy.log_std).item(),
-                   "explained_variance": 1 - np.var(returns - values) / max(np.var(returns),
-                                                                             1e-12)}
+                   "explained_variance": 1 - np.var(returns - values) / max(np.var(returns), 1e-12)}
             if self.env_steps >= cfg.total_steps or (cfg.eval_every and  # 6. evaluate
                                                       self.env_steps >= self.next_eval):
                 eval_returns, _ = evaluate(self.eval_env, self.policy, self.obs_norm,
@@ -1015,12 +1013,12 @@ def kept_rows(progress, iterations):
         with open(progress, newline="", errors="replace") as f:
             reader = csv.DictReader(f)
             header = reader.fieldnames or []
-            unknown = sorted(set(header) - set(COLUMNS))
-            if unknown or "iteration" not in header:
-                raise UserError(f"{progress} is damaged or not trpo_ou.py's: " + (
-                    "its header has no iteration column" if "iteration" not in header else
-                    f"it has columns trpo_ou.py does not write ({', '.join(unknown)})") +
-                    "; it is left as it was")
+            unknown = ", ".join(sorted(set(header) - set(COLUMNS)))
+            if "iteration" not in header or unknown:
+                why = (f"it has columns trpo_ou.py does not write ({unknown})" if "iteration" in
+                       header else "its header has no iteration column")
+                raise UserError(f"{progress} is damaged or not trpo_ou.py's: {why}; it is left "
+                                "as it was")
             return [r for r in reader if None not in r.values() and None not in r
                     and r["iteration"].isdigit() and int(r["iteration"]) <= iterations]
     except (OSError, csv.Error) as e:
