@@ -41,6 +41,7 @@ from experiments import reproduce
 from ou_noise import OUNoise
 from plot import (
     LABELS,
+    PAPER,
     PAPER_FIGURES,
     SUITE_CELLS,
     SUITE_SIDES,
@@ -488,13 +489,11 @@ def suite_ou_block(runs, path=None):
                           "verdict"], rows)
 
 
-def v1_answers(runs, last, conf_path=None):
+def v1_answers(runs, last):
     """{(env, setting): (verdict, its text)} of the study at the v1 defaults, for the settings
     of experiments/suite_ou.json: the paper's strategy from the paper group (its one test per
     env, Welch), the repair from the confirmation (Holm over its family), on finished runs."""
-    finished = [r for r in runs if not r.in_progress]
-    paper = dict(sections()[0][2])
-    answers = {}
+    finished, paper, answers = [r for r in runs if not r.in_progress], PAPER, {}
     for env in reproduce.ENVS:
         base, ou = (pick(finished, {(env, s): paper.get((env, s), [])}) for s in ("trpo",
                                                                                   "trpo_ou"))
@@ -504,7 +503,7 @@ def v1_answers(runs, last, conf_path=None):
                                   [final_eval(r, last) for r in ou])
             answers[env, "trpo_ou"] = (verdict_of(diff, p), (f"{diff:+.0f}, p {fmt_p(p)} "
                                                              f"(paper group, {len(ou)} seeds)"))
-    conf = reproduce.load_confirmation(conf_path)
+    conf = reproduce.load_confirmation()
     if conf:
         _, tests, adjusted, complete = confirmation_results(runs, conf, last)
         for (env, a, b, na, _, diff, _, _, _), p_holm in zip(tests, adjusted):
@@ -606,8 +605,8 @@ def defaults_rule(runs, path=None, recorded=None):
     noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan for env in envs
              for v in [np.array([final_eval(r, last) for r in noise_runs(runs, env, ref)])]}
     if Path(recorded).is_file():  # "" for none
-        noise = {env: reproduce.read_json(recorded)["noise"][env]["sd"]
-                 for env in envs}
+        record = reproduce.read_json(recorded)
+        noise = {env: record["noise"][env]["sd"] for env in envs}
     missing = sum(len(seeds) - len(v) for s in by for v in by[s].values()) + sum(
         len(decl["peer"]["seeds"]) - len(v) for v in peer.values())
     rows = []
@@ -850,9 +849,8 @@ def docs_blocks(results, last, runs=None):
     reruns = [r for r in load_runs(Path(results) / "reruns") if not r.in_progress]
     blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
               for key, _, cells, refs in sections()}
-    blocks.update({"suite": lambda: suite_block(runs, last),
+    blocks.update({"suite": lambda: suite_block(runs, last),  # not the section's v1 table
                    "suite_short": lambda: suite_short_block(runs, last),
-                   "replication": lambda: replication_block(runs),
                    "aggregate": lambda: aggregate_block(runs, last),
                    "defaults_rule": lambda: defaults_block(runs),
                    "suite_ou": lambda: suite_ou_block(runs),

@@ -7,6 +7,7 @@ Run:  python -m pytest -q experiments/test_report.py
 """
 import dataclasses
 import errno
+import functools
 import importlib.util
 import json
 import math
@@ -46,6 +47,13 @@ def study_only(source):
             head, rest = line.split(" = arg(", 1)
             lines[i] = f"{head} = arg({trpo_ou.DEFAULTS['v1'][name]!r},{rest.split(',', 1)[1]}"
     return "".join(lines)
+
+
+def finished_run(env, setting, seed, final, in_progress=False):
+    """A run of 1M steps whose last three evaluations (and training returns of 1) are final."""
+    steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+    return plot.Run(env, setting, seed, 1e6, in_progress, steps, np.full(3, float(final)),
+                    steps, np.ones(3))
 
 
 # --------------------------------------------------------------- the study's statistics, choice
@@ -224,10 +232,7 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     decl = {**json.loads(Path(reproduce.REPLICATION).read_text()), "seeds": [0, 1, 2]}
     (tmp_path / "decl.json").write_text(json.dumps(decl))
 
-    def run(setting, seed, final):
-        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-        return plot.Run("Walker2d-v5", setting, seed, 1e6, False, steps,
-                        np.full(3, float(final)), steps, np.full(3, 1.0))
+    run = functools.partial(finished_run, "Walker2d-v5")  # (setting, seed, final)
     base, other = [run("trpo", k, v) for k, v in enumerate((4000, 4200, 3800))], \
         [run("start_p0.25", k, v) for k, v in enumerate((4500, 4700, 4300))]
     partial = "\n".join(report.replication_block(base + other[:2], tmp_path / "decl.json"))
@@ -247,10 +252,7 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
 
 
 def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099():
-    def run(setting, seed, final):
-        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-        return plot.Run("Swimmer-v5", setting, seed, 1e6, False, steps,
-                        np.full(3, float(final)), steps, np.full(3, 1.0))
+    run = functools.partial(finished_run, "Swimmer-v5")  # (setting, seed, final)
     low_g, high_g = [100 + k for k in range(3, 8)], [300 + 2 * k for k in range(3, 8)]
     ours = [run("trpo_v2", k, v) for k, v in zip(range(3, 8), low_g)]
     gamma = [run("gamma0.9999_v2", k, v) for k, v in zip(range(3, 8), high_g)]
@@ -273,10 +275,7 @@ def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099(
 def test_the_pooled_table_holds_the_replications_seeds_back_until_it_is_complete():
     decl = json.loads(Path(reproduce.REPLICATION).read_text())
 
-    def run(setting, seed, final):
-        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-        return plot.Run("Walker2d-v5", setting, seed, 1e6, False, steps,
-                        np.full(3, float(final)), steps, np.full(3, 1.0))
+    run = functools.partial(finished_run, "Walker2d-v5")  # (setting, seed, final)
     early = [run(s, k, 4000 + 100 * k + 50 * (s == "trpo")) for s in ("trpo", "start_p0.25")
              for k in range(3)]
     later = [run(s, k, 9000 + k) for s in ("trpo", "start_p0.25") for k in decl["seeds"]]
@@ -312,10 +311,7 @@ def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(t
     (tmp_path / "random.json").write_text(json.dumps({"scores": {
         "Reacher-v5": -43.0, "Swimmer-v5": 0.0, "Hopper-v5": 20.0}}))
 
-    def run(env, setting, seed, final):
-        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-        return plot.Run(env, setting, seed, 1e6, False, steps, np.full(3, float(final)),
-                        steps, np.ones(3))
+    run = finished_run
     runs = [run("Reacher-v5", reproduce.PEER, k, -5.0) for k in range(3)] + \
         [run("Reacher-v5", "trpo", k, v) for k, v in enumerate((-3.0, -4.0, -24.0))] + \
         [run("Swimmer-v5", reproduce.PEER, k, 40.0) for k in range(3)] + \
@@ -343,10 +339,7 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
                            "safe": ["--y", "1"]}}  # "same" first: the tie is not file order
     (tmp_path / "decl.json").write_text(json.dumps(decl))
 
-    def run(env, setting, seed, final, in_progress=False):
-        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-        return plot.Run(env, setting, seed, 1e6, in_progress, steps, np.full(3, float(final)),
-                        steps, np.ones(3))
+    run = finished_run
     finals = {"trpo": (1000, 100), "sb3_trpo": (1000, 100),  # v1 as good as the peer
               "big": (3000, 85),  # far better on A; on B below v1 by 15, more than its noise
               "safe": (1500, 100), "same": (1500, 100)}  # a tie: the fewer changes wins
@@ -364,7 +357,6 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
     assert choice == "safe"  # not big (highest IQM, not eligible), nor same (more changes)
     iqm = {s: q for s, _, _, _, q in rows}
     assert math.isclose(iqm["trpo"], 1.0, rel_tol=0.02) and iqm["big"] > iqm["safe"]
-    # One run still training: the rule does not choose yet.
     # Exactly one noise below v1 is still eligible; a recorded noise replaces the computed.
     (tmp_path / "rec.json").write_text(json.dumps({"noise": {"A-v5": {"sd": 10.0},
                                                              "B-v5": {"sd": 15.0}}}))
@@ -396,10 +388,7 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     decl = json.loads(Path(reproduce.SUITE_OU).read_text())
     (tmp_path / "decl.json").write_text(json.dumps(decl))
 
-    def run(env, setting, seed, final):
-        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-        return plot.Run(env, setting, seed, 1e6, False, steps, np.full(3, float(final)),
-                        steps, np.ones(3))
+    run = finished_run
     shift = {"trpo_v2": 0, "trpo_ou_v2": -2000, "start_p0.25_v2": 30}
     runs = [run(env, s, k, 3000 + 100 * k + d) for env in decl["envs"]
             for s, d in shift.items() for k in decl["seeds"]]
@@ -444,10 +433,7 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
 
 
 def test_the_suite_table_compares_v2_with_v1_and_the_peer():
-    def run(env, setting, seed, final):
-        steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-        return plot.Run(env, setting, seed, 1e6, False, steps, np.full(3, float(final)),
-                        steps, np.ones(3))
+    run = finished_run
     runs = [run("Swimmer-v5", "trpo_v2", k, 97 + k) for k in range(3, 8)] + \
         [run("Swimmer-v5", reproduce.PEER, k, 50 + 2 * k) for k in range(3)]
     row = next(line for line in report.suite_block(runs, 3) if line.startswith("| Swimmer-v5"))
@@ -521,8 +507,7 @@ def test_the_defaults_table_says_what_changed_from_v1_and_why():
 
 def test_the_switch_to_v2_is_what_choose_defaults_makes(tmp_path):
     record = Path(reproduce.DEFAULTS_CHOICE)
-    if not record.exists():
-        return  # before the choice: nothing switched yet
+    assert record.exists()  # the choice is committed: v2 is its switch
     from experiments import choose_defaults
     today = Path(trpo_ou.__file__).read_text()
     (tmp_path / "trpo_ou.py").write_text(study_only(today))
