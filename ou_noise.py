@@ -40,6 +40,11 @@ Usage::
 ``WhiteNoise`` has the same interface and draws i.i.d. N(0, std^2): with std set to the OU's
 stationary std it is the control that tells what the OU's correlation does. ``ZeroNoise``
 has it too and adds nothing: its ``sample`` is the scalar 0.0 (a part switched off).
+
+``ColoredNoise`` has it too: Gaussian noise whose power spectral density goes as 1/f^beta
+(beta = 0 white, 1 pink, 2 red), with unit marginal variance, drawn a sequence at a time by
+the FFT method of Timmer and Koenig (1995), "On generating power law noise", A&A 300,
+707-710. ``powerlaw_noise`` draws such sequences directly.
 """
 
 import math
@@ -165,3 +170,106 @@ class ZeroNoise:
 
     def load_state_dict(self, s):
         pass
+
+
+def powerlaw_noise(beta, shape, rng=None):
+    """Gaussian noise with power spectral density S(f) ~ f^-beta along the last axis of
+    ``shape`` (time; the other axes are independent), unit marginal variance.
+
+    Timmer and Koenig's method: the Fourier coefficient at each frequency f_k = k / n of the
+    rfft grid is a complex Gaussian whose real and imaginary parts have std
+    f_k^(-beta/2) (the zero frequency takes the lowest nonzero one's scale, f_1 = 1 / n);
+    the zero and, for even n, the Nyquist coefficient are real with the same variance
+    (std x sqrt 2). The inverse FFT is a stationary Gaussian sequence (periodic over n), and
+    it is divided by its exact std, so that every sample has variance 1. beta = 0 gives
+    i.i.d. N(0, 1) samples; beta > 1 has most of its power in the slowest frequencies
+    (within one sequence a red path wanders far from 0 and back).
+
+    beta: float >= 0. shape: int or tuple, its last entry n >= 2. rng: a
+    ``numpy.random.Generator`` or an int seed (None: fresh entropy)."""
+    shape = (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
+    if not shape or shape[-1] < 2 or min(shape) < 1:
+        raise ValueError(f"colored noise needs a shape whose last entry is >= 2, got {shape}")
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    scale, real, norm = spectrum(beta, shape[-1])
+    parts = rng.standard_normal((2, *shape[:-1], len(scale))) * scale  # real, imaginary
+    parts[1, ..., real] = 0.0
+    return np.fft.irfft(parts[0] + 1j * parts[1], n=shape[-1], axis=-1) * norm
+
+
+def spectrum(beta, n):
+    """The std of each rfft coefficient's real and imaginary parts for 1/f^beta noise of n
+    steps, the coefficients that are real, and the factor that gives irfft's output unit
+    variance."""
+    if not (math.isfinite(beta) and beta >= 0):
+        raise ValueError(f"colored noise beta must be finite and >= 0, got {beta}")
+    f = np.fft.rfftfreq(n)
+    f[0] = f[1]  # the zero frequency at the lowest frequency's scale: a finite mean term
+    scale = f ** (-beta / 2)
+    real = [0] + ([n // 2] if n % 2 == 0 else [])  # coefficients that must be real
+    scale[real] *= math.sqrt(2)  # a real coefficient carries the variance of both parts
+    # irfft's every sample has variance (real ones' variances + 2 x each complex one's) / n^2
+    var = (scale[real] ** 2).sum() + 2 * 2 * (np.delete(scale, real) ** 2).sum()
+    return scale, real, n / math.sqrt(var)
+
+
+class ColoredNoise:
+    """Colored (1/f^beta) Gaussian noise with OUNoise's interface: one sequence of ``length``
+    steps per dimension is drawn at the first ``sample`` after ``reset`` (or construction),
+    and ``sample`` walks along it; past its end the next sequence is drawn (chunks, each
+    correlated within itself only). Every sample is N(0, std^2).
+
+    Args:
+        size: int or shape tuple of one sample.
+        beta: spectral exponent >= 0 (0 white, 0.5, 1 pink, 2 red).
+        length: steps per sequence (>= 2): an episode's length, so that one episode is one
+            sequence and its slowest component spans the episode.
+        std: marginal std (> 0).
+        rng: a ``numpy.random.Generator`` or an int seed (None: fresh entropy).
+    """
+
+    def __init__(self, size, beta, length=1000, std=1.0, rng=None):
+        if not (math.isfinite(beta) and beta >= 0):
+            raise ValueError(f"colored noise beta must be finite and >= 0, got {beta}")
+        if not (isinstance(length, (int, np.integer)) and length >= 2):
+            raise ValueError(f"colored noise length must be an integer >= 2, got {length!r}")
+        if not (math.isfinite(std) and std > 0):
+            raise ValueError(f"colored noise std must be finite and > 0, got {std}")
+        self.shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        self.beta, self.length, self.std = beta, int(length), std
+        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        scale, self._real, norm = spectrum(beta, self.length)
+        self._scale = scale.reshape(-1, *(1,) * len(self.shape))  # time first
+        self._norm = std * norm
+        self.reset()
+
+    def reset(self):
+        """Start a fresh sequence at the next sample."""
+        self.sequence, self.position = None, 0
+
+    def sample(self):
+        """The next step of the sequence, shape ``size`` (a new sequence past its end)."""
+        if self.sequence is None or self.position == self.length:
+            # powerlaw_noise's method, with time first: a step's sample is one contiguous row
+            parts = self.rng.standard_normal((2, len(self._scale), *self.shape)) * self._scale
+            parts[1, self._real] = 0.0
+            self.sequence = np.fft.irfft(parts[0] + 1j * parts[1], n=self.length,
+                                         axis=0) * self._norm
+            self.position = 0
+        x = self.sequence[self.position]
+        self.position += 1
+        return x.copy()
+
+    def state_dict(self):
+        """The sequence, the position in it and the RNG's state: the same path after a
+        restart."""
+        return {"sequence": None if self.sequence is None else self.sequence.copy(),
+                "position": self.position, "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, s):
+        self.sequence = None if s["sequence"] is None else np.array(s["sequence"], dtype=float)
+        self.position, self.rng.bit_generator.state = int(s["position"]), s["rng"]
+
+    def __repr__(self):
+        return (f"ColoredNoise(size={self.shape}, beta={self.beta}, length={self.length}, "
+                f"std={self.std})")

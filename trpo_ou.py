@@ -40,7 +40,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from ou_noise import OUNoise, WhiteNoise, ZeroNoise
+from ou_noise import ColoredNoise, OUNoise, WhiteNoise, ZeroNoise
 
 
 # ============================================================================ settings
@@ -83,6 +83,8 @@ class Config:
     obs_clip: float = arg(10.0, "clip of normalised observations")
     reward_clip: float = arg(10.0, "clip of scaled rewards")
     policy_noise_rho: float = arg(0.0, "[OU] ours: correlation in [0, 1) of the policy noise")
+    policy_noise_beta: float = arg(0.0, "colored policy noise: its spectrum goes as 1/f^beta, "
+                                   "beta in [0, 2] (0: i.i.d., 1: pink)")
     ou_start: bool = arg(False, "[OU] part 1: OU warm-up start states (eq. 4)")
     ou_explore: bool = arg(False, "[OU] part 2: OU exploration noise on actions (eq. 5)")
     ou_theta: float = arg(0.15, "[OU] mean-reversion rate theta (> 0)")
@@ -115,6 +117,7 @@ class Config:
             ("gamma gae_lambda warmup_prob", lambda v: 0 <= v <= 1, "in [0, 1]"),
             ("backtrack_coef", lambda v: 0 < v < 1, "in (0, 1)"),
             ("policy_noise_rho", lambda v: 0 <= v < 1, "in [0, 1)"),
+            ("policy_noise_beta", lambda v: 0 <= v <= 2, "in [0, 2]"),
             ("hidden", lambda v: all(h.strip().isdigit() and int(h) > 0 for h in v.split(",")),
              "positive integers like 64,64"),
             ("defaults", lambda v: v in DEFAULTS, " or ".join(DEFAULTS)),
@@ -131,6 +134,9 @@ class Config:
                 if not ok(getattr(self, name)):
                     raise UserError(f"--{name.replace('_', '-')} must be {good}, "
                                     f"got {getattr(self, name)!r}")
+        if self.policy_noise_rho and self.policy_noise_beta:  # two shapes of one noise
+            raise UserError("--policy-noise-rho and --policy-noise-beta each shape the policy's "
+                            "noise: give one of them")
 
     @property
     def hidden_sizes(self):
@@ -468,16 +474,24 @@ class Batch(NamedTuple):
 class PolicyNoise:
     """The policy's noise eps_t ~ N(0, I) in a_t = mean(s_t) + std eps_t, drawn a batch at a
     time (cheaper than per step): i.i.d., or ([OU] ours, --policy-noise-rho) eps_t = rho
-    eps_{t-1} + sqrt(1 - rho^2) n_t within an episode, which starts from a fresh draw.
+    eps_{t-1} + sqrt(1 - rho^2) n_t within an episode, which starts from a fresh draw, or
+    (--policy-noise-beta, Hollenstein et al. 2024's colored noise for PPO) ``colored``, a
+    ``ColoredNoise``: per dimension one 1/f^beta sequence of the time limit's length, fresh
+    at each episode start (so one episode is one sequence, as white noise's episodes are
+    independent too; a longer episode goes on into a new sequence).
 
-    With rho > 0 TRPO still uses the marginal density N(mean(s_t), std^2) of a_t, not the
-    behaviour policy's (its a_t depends on eps_{t-1}, which moved the robot to s_t): the
-    ratios are the deployed fresh-noise policy's; the batch is a little off-policy for it."""
+    With rho > 0 or beta > 0 each eps_t is still N(0, I), and TRPO uses the marginal density
+    N(mean(s_t), std^2) of a_t, not the behaviour policy's (its a_t depends on the earlier
+    eps, which moved the robot to s_t): the ratios are the deployed fresh-noise policy's;
+    the batch is a little off-policy for it."""
 
-    def __init__(self, rng, dim, rho=0.0):
+    def __init__(self, rng, dim, rho=0.0, colored=None):
         self.rng, self.dim, self.rho, self.eps = rng, dim, rho, None  # eps: the last eps_t
+        self.colored = colored
 
     def draw(self, n):  # an iterator over the batch's n draws, (dim,) each
+        if self.colored:  # drawn a step at a time: a reset starts the next step's sequence
+            return (self.colored.sample() for _ in range(n))
         draws = iter(self.rng.standard_normal((n, self.dim)))
         return self.correlated(draws) if self.rho else draws
 
@@ -489,6 +503,8 @@ class PolicyNoise:
 
     def reset(self):  # at an episode's end
         self.eps = None
+        if self.colored:
+            self.colored.reset()
 
 
 def ou_settings(cfg, part):
@@ -520,7 +536,7 @@ class Sampler:
     progress, the RNG and the noise sources, each knob of the study settled here, once."""
 
     def __init__(self, cfg, seed_seq):
-        env_seed, start_seed, explore_seed, rng_seed = seed_seq.spawn(4)
+        env_seed, start_seed, explore_seed, rng_seed, colored_seed = seed_seq.spawn(5)
         start_states = (warmup_settings(cfg, np.random.default_rng(start_seed))  # [OU] part 1
                         if cfg.ou_start else None)
         self.env = make_env(cfg.env, start_states)
@@ -529,7 +545,11 @@ class Sampler:
         act_dim = self.env.action_space.shape[0]
         self.explore = exploration_noise(cfg, (act_dim,), np.random.default_rng(explore_seed))
         self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
-        self.policy_noise = PolicyNoise(self.rng, act_dim, cfg.policy_noise_rho)  # [OU] rho
+        limit = find_wrapper(self.env, gym.wrappers.TimeLimit)  # one episode, one sequence
+        colored = ColoredNoise(act_dim, cfg.policy_noise_beta, max(
+            2, limit._max_episode_steps if limit else 1000), rng=np.random.default_rng(
+            colored_seed)) if cfg.policy_noise_beta else None
+        self.policy_noise = PolicyNoise(self.rng, act_dim, cfg.policy_noise_rho, colored)  # rho
         self.gamma = cfg.gamma
         self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))
         self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
@@ -838,6 +858,7 @@ def state_of(trainer):
     return {"config": dataclasses.asdict(trainer.cfg),
             **{name: getattr(trainer, name).state_dict() for name in STATE},
             "sampler": {"env": get_env_state(s.env), "obs": s.obs, "eps": s.policy_noise.eps,
+                        "colored": s.policy_noise.colored and s.policy_noise.colored.state_dict(),
                         "rng": s.rng.bit_generator.state, "explore": s.explore.state_dict(),
                         "episode": (s.episode_return, s.episode_length, s.discounted_return)},
             "counters": (trainer.iteration, trainer.agent_steps, trainer.episodes,
@@ -855,6 +876,8 @@ def load_state(trainer, state):
     # eps continues the episode in progress; older checkpoints lack it, or hold the last
     # episode's when none is in progress
     s.policy_noise.eps = saved.get("eps") if s.episode_length else None
+    if s.policy_noise.colored:  # the sequence and the position in it
+        s.policy_noise.colored.load_state_dict(saved["colored"])
     s.explore.load_state_dict(saved["explore"])
     (trainer.iteration, trainer.agent_steps, trainer.episodes, trainer.time_s,
      trainer.next_eval) = state["counters"]

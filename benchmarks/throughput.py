@@ -4,6 +4,7 @@ For each env it measures, each in a fresh process (so peak memory is per measure
   raw       random actions through the same env stack trpo_ou trains on (the floor);
   trpo      trpo_ou training, plain, evaluation off;
   trpo_ou   trpo_ou training with --ou (both parts of the strategy);
+  trpo_cn1  trpo_ou training with --policy-noise-beta 1 (pink policy noise);
   sb3       sb3-contrib TRPO with the same samples per update (if installed).
 Repetitions are interleaved (raw, trpo, trpo_ou, sb3, raw, ...) so that drift in the
 machine's speed hits all of them alike; the table shows medians and ratios.
@@ -45,10 +46,11 @@ def measure(kind, env_id, steps, batch):
             if terminated or truncated:
                 env.reset()
         elapsed = time.perf_counter() - t0
-    elif kind in ("trpo", "trpo_ou"):
+    elif kind in ("trpo", "trpo_ou", "trpo_cn1"):
         ou = kind == "trpo_ou"
         cfg = trpo_ou.Config(env=env_id, batch_steps=batch, total_steps=10 ** 9, eval_every=0,
-                             ou_start=ou, ou_explore=ou)
+                             ou_start=ou, ou_explore=ou,
+                             policy_noise_beta=1.0 if kind == "trpo_cn1" else 0.0)
         trainer = trpo_ou.Trainer(cfg)
         t0 = time.perf_counter()
         for _ in trainer.run():  # the training loop, to at least ``steps``
@@ -98,10 +100,10 @@ def main(argv=None):
         return
     try:
         import sb3_contrib  # noqa: F401
-        kinds = ["raw", "trpo", "trpo_ou", "sb3"]
+        kinds = ["raw", "trpo", "trpo_ou", "trpo_cn1", "sb3"]
     except ImportError:
         print("sb3-contrib not installed (pip install -r benchmarks/requirements.txt): skipped")
-        kinds = ["raw", "trpo", "trpo_ou"]
+        kinds = ["raw", "trpo", "trpo_ou", "trpo_cn1"]
     results = {(e, k): [] for e in args.envs for k in kinds}
     for r in range(args.repeats):
         for env_id in args.envs:
@@ -118,10 +120,12 @@ def main(argv=None):
         med = {k: statistics.median(m["steps_per_s"] for m in results[env_id, k]) for k in kinds}
         for k in kinds:
             peak = max(m["peak_mib"] for m in results[env_id, k])
-            vs_sb3 = f"{med[k] / med['sb3']:.2f}x" if "sb3" in med and k in ("trpo", "trpo_ou") else ""
+            vs_sb3 = (f"{med[k] / med['sb3']:.2f}x" if "sb3" in med and k.startswith("trpo")
+                      else "")
             print(f"| {env_id} | {k} | {med[k]:.0f} | {peak:.0f} | {med[k] / med['raw']:.0%} | "
                   f"{vs_sb3} |")
-        print(f"| {env_id} | trpo_ou / trpo | {med['trpo_ou'] / med['trpo']:.3f} | | | |")
+        for k in ("trpo_ou", "trpo_cn1"):
+            print(f"| {env_id} | {k} / trpo | {med[k] / med['trpo']:.3f} | | | |")
 
 
 if __name__ == "__main__":

@@ -21,6 +21,8 @@ A run is one (env, setting, seed); it trains into results/<env>/<setting>/seed<k
   against TRPO at v2 on six locomotion tasks, seeds 3-7.
 * ``swimmer-gamma``: a diagnostic, TRPO at v2 on Swimmer-v5 with the peer's gamma 0.9999,
   seeds 3-7.
+* ``colored-noise``: the pre-declared test of experiments/colored_noise.json, colored policy
+  noise (beta 0.5 and 1) against TRPO at v2 on the six tasks of suite-ou, seeds 3-12.
 
 Every trpo_ou.py run of these groups passes ``--defaults v1``, the study's defaults, pinned;
 a setting named ``<setting>_v2`` is that setting at ``--defaults v2`` (trpo_v2: TRPO at v2).
@@ -75,6 +77,7 @@ REPLICATION = os.path.join(ROOT, "experiments", "replication.json")
 DEFAULTS = os.path.join(ROOT, "experiments", "defaults.json")
 DEFAULTS_CHOICE = os.path.join(ROOT, "experiments", "defaults_choice.json")  # the rule's record
 SUITE_OU = os.path.join(ROOT, "experiments", "suite_ou.json")
+COLORED_NOISE = os.path.join(ROOT, "experiments", "colored_noise.json")
 ENVS = ("Walker2d-v5", "Humanoid-v5")
 TOTAL_STEPS = 1_000_000  # every run of the study: agent and warm-up simulator steps
 SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
@@ -107,6 +110,9 @@ SETTINGS = {
     "rho0.5": ["--policy-noise-rho", "0.5"],
     "rho0.9": ["--policy-noise-rho", "0.9"],
     "rho0.99": ["--policy-noise-rho", "0.99"],
+    # Colored (1/f^beta) policy noise, experiments/colored_noise.json.
+    "cn0.5": ["--policy-noise-beta", "0.5"],
+    "cn1": ["--policy-noise-beta", "1.0"],
     # A diagnostic of the suite: the discount of the peer's (rl-zoo's) Swimmer entry.
     "gamma0.9999": ["--gamma", "0.9999"],
     PEER: None,
@@ -243,6 +249,22 @@ def suite_ou():
             for k in decl["seeds"]]
 
 
+def colored_noise():
+    """The declared colored-noise family (experiments/colored_noise.json): each setting and
+    the TRPO baseline at v2 on its seeds (TRPO's seeds 3-7 are the suite's runs)."""
+    decl = read_json(COLORED_NOISE)
+    for name, flags in decl["settings"].items():  # the declaration and SETTINGS must agree
+        if SETTINGS.get(name) != flags:
+            raise DamagedFile(f"{shown(COLORED_NOISE)}: settings: {name} has flags {flags}, "
+                              f"SETTINGS {SETTINGS.get(name)}")
+    if decl["defaults"] != "v2" or decl["total_steps"] != TOTAL_STEPS:
+        raise DamagedFile(f"{shown(COLORED_NOISE)}: defaults and total_steps must be v2 and "
+                          f"{TOTAL_STEPS}")
+    return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
+                                                               *decl["settings"])
+            for k in decl["seeds"]]
+
+
 def swimmer_gamma():
     """A diagnostic, not pre-declared: TRPO at v2 on Swimmer-v5 with the peer's gamma 0.9999,
     on the seeds of the suite's TRPO at v2 (gamma 0.99)."""
@@ -252,7 +274,7 @@ def swimmer_gamma():
 GROUPS = {"paper": paper, "ablation": ablation, "screen": screen, "confirm": confirm,
           "peer": peer, "suite-v1": suite_v1, "suite-peer": suite_peer,
           "replication": replication, "defaults": defaults, "suite": suite,
-          "suite-ou": suite_ou, "swimmer-gamma": swimmer_gamma}
+          "suite-ou": suite_ou, "swimmer-gamma": swimmer_gamma, "colored-noise": colored_noise}
 
 
 # --------------------------------------------------------------------------- one run

@@ -203,7 +203,8 @@ def test_print_commands_into_a_closed_pipe_is_quiet(tmp_path):
     # The v1 groups: about 400 lines, more than the pipe takes before its reader is gone.
     # The commands (about 40 kB) fit in a default 64 kB pipe: a fast writer could finish
     # before the reader leaves, and exit 0. A 4 kB pipe makes it write after the reader left.
-    v1 = [g for g in reproduce.GROUPS if g not in ("suite", "suite-ou", "swimmer-gamma")]
+    v1 = [g for g in reproduce.GROUPS if g not in ("suite", "suite-ou", "swimmer-gamma",
+                                                   "colored-noise")]
     read_end, write_end = os.pipe()
     import fcntl
     if hasattr(fcntl, "F_SETPIPE_SZ"):  # Linux
@@ -543,6 +544,10 @@ def test_a_v2_setting_runs_its_flags_at_the_v2_defaults_once_they_exist(tmp_path
     assert cmd[cmd.index("--defaults") + 1] == "v1"
     assert {s for _, s, _ in reproduce.suite_ou()} == {"trpo_v2", "trpo_ou_v2", "start_p0.25_v2"}
     assert len(reproduce.suite_ou()) == 90 and len(reproduce.suite()) == 45
+    cells = reproduce.colored_noise()  # 6 tasks x 3 arms x seeds 3-12
+    assert {s for _, s, _ in cells} == {"trpo_v2", "cn0.5_v2", "cn1_v2"} and len(cells) == 180
+    cmd = reproduce.command_of("Ant-v5", "cn0.5_v2", 3, 1000, str(tmp_path))
+    assert cmd[cmd.index("--defaults") + 1] == "v2" and cmd[-2:] == ["--policy-noise-beta", "0.5"]
     assert reproduce.defaults_missing(["trpo", "start_p0.25", reproduce.PEER]) is None
     monkeypatch.setattr(trpo_ou, "DEFAULTS", {"v1": {}})
     assert "has no defaults v2 yet" in reproduce.defaults_missing(["trpo", "trpo_v2"])

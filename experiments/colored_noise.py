@@ -1,0 +1,154 @@
+"""The pre-declared colored-noise family (experiments/colored_noise.json): does correlated
+policy noise, 1/f^beta in time (--policy-noise-beta), help TRPO on six locomotion tasks?
+
+Its primary endpoint, one per beta, is the mean over the tasks of the relative difference in
+final eval return, (mean with the noise - mean of TRPO) / mean of TRPO, with a stratified
+bootstrap interval at 97.5% (Bonferroni over the two betas). Its secondary tests are per task:
+Welch's t-test, Holm over the 12 comparisons, on the final eval return and on the AUC.
+
+The power section of the declaration is computed here, before any run of the family, from
+the committed runs at v2 on the same tasks (seeds 3-7):
+
+    python experiments/colored_noise.py              # prints the power section
+    python experiments/colored_noise.py --write      # writes it into the declaration, once
+"""
+
+import argparse
+import json
+import os
+import signal
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
+    sys.path[0] = ROOT
+import plot
+from experiments import reproduce
+from experiments.stats import mean_relative_difference, stratified_bootstrap
+
+DECLARATION = os.path.join(ROOT, "experiments", "colored_noise.json")
+SOURCE = ("trpo_v2", "trpo_ou_v2", "start_p0.25_v2")  # committed v2 runs of suite_ou, seeds 3-7
+
+
+def primary(finals, decl, setting):
+    """(estimate, low, high, verdict) of the primary endpoint for ``setting`` ('cn1_v2'),
+    from {(env, setting): final scores}."""
+    base = decl["baseline"] + reproduce.V2
+    strata = [s for env in decl["envs"] for s in (finals[env, base], finals[env, setting])]
+    boot = decl["primary"]
+    est, low, high = stratified_bootstrap(strata, mean_relative_difference, boot["resamples"],
+                                          boot["bootstrap_seed"], boot["level"])
+    return est, low, high, "helps" if low > 0 else "hurts" if high < 0 else "level"
+
+
+def committed_scores(results, envs, last):
+    """{env: {setting: final eval scores}} of the finished committed runs of SOURCE."""
+    runs = [r for r in plot.load_runs(results) if not r.in_progress]
+    return {env: {s: np.array([plot.final_eval(r, last) for r in runs
+                               if r.env == env and r.setting == s]) for s in SOURCE}
+            for env in envs}
+
+
+def simulated_power(means, sds, n, gains, level, studies=1000, resamples=1000, seed=0):
+    """Power of the primary endpoint (its interval above 0) for each relative gain g in
+    ``gains``, the same on every task: normal scores, TRPO's mean m and the noise's m (1 + g)
+    on each task, sd its pooled sd, n seeds per arm; ``studies`` simulated studies, each with
+    its own ``resamples`` stratified bootstrap resamples (common random numbers across g)."""
+    rng = np.random.default_rng(seed)
+    tasks = len(means)
+    z = rng.standard_normal((2, tasks, studies, n))
+    idx = rng.integers(0, n, (2, tasks, studies, resamples, n))
+    power = []
+    for g in gains:
+        ratios = np.zeros((studies, resamples))
+        for t, (m, sd) in enumerate(zip(means, sds)):
+            base, arm = m + sd * z[0, t], m * (1 + g) + sd * z[1, t]
+            b = np.take_along_axis(base[:, None, :], idx[0, t], axis=-1).mean(-1)
+            a = np.take_along_axis(arm[:, None, :], idx[1, t], axis=-1).mean(-1)
+            ratios += (a - b) / b / tasks
+        low = np.quantile(ratios, (1 - level) / 2, axis=1)
+        power.append(float((low > 0).mean()))
+    return power
+
+
+def power_section(decl, results=os.path.join(ROOT, "results")):
+    from experiments.power import detectable  # scipy: only here
+    scores = committed_scores(results, decl["envs"], decl["last_evals"])
+    n, family, alpha = len(decl["seeds"]), 2 * len(decl["envs"]), decl["alpha"]
+    per_task, means, sds = {}, [], []
+    for env in decl["envs"]:
+        groups = scores[env]
+        if any(len(v) < 2 for v in groups.values()):
+            raise ValueError(f"fewer than 2 finished runs of one of {', '.join(SOURCE)} on {env}")
+        dof = sum(len(v) - 1 for v in groups.values())
+        sd = float(np.sqrt(sum(((v - v.mean()) ** 2).sum() for v in groups.values()) / dof))
+        mean = float(groups["trpo_v2"].mean())
+        _, low, high = plot.t_interval(groups["trpo_v2"])
+        means.append(mean)
+        sds.append(sd)
+        d_holm, d_raw = detectable(sd, n, alpha / family), detectable(sd, n, alpha)
+        per_task[env] = {
+            "trpo_v2_mean": round(mean, 1), "trpo_v2_95ci": [round(low, 1), round(high, 1)],
+            "trpo_v2_std": round(float(groups["trpo_v2"].std(ddof=1)), 1),
+            "pooled_std": round(sd, 1), "pooled_dof": dof,
+            "detectable_at_power_0.8_holm_first_step": round(d_holm, 1),
+            "detectable_relative_holm_first_step": round(d_holm / mean, 3),
+            "detectable_at_power_0.8_alpha_0.05": round(d_raw, 1),
+            "detectable_relative_alpha_0.05": round(d_raw / mean, 3)}
+    level = decl["primary"]["level"]
+    gains = [round(g, 3) for g in np.arange(0.0, 0.305, 0.01)]
+    power = simulated_power(means, sds, n, gains, level)
+    above = [g for g, p in zip(gains, power) if p >= 0.8]
+    return {
+        "method": ("per task, the seed-to-seed std pooled over the committed v2 runs of "
+                   f"{', '.join(SOURCE)} on seeds 3-7 (results/<env>/<setting>); the primary "
+                   "endpoint's power by simulation: normal scores with TRPO's committed mean "
+                   "and the pooled std, the noise's mean (1 + g) times TRPO's on every task, "
+                   f"{n} seeds per arm, 1,000 simulated studies of 1,000 stratified bootstrap "
+                   f"resamples each, its {level:.1%} interval above 0; per task, Welch's test "
+                   "by the noncentral t (df 2n - 2), at Holm's first step (alpha / 12) and at "
+                   "alpha 0.05 unadjusted"),
+        "per_task": per_task,
+        "primary_power_by_gain": dict(zip(map(str, gains), power)),
+        "primary_detectable_gain_at_power_0.8": above[0] if above else None,
+        "primary_false_positive_rate": (
+            f"{power[0]:.3f} at g = 0 (the interval above 0 with no gain), against the "
+            f"{(1 - level) / 2:.2%} of an exact interval: a percentile bootstrap of 10 seeds "
+            "a stratum is narrower than it should be; the same holds for 'hurts'"),
+    }
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--results", default=os.path.join(ROOT, "results"))
+    p.add_argument("--write", action="store_true", help="store it in the declaration")
+    p.error = lambda message: sys.exit(f"colored_noise.py: error: {message}")  # one line
+    args = p.parse_args(argv)
+    if not os.path.isdir(args.results):
+        p.error(f"--results {args.results} is not a folder")
+    decl = reproduce.read_json(DECLARATION)
+    if args.write and "power" in decl:  # stated before the runs: later runs do not move it
+        p.error(f"{os.path.relpath(DECLARATION, ROOT)} states its power already; it stands")
+    try:
+        stated = power_section(decl, args.results)
+    except ValueError as e:
+        p.error(f"no power from the runs under {args.results}: {e}")
+    print(json.dumps(stated, indent=1))
+    if args.write:
+        text = json.dumps({**decl, "power": stated}, indent=1) + "\n"
+        try:
+            plot.write_file(DECLARATION, lambda f: f.write(text))  # whole or not at all
+        except OSError as e:
+            p.error(f"{e.strerror or e}: {e.filename}: nothing written")
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
+    try:
+        main()
+    except reproduce.DamagedFile as e:  # a declaration that does not parse
+        sys.exit(f"colored_noise.py: error: {e}")
+    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
+        sys.exit("colored_noise.py: interrupted")
