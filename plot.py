@@ -10,7 +10,8 @@ run directories, or --figures.
 
 The study's, from results/<env>/<setting>/seed<k>/ (experiments/reproduce.py) into figures/:
 Figures 6 and 7 of the paper (fig6_walker2d.png, fig7_humanoid.png) and 2 and 3
-(fig2_gaussian_noise.png, fig3_ou_noise.png), curves_, ablation_, sensitivity_ and
+(fig2_gaussian_noise.png, fig3_ou_noise.png; beside them colored_noise.png, the same
+argument for 1/f^beta noise), curves_, ablation_, sensitivity_ and
 confirmation[_final]_<env>.png, suite_curves.png, suite_profile.png, suite_ou_final.png,
 replication_Walker2d-v5.png and start_states.png.
 
@@ -35,7 +36,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import EngFormatter
 
-from ou_noise import OUNoise
+from ou_noise import OUNoise, powerlaw_noise
 
 matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend lazily)
 
@@ -664,6 +665,56 @@ def plot_noise_figures(figures, steps=1000, paths=5, theta=0.15, dt=0.01):
         for ax in (top, bottom):
             ax.grid(alpha=0.3)
         save(fig, Path(figures) / name)
+    plot_colored_noise(Path(figures) / "colored_noise.png", steps, theta, dt)
+
+
+COLOURS = [(0.0, "white (beta 0)", "tab:gray"), (0.5, "beta 0.5", "tab:green"),
+           (1.0, "pink (beta 1)", "tab:pink"), (2.0, "red (beta 2)", "tab:red")]
+
+
+def plot_colored_noise(path, steps=1000, theta=0.15, dt=0.01, seed=5, spectra=200):
+    """Figures 2-3's argument for each colour: one path of white, beta 0.5, pink and red
+    noise (ou_noise.powerlaw_noise: the same seed, so the same random coefficients under
+    each spectrum) and of the OU at the paper's theta and dt, all of std 1 (the OU started
+    in its stationary law); the body each pushes (push_body); and the spectra, averaged
+    periodograms of ``spectra`` paths."""
+    rng = lambda: np.random.default_rng(seed)  # noqa: E731
+    ou = OUNoise(spectra, theta=theta, sigma=math.sqrt(2 * theta), dt=dt, x0="stationary",
+                 rng=seed)
+    ou_paths = np.array([ou.sample() for _ in range(steps)]).T  # (spectra, steps)
+    noises = [(label, colour, powerlaw_noise(beta, (spectra, steps), rng()))
+              for beta, label, colour in COLOURS]
+    noises.append((f"OU (theta {theta}, dt {dt})", "tab:blue", ou_paths))
+    fig = plt.figure(figsize=(12, 7.5))
+    grid = fig.add_gridspec(len(noises), 2, width_ratios=(1.6, 1))
+    lim = max(np.abs(x[0]).max() for _, _, x in noises) * 1.05
+    for i, (name, colour, x) in enumerate(noises):
+        ax = fig.add_subplot(grid[i, 0])
+        ax.plot(x[0], color=colour, linewidth=0.6)
+        ax.set(ylim=(-lim, lim), ylabel="noise")
+        ax.text(0.01, 0.85, f"{name}: std {x.std():.2f}, lag-1 correlation "
+                f"{(x[:, 1:] * x[:, :-1]).mean() / x.var():.2f}", transform=ax.transAxes,
+                fontsize=8)
+        ax.grid(alpha=0.3)
+        if i == 0:
+            ax.set_title("one path of each, std 1 (the same seed for the four colours)")
+        if i < len(noises) - 1:
+            ax.tick_params(labelbottom=False)
+    ax.set_xlabel("time step")
+    pushed, spectrum = fig.add_subplot(grid[:2, 1]), fig.add_subplot(grid[2:, 1])
+    freqs = np.fft.rfftfreq(steps)[1:]
+    for name, colour, x in noises:
+        pushed.plot(push_body(x[0][:, None], dt)[:, 0], color=colour, linewidth=1.2)
+        power = (np.abs(np.fft.rfft(x, axis=-1)) ** 2).mean(0)[1:] / steps
+        spectrum.loglog(freqs, power, color=colour, linewidth=1, label=name)
+    pushed.set(title="the body each path pushes (Figures 2-3)", xlabel="time step",
+               ylabel="position")
+    spectrum.set(title=f"power spectrum, mean of {spectra} paths", xlabel="frequency "
+                 "(cycles per step)", ylabel="power")
+    spectrum.legend(fontsize=7)
+    for ax in (pushed, spectrum):
+        ax.grid(alpha=0.3)
+    save(fig, path)
 
 
 # --------------------------------------------------------------------------- start states

@@ -1807,6 +1807,28 @@ def test_a_run_short_of_the_studys_budget_is_not_finished(tmp_path, capsys):
     assert "in progress" not in err  # said once: a short run is not also "in progress"
 
 
+def test_the_colored_noise_figure_draws_each_colour_at_std_1_and_its_spectrum(monkeypatch,
+                                                                              tmp_path):
+    import plot
+    drawn = []
+    monkeypatch.setattr(plot, "save", lambda fig, path: drawn.append((fig, path)))
+    plot.plot_colored_noise(tmp_path / "c.png", steps=512, spectra=100)
+    (fig, path), = drawn
+    traces = [ax.lines[0].get_ydata() for ax in fig.axes[:5]]
+    spectrum = fig.axes[-1]
+    assert [line.get_label() for line in spectrum.lines] == [
+        "white (beta 0)", "beta 0.5", "pink (beta 1)", "red (beta 2)", "OU (theta 0.15, dt 0.01)"]
+    for beta, line in zip([0, 0.5, 1, 2], spectrum.lines):  # each line is its own spectrum
+        f, power = line.get_xdata(), line.get_ydata()
+        assert abs(np.polyfit(np.log(f), np.log(power), 1)[0] + beta) < 0.15
+    white = traces[0]
+    assert abs(white.std() - 1) < 0.1 and abs(np.corrcoef(white[1:], white[:-1])[0, 1]) < 0.15
+    # the same seed: the four colours share their random coefficients (white's rfft phases)
+    phases = [np.angle(np.fft.rfft(t)[1:-1]) for t in traces[:4]]
+    assert all(np.allclose(np.cos(p - phases[0]), 1) for p in phases[1:])
+    plot.plt.close(fig)
+
+
 def test_seeds_text_joins_runs_of_seeds():
     assert plot.seeds_text([12, 10, 11, 14]) == "10-12, 14"
     assert plot.seeds_text([3]) == "3" and plot.seeds_text([]) == ""
