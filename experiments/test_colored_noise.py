@@ -1,0 +1,96 @@
+"""Tests of the colored-noise family: ou_noise's colored noise against the colorednoise
+package (statistics, not values), the stratified bootstrap against scipy's, and the
+declared primary endpoint."""
+
+import json
+import math
+
+import colorednoise
+import numpy as np
+import pytest
+from scipy import stats as scipy_stats
+
+from experiments import colored_noise, reproduce
+from experiments.stats import mean_relative_difference, stratified_bootstrap
+from ou_noise import powerlaw_noise
+
+
+def their_variance(beta, n):
+    """The variance of colorednoise.powerlaw_psd_gaussian's samples (fmin 0): it divides by
+    the std of the nonzero frequencies with the Nyquist term's variance counted once, so its
+    zero-frequency and Nyquist terms add a little (for red noise of 256 steps, about 30%)."""
+    f = np.fft.rfftfreq(n)
+    f[0] = f[1]
+    s2 = f ** -beta
+    inner = s2[1:-1].sum() if n % 2 == 0 else s2[1:].sum()
+    nyquist = s2[-1] if n % 2 == 0 else 0.0
+    return (2 * s2[0] + 4 * inner + 2 * nyquist) / (4 * inner + nyquist)
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5, 1.0, 2.0])
+def test_our_colored_noise_has_the_spectrum_and_variance_of_the_colorednoise_package(beta):
+    n, paths = 256, 4000
+    ours = powerlaw_noise(beta, (paths, n), rng=0)
+    theirs = colorednoise.powerlaw_psd_gaussian(beta, (paths, n), random_state=1)
+    # variance: ours 1 exactly, theirs by its own normalisation; each within 3 standard
+    # errors (std of a mean of x^2 over about `paths` independent values per frequency)
+    se = math.sqrt(2 / paths)
+    assert abs((ours ** 2).mean() - 1) < 3 * se
+    assert abs((theirs ** 2).mean() / their_variance(beta, n) - 1) < 3 * se
+    # spectra: the mean periodograms, each scaled to unit variance, agree at every frequency
+    # (each bin a mean of 4,000 chi-square(2)/2 values: std 1.6%, 2.2% for a ratio of two,
+    # and the scaling's own error for red noise about 2%; 12% is 4 of those together, over
+    # the 127 bins)
+    power = [(np.abs(np.fft.rfft(x, axis=-1)) ** 2).mean(0)[1:-1] / (x ** 2).mean()
+             for x in (ours, theirs)]
+    ratio = power[0] / power[1]
+    assert np.abs(ratio - 1).max() < 0.12, ratio
+    assert abs(np.median(ratio) - 1) < 0.03  # no offset over the bins
+
+
+def test_the_stratified_bootstrap_agrees_with_scipys():
+    rng = np.random.default_rng(0)
+    strata = [rng.normal(100, 20, 10), rng.normal(110, 25, 10), rng.normal(50, 5, 10),
+              rng.normal(45, 8, 10)]  # two (base, arm) pairs
+    est, low, high = stratified_bootstrap(strata, mean_relative_difference, 20_000, seed=1,
+                                          level=0.95)
+    means = [s.mean() for s in strata]
+    assert est == pytest.approx(((means[1] - means[0]) / means[0]
+                                 + (means[3] - means[2]) / means[2]) / 2)
+    # scipy resamples each sample on its own too: the same stratified percentile interval
+    ref = scipy_stats.bootstrap(strata, lambda *s: mean_relative_difference(
+        [np.atleast_2d(x) for x in s]), n_resamples=20_000, method="percentile",
+        vectorized=False, random_state=2).confidence_interval
+    width = high - low
+    assert abs(low - ref.low) < 0.03 * width and abs(high - ref.high) < 0.03 * width
+    with pytest.raises(ValueError):
+        stratified_bootstrap([np.array([])], mean_relative_difference)
+    with pytest.raises(ValueError):
+        stratified_bootstrap(strata, mean_relative_difference, level=1.5)
+
+
+def test_the_primary_endpoint_says_helps_level_or_hurts():
+    decl = reproduce.read_json(reproduce.COLORED_NOISE)
+    rng = np.random.default_rng(3)
+    finals = {}
+    for env in decl["envs"]:
+        finals[env, "trpo_v2"] = rng.normal(1000, 100, 10)
+        finals[env, "cn1_v2"] = finals[env, "trpo_v2"] * 1.5  # +50% on every task
+        finals[env, "cn0.5_v2"] = rng.normal(1000, 100, 10)  # no difference
+    est, low, high, verdict = colored_noise.primary(finals, decl, "cn1_v2")
+    assert est == pytest.approx(0.5) and low > 0.3 and verdict == "helps"
+    assert colored_noise.primary(finals, decl, "cn0.5_v2")[3] == "level"
+    for env in decl["envs"]:
+        finals[env, "cn0.5_v2"] = finals[env, "trpo_v2"] * 0.5
+    assert colored_noise.primary(finals, decl, "cn0.5_v2")[3] == "hurts"
+
+
+def test_the_declaration_states_its_power_and_matches_the_settings():
+    with open(reproduce.COLORED_NOISE) as f:
+        decl = json.load(f)
+    assert decl["primary"]["level"] == 0.975 and decl["seeds"] == list(range(3, 13))
+    power = decl["power"]
+    assert 0 < power["primary_detectable_gain_at_power_0.8"] < 0.5
+    assert set(power["per_task"]) == set(decl["envs"])
+    assert all(t["trpo_v2_95ci"][0] > 0 for t in power["per_task"].values())  # normalisable
+    assert {s: reproduce.SETTINGS[s] for s in decl["settings"]} == decl["settings"]
