@@ -975,28 +975,245 @@ def short_run(tmp_path_factory):
     return run
 
 
+@pytest.fixture(scope="module")
+def six_rows(tmp_path_factory):
+    run = tmp_path_factory.mktemp("six") / "run"
+    trpo_ou.train(tiny_config(total_steps=600, batch_steps=100), str(run), quiet=True)
+    return run
+
+
+DAMAGES = {  # what a user or a crash might leave in progress.csv (lines: header, rows 1-6)
+    "row 4 garbage": lambda lines: lines[:4] + [b"x\x07y,zz\r\n"] + lines[5:],
+    "a field too many": lambda lines: lines[:4] + [lines[4].rstrip() + b",1\r\n"] + lines[5:],
+    "a field too few": lambda lines: lines[:4] + [lines[4].split(b",", 1)[1]] + lines[5:],
+    "row 4 deleted": lambda lines: lines[:4] + lines[5:],
+    "NOTANUMBER": lambda lines: lines[:4] + [b",".join([*lines[4].split(b",")[:4], b"NOTANUMBER",
+                                                        *lines[4].split(b",")[5:]])] + lines[5:],
+    "a NUL byte": lambda lines: lines[:4] + [lines[4].replace(b",", b",\0", 1)] + lines[5:],
+    "row 4 twice": lambda lines: lines[:5] + lines[4:],
+    "invalid UTF-8": lambda lines: lines[:4] + [lines[4].replace(b",", b",\xff", 1)] + lines[5:],
+    "last row torn": lambda lines: lines[:6] + [lines[6][:10]],
+    "header only": lambda lines: lines[:1],
+    "deleted": None,
+}
+
+
+@pytest.mark.parametrize("damage", DAMAGES)
+def test_a_damaged_history_is_rebuilt_from_the_checkpoint_and_kept_aside(six_rows, tmp_path,
+                                                                         damage):
+    run = tmp_path / "run"
+    shutil.copytree(six_rows, run)
+    progress = run / "progress.csv"
+    original = progress.read_bytes()
+    if DAMAGES[damage]:
+        progress.write_bytes(b"".join(DAMAGES[damage](original.splitlines(keepends=True))))
+    else:
+        progress.unlink()
+    damaged = progress.read_bytes() if progress.exists() else None
+    out = run_main("--resume", run, "--total-steps", 800, "--quiet")
+    assert out.returncode == 0 and "rebuilt from checkpoint.pt, iterations 1-6" in out.stderr
+    assert progress.read_bytes().startswith(original)  # rows 1-6 byte for byte, then 7, 8
+    assert [r["iteration"] for r in read_rows(progress)] == [str(i) for i in range(1, 9)]
+    if damaged is None:
+        assert "was missing" in out.stderr and not (run / "progress.csv.damaged").exists()
+    else:  # the damaged file is kept, and named
+        assert (run / "progress.csv.damaged").read_bytes() == damaged
+        assert "a copy is kept as" in out.stderr and "progress.csv.damaged" in out.stderr
+
+
+def test_a_checkpoint_with_a_flipped_bit_or_another_models_state_is_refused(six_rows, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(six_rows, run)
+    good = (run / "checkpoint.pt").read_bytes()
+    import struct
+    import zipfile
+    with zipfile.ZipFile(run / "checkpoint.pt") as zf:  # where each member's bytes lie
+        spans = []
+        for info in zf.infolist():
+            name_len, extra_len = struct.unpack("<HH", good[info.header_offset + 26:
+                                                            info.header_offset + 30])
+            start = info.header_offset + 30 + name_len + extra_len
+            spans += range(start, start + info.compress_size)
+    rng = np.random.default_rng(0)
+    for _ in range(5):  # single bit flips in what the checkpoint holds (not its padding)
+        flipped = bytearray(good)
+        at = int(rng.choice(spans))
+        flipped[at] ^= 1 << int(rng.integers(8))
+        (run / "checkpoint.pt").write_bytes(bytes(flipped))
+        before = {p.name: p.read_bytes() for p in run.iterdir()}
+        for args in (["--resume", run, "--total-steps", 800], ["--eval", run]):
+            out = run_main(*args)
+            assert out.returncode == 1 and "Traceback" not in out.stderr, (at, out.stderr)
+            assert len(out.stderr.strip().splitlines()) == 1 and "damaged" in out.stderr
+        assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+
+
+def test_a_checkpoint_holding_another_models_simulator_state_is_refused(tmp_path):
+    runs = {}
+    for env in ("Hopper-v5", "Walker2d-v5"):  # the same spaces' kinds, other models
+        runs[env] = tmp_path / env
+        trpo_ou.train(tiny_config(env=env, total_steps=200, batch_steps=100), str(runs[env]),
+                      quiet=True)
+    hopper, _ = trpo_ou.load_checkpoint(str(runs["Hopper-v5"]))
+    walker, _ = trpo_ou.load_checkpoint(str(runs["Walker2d-v5"]))
+    walker["sampler"]["env"]["mujoco"] = hopper["sampler"]["env"]["mujoco"]
+    torch.save(walker, runs["Walker2d-v5"] / "checkpoint.pt")
+    before = {p.name: p.read_bytes() for p in runs["Walker2d-v5"].iterdir()}
+    out = run_main("--resume", runs["Walker2d-v5"], "--total-steps", 400)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert "does not fit Walker2d-v5: its simulator state is of another model" in out.stderr
+    assert {p.name: p.read_bytes() for p in runs["Walker2d-v5"].iterdir()} == before
+
+
+def test_config_json_that_disagrees_with_the_checkpoint_is_refused_naming_the_setting(
+        six_rows, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(six_rows, run)
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "gamma": 0.5}))
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    out = run_main("--resume", run, "--total-steps", 800)
+    assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1
+    assert "config.json in" in out.stderr and "says --gamma 0.5, its checkpoint 0.99" in out.stderr
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+
+
+@pytest.mark.parametrize("name", ["run.lock", "progress.csv.tmp", "checkpoint.pt.tmp",
+                                  "config.json.tmp"])
+def test_no_write_follows_a_link_planted_in_the_run_directory(six_rows, tmp_path, name):
+    run = tmp_path / "run"
+    shutil.copytree(six_rows, run)
+    (run / "run.lock").unlink(missing_ok=True)
+    target = tmp_path / "precious.txt"
+    target.write_text("keep me\n")
+    (run / name).symlink_to(target)
+    out = run_main("--resume", run, "--total-steps", 800)
+    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and f"{name} is a symbolic link" in out.stderr
+    assert target.read_text() == "keep me\n" and (run / name).is_symlink()
+    assert not (run / "progress.csv").is_symlink()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--ou-sigma", "0.9"], "--ou-sigma does nothing without --ou-start or --ou-explore or --ou"),
+    (["--warmup-steps", "30"], "--warmup-steps does nothing without --ou-start or --ou"),
+    (["--ou-explore", "--warmup-prob", "0.5"], "--warmup-prob does nothing without --ou-start"),
+    (["--explore-noise", "white"], "--explore-noise does nothing without --ou-explore or --ou"),
+    (["--ou-start", "--explore-noise", "white"], "--explore-noise does nothing without"),
+    (["--total-steps", "1e30"], "--total-steps must be at most 100,000,000,000, got 1,000,000"),
+    (["--ou", "--ou-sigma", "1e300"], "--ou-sigma must be at most 100, got 1e+300"),
+    (["--ou", "--ou-theta", "1e300"], "--ou-theta must be at most 1000, got 1e+300"),
+    (["--ou", "--ou-dt", "1e300"], "--ou-dt must be at most 100, got 1e+300"),
+    (["--vf-lr", "1e300"], "--vf-lr must be at most 1, got 1e+300"),
+    (["--log-std-init", "-1e5", "--total-steps", "0"], "--total-steps must be > 0"),  # parsed
+])
+def test_flags_that_do_nothing_and_absurd_scales_are_refused(args, says, tmp_path):
+    out = run_main(*args, "--logdir", tmp_path / "run")
+    assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert says in out.stderr and not (tmp_path / "run").exists()
+
+
+def test_negative_numbers_in_scientific_form_are_values():
+    assert trpo_ou.negative_values(["--log-std-init", "-1e5", "--ou"]) == [
+        "--log-std-init=-1e5", "--ou"]
+    assert trpo_ou.negative_values(["--seed", "-3"]) == ["--seed=-3"]
+    assert trpo_ou.negative_values(["--ou", "-x"]) == ["--ou", "-x"]  # not a number
+
+
+def test_a_run_that_goes_non_finite_says_so_as_it_happens_and_at_its_end(tmp_path,
+                                                                         monkeypatch):
+    def diverge(value_net, *args):
+        with torch.no_grad():
+            for p in value_net.parameters():
+                p.fill_(float("nan"))
+    monkeypatch.setattr(trpo_ou, "fit_value", diverge)
+    out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "run", "--quiet",
+                   *TINY_FLAGS.split(), "--total-steps", 300)
+    assert out.returncode == 0
+    warnings_ = [line for line in out.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warnings_) == 1 and "iteration 1 has non-finite values" in warnings_[0]
+    assert "note: 3 iterations of this session had non-finite values, the first 1" in out.stderr
+
+
+def test_a_run_of_the_installed_command_records_the_package_version(monkeypatch):
+    def no_git(*args, **kwargs):
+        raise FileNotFoundError("git")
+    monkeypatch.setattr(trpo_ou.subprocess, "run", no_git)
+    monkeypatch.setattr(trpo_ou.importlib.metadata, "version",
+                        lambda name: "0.1.0" if name == "trpo-ou" else None)
+    assert trpo_ou.code_version() == {"commit": None, "clean": None, "version": "0.1.0"}
+
+
+def without_saved_rows(run):
+    """The run's checkpoint as an older version wrote it: without progress.csv's rows."""
+    ckpt, _ = trpo_ou.load_checkpoint(str(run))
+    del ckpt["progress"]
+    torch.save(ckpt, run / "checkpoint.pt")
+
+
+@pytest.mark.parametrize("damage, says", [
+    ("row 4 garbage", "line 5 is damaged (2 fields, not 18)"),
+    ("a field too many", "line 5 is damaged (19 fields, not 18)"),
+    ("a field too few", "line 5 is damaged (17 fields, not 18)"),
+    ("row 4 deleted", "line 5 is damaged (iteration '5' where 4 belongs)"),
+    ("NOTANUMBER", "line 5 is damaged (a field that is not a number)"),
+    ("a NUL byte", "line 5 is damaged"),
+    ("row 4 twice", "line 6 is damaged (iteration '4' where 5 belongs)"),
+    ("invalid UTF-8", "line 5 is damaged (not UTF-8 text)"),
+    ("last row torn", "line 7 is damaged"),
+    ("header only", "line 2 is damaged (iteration 1 is missing)"),
+    ("deleted", "line 1 is damaged (the file is missing)"),
+])
+def test_a_damaged_history_of_an_older_checkpoint_is_refused_naming_its_line(
+        six_rows, tmp_path, damage, says):
+    run = tmp_path / "run"
+    shutil.copytree(six_rows, run)
+    without_saved_rows(run)
+    progress = run / "progress.csv"
+    if DAMAGES[damage]:
+        progress.write_bytes(b"".join(DAMAGES[damage](progress.read_bytes().splitlines(
+            keepends=True))))
+    else:
+        progress.unlink()
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    out = run_main("--resume", run, "--total-steps", 800)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and says in out.stderr, out.stderr
+    assert "restore the file from a copy, or start the run again with --overwrite" in out.stderr
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+
+
+@pytest.mark.parametrize("old", [False, True])
+def test_rows_after_the_checkpoint_are_dropped_and_said_to_be(six_rows, tmp_path, old):
+    run = tmp_path / "run"
+    shutil.copytree(six_rows, run)
+    if old:
+        without_saved_rows(run)
+    progress = run / "progress.csv"
+    lines = progress.read_bytes().splitlines(keepends=True)
+    progress.write_bytes(b"".join(lines + [lines[6].replace(b"6,", b"7,", 1), b"8,12"]))
+    out = run_main("--resume", run, "--total-steps", 800, "--quiet")
+    assert out.returncode == 0 and "dropped 2 rows of" in out.stderr and "recomputed" in out.stderr
+    assert [r["iteration"] for r in read_rows(progress)] == [str(i) for i in range(1, 9)]
+
+
 @pytest.mark.parametrize("damage, message", [
     ("no iteration column", "is damaged or not trpo_ou.py's: its header has no iteration"),
-    ("random bytes", "is damaged or not trpo_ou.py's: its header has no iteration"),
     ("a column of the user's", "it has columns trpo_ou.py does not write (note)"),
-    ("deleted", "No such file or directory): a resume needs its rows up to the checkpoint"),
 ])
-def test_a_damaged_progress_csv_is_refused_on_resume_and_nothing_changes(
-        short_run, tmp_path, damage, message):
+def test_a_foreign_progress_csv_of_an_older_checkpoint_is_refused(six_rows, tmp_path, damage,
+                                                                 message):
     run = tmp_path / "run"
-    shutil.copytree(short_run, run)
+    shutil.copytree(six_rows, run)
+    without_saved_rows(run)
     progress = run / "progress.csv"
     lines = progress.read_text().splitlines(keepends=True)
     if damage == "no iteration column":
         progress.write_text("".join(lines).replace("iteration,", "iter,", 1))
-    elif damage == "random bytes":
-        progress.write_bytes(np.random.default_rng(0).bytes(300).replace(b"\0", b"x"))
-    elif damage == "a column of the user's":
-        progress.write_text("".join(line.rstrip("\r\n") + ",note\r\n" for line in lines))
     else:
-        progress.unlink()
+        progress.write_text("".join(line.rstrip("\r\n") + ",note\r\n" for line in lines))
     before = {p.name: p.read_bytes() for p in run.iterdir()}
-    out = run_main("--resume", run, "--total-steps", 800)  # config.json would change
+    out = run_main("--resume", run, "--total-steps", 800)
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr, out.stderr
     assert {p.name: p.read_bytes() for p in run.iterdir()} == before
@@ -1128,8 +1345,10 @@ def test_a_run_that_never_steps_says_so_and_hints_name_the_command_used(tmp_path
     out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "a", *TINY_FLAGS.split(),
                    "--total-steps", "200", "--log-std-init", "100")  # every step non-finite
     assert out.returncode == 0 and "watch it: python trpo_ou.py --eval " in out.stdout
-    assert out.stderr == "note: no TRPO step of this session was accepted (its rows of " \
-        "progress.csv: accepted 0), so the policy did not change: check its settings\n"
+    assert out.stderr.endswith("note: no TRPO step of this session was accepted (its rows of "
+                               "progress.csv: accepted 0), so the policy did not change: check "
+                               "its settings\n")
+    assert out.stderr.startswith("warning: iteration 1 has non-finite values (nonfinite 1")
     monkeypatch.setattr(sys, "argv", ["/somewhere/bin/trpo-ou"])  # pip install .'s command
     out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "b", *TINY_FLAGS.split(),
                    "--total-steps", "200")

@@ -727,7 +727,9 @@ import copy
 import csv
 import errno
 import functools
+import hashlib
 import importlib.metadata
+import io
 import json
 import os
 import pickle
@@ -735,12 +737,17 @@ import re
 import signal
 import subprocess
 import sys
+import zipfile
 
 # ---------------------------------------------------- guards, applied around the Trainer
 # Beyond these one iteration takes hours or forever.
 CAPS = {"batch_steps": 10_000_000, "cg_iters": 1_000, "backtrack_iters": 100,
         "vf_epochs": 1_000, "eval_episodes": 10_000, "warmup_steps": 10_000,
-        "warmup_retries": 1_000}
+        "warmup_retries": 1_000,
+        "total_steps": 10 ** 11,  # a month of steps at 40,000 steps/s
+        # scales past which a run learns nothing: Adam's step, the OU's rate, size and step
+        "vf_lr": 1.0, "ou_theta": 1_000.0, "ou_sigma": 100.0, "ou_dt": 100.0,
+        "warmup_sigma": 100.0, "warmup_dt": 100.0}
 # [OU] A part switched on with a setting that switches it off again would train something
 # else under the part's name: (part, the setting that does it at 0, what it then gives).
 SWITCHED_OFF = [("ou_explore", "ou_sigma", "--ou-sigma 0 gives part 2 (exploration) no noise"),
@@ -758,9 +765,10 @@ def check_bounds(cfg):
             raise UserError(f"--{name.replace('_', '-')} must be an integer in [0, 2^32 - 1], "
                             f"got {getattr(cfg, name)}")
     for name, cap in CAPS.items():
-        if getattr(cfg, name) > cap:
-            raise UserError(f"--{name.replace('_', '-')} must be at most {cap:,}, got "
-                            f"{getattr(cfg, name):,}")
+        if getattr(cfg, name) is not None and getattr(cfg, name) > cap:
+            shown = lambda v: f"{v:,}" if isinstance(v, int) else f"{v:g}"  # noqa: E731
+            raise UserError(f"--{name.replace('_', '-')} must be at most {shown(cap)}, got "
+                            f"{shown(getattr(cfg, name))}")
     if cfg.batch_steps > cfg.total_steps:
         raise UserError(f"--batch-steps {cfg.batch_steps:,} is more than --total-steps "
                         f"{cfg.total_steps:,}: the first batch alone would pass the budget")
@@ -833,7 +841,12 @@ def set_env_state(env, state):
         warmup.steps_taken, warmup.falls = state["warmup"]["counts"]
     if "mujoco" in state:
         import mujoco
-        mujoco.mj_copyData(base.data, base.model, state["mujoco"])
+        saved = state["mujoco"]
+        sizes = ("qpos", "qvel", "act", "ctrl", "xpos", "cvel")  # differ between the models
+        if not isinstance(saved, mujoco.MjData) or any(
+                getattr(saved, n).shape != getattr(base.data, n).shape for n in sizes):
+            raise ValueError("its simulator state is of another model")
+        mujoco.mj_copyData(base.data, base.model, saved)
     elif "state" in state:
         base.state = copy.deepcopy(state["state"])
 
@@ -888,12 +901,29 @@ CHECKPOINT_ERRORS = (OSError, EOFError, RuntimeError, KeyError, TypeError, Value
                      AttributeError, IndexError, pickle.UnpicklingError)
 
 
+class PlantedLink(UserError):
+    """A write would follow a symbolic link planted where the run writes a file."""
+
+
+def open_no_link(path, flags, mode):
+    """open(path, mode) for writing, refusing a symbolic link at ``path`` (O_NOFOLLOW)."""
+    try:
+        fd = os.open(path, flags | getattr(os, "O_NOFOLLOW", 0), 0o666)
+    except OSError as e:
+        if e.errno == errno.ELOOP or os.path.islink(path):
+            raise PlantedLink(f"{path} is a symbolic link: refused, nothing is written "
+                              "through it; remove the link") from None
+        raise
+    return os.fdopen(fd, mode, **({} if "b" in mode else {"newline": ""}))
+
+
 def atomic_write(path, write, mode="w"):
     """write(f) into a temporary, renamed over ``path``: a crash never leaves a half file, a
-    failed write (a full disk) leaves ``path`` as it was, and its OSError names ``path``."""
+    failed write (a full disk) leaves ``path`` as it was, and its OSError names ``path``.
+    A symbolic link planted as the temporary is refused (PlantedLink), never followed."""
     tmp = f"{path}.tmp"
     try:
-        with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as f:
+        with open_no_link(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode) as f:
             write(f)
         os.replace(tmp, path)
     except (OSError, RuntimeError) as e:  # torch.save wraps a full disk's OSError in one
@@ -903,7 +933,7 @@ def atomic_write(path, write, mode="w"):
             error.filename, error.filename2 = path, None
         raise error from None
     finally:
-        if os.path.exists(tmp):
+        if os.path.exists(tmp) and not os.path.islink(tmp):  # a planted link is left to its owner
             os.remove(tmp)
 
 
@@ -948,6 +978,18 @@ def load_checkpoint(path):
         path = os.path.join(path, "checkpoint.pt")
     if not os.path.isfile(path):
         raise UserError(f"no checkpoint at {path}" + (": it is a folder" * os.path.isdir(path)))
+    bad = None
+    try:  # torch.load checks no CRC: a flipped bit would load as a changed number
+        if zipfile.is_zipfile(path):  # (not: torch's legacy format, or no checkpoint at all)
+            with zipfile.ZipFile(path) as zf:
+                bad = zf.testzip()
+    except (zipfile.BadZipFile, EOFError, ValueError) as e:
+        bad = f"its archive ({e})"
+    except OSError as e:
+        raise UserError(f"cannot read {path}: {e.strerror or e}") from None
+    if bad is not None:
+        raise UserError(f"damaged checkpoint {path}: {bad} fails its checksum; nothing of it "
+                        "was used") from None
     try:
         with torch.serialization.safe_globals(checkpoint_types()), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch's on foreign pickles: the error says it
@@ -996,13 +1038,16 @@ def code_version():
     try:
         return {"commit": git("rev-parse", "HEAD").strip(),
                 "clean": git("status", "--porcelain", "--untracked-files=no").strip() == ""}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "clean": None}
+    except (OSError, subprocess.SubprocessError):  # pip-installed: the package's version
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+            return {"commit": None, "clean": None,
+                    "version": importlib.metadata.version("trpo-ou")}
+        return {"commit": None, "clean": None, "version": None}
 
 
 def resume_trainer(run_dir, total_steps=None):
-    """The Trainer of the run in ``run_dir`` and the rows of progress.csv up to its checkpoint
-    (a partial row is dropped). ``total_steps`` gives it a new budget (to extend it)."""
+    """The Trainer of the run in ``run_dir`` and the History of progress.csv up to its
+    checkpoint (kept_history). ``total_steps`` gives it a new budget (to extend it)."""
     ckpt, cfg = load_checkpoint(os.path.join(run_dir, "checkpoint.pt"))
     try:  # config.json, a dict, whose settings must validate too
         with open(os.path.join(run_dir, "config.json")) as f:
@@ -1013,40 +1058,134 @@ def resume_trainer(run_dir, total_steps=None):
     if config.get("env") != cfg.env:
         raise UserError(f"checkpoint in {run_dir} is for {cfg.env}, the run for "
                         f"{config.get('env')}")
+    said, saved = dataclasses.asdict(saved_config(config)), dataclasses.asdict(cfg)
+    for name in saved:  # total_steps: config.json has the newest (--total-steps writes it first)
+        if name != "total_steps" and said[name] != saved[name]:
+            raise UserError(f"config.json in {run_dir} says --{name.replace('_', '-')} "
+                            f"{said[name]!r}, its checkpoint {saved[name]!r}: the run trains "
+                            f"with the checkpoint's; set config.json back to it")
+    cfg.total_steps = max(cfg.total_steps, said["total_steps"])
     trainer = guarded_trainer(cfg)
     try:
         load_state(trainer, ckpt)
-    except CHECKPOINT_ERRORS as e:
-        raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {e}")
-    rows = kept_rows(os.path.join(run_dir, "progress.csv"), trainer.iteration)
+    except (*CHECKPOINT_ERRORS, ImportError) as e:
+        raise UserError(f"checkpoint in {run_dir} does not fit {cfg.env}: {first_line(e)}")
+    history = kept_history(os.path.join(run_dir, "progress.csv"), trainer.iteration,
+                           ckpt.get("progress"))
     if total_steps is not None and total_steps != cfg.total_steps:  # its own: nothing to do
         if total_steps <= trainer.env_steps:
             raise UserError(f"{run_dir} already has {trainer.env_steps:,} steps: "
                             "--total-steps must be more")
         cfg.total_steps = config["total_steps"] = total_steps  # the checkpoint gets it too
         atomic_write(os.path.join(run_dir, "config.json"), lambda f: json.dump(config, f, indent=2))
-    return trainer, rows
+    return trainer, history
 
 
-def kept_rows(progress, iterations):
-    """The whole rows of ``progress`` (progress.csv) up to iteration ``iterations``, the
-    checkpoint's: a torn or later row is dropped, to be recomputed. A file that is not one
-    trpo_ou.py writes is refused, and left as it was."""
+def csv_line(row):
+    """One row of progress.csv as the text written for it (the header: a row of COLUMNS)."""
+    buffer = io.StringIO()
+    csv.DictWriter(buffer, COLUMNS).writerow(row)
+    return buffer.getvalue()
+
+
+HEADER = csv_line(dict(zip(COLUMNS, COLUMNS)))
+
+
+class History(NamedTuple):
+    """What a resume keeps of progress.csv: its text (the header and one row per
+    checkpointed iteration) and the lines to say about it (dropped or rebuilt rows)."""
+    text: str
+    notes: list
+
+
+def kept_history(progress, iterations, saved=None):
+    """progress.csv's history up to iteration ``iterations``, the checkpoint's. A checkpoint
+    carries its rows' text (``saved``): the file must begin with it; one that does not is
+    kept aside as progress.csv.damaged and rebuilt from the checkpoint. An older checkpoint
+    carries none: the file must hold one whole row for each iteration 1..k, else it is
+    refused, naming its first bad line. Rows after the checkpoint are dropped (recomputed)."""
     try:
-        with open(progress, newline="", errors="replace") as f:
-            reader = csv.DictReader(f)
-            header = reader.fieldnames or []
-            unknown = ", ".join(sorted(set(header) - set(COLUMNS)))
-            if "iteration" not in header or unknown:
-                why = (f"it has columns trpo_ou.py does not write ({unknown})" if "iteration" in
-                       header else "its header has no iteration column")
-                raise UserError(f"{progress} is damaged or not trpo_ou.py's: {why}; it is left "
-                                "as it was")
-            return [r for r in reader if None not in r.values() and None not in r
-                    and r["iteration"].isdigit() and int(r["iteration"]) <= iterations]
-    except (OSError, csv.Error) as e:
-        raise UserError(f"cannot read {progress} ({getattr(e, 'strerror', None) or e}): a "
-                        "resume needs its rows up to the checkpoint") from None
+        with open(progress, "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        data = None
+    except OSError as e:
+        raise UserError(f"cannot read {progress} ({e.strerror or e}): a resume needs its rows "
+                        "up to the checkpoint") from None
+    notes, later = [], 0
+    if saved is not None:
+        if data is not None and data.startswith(saved.encode()):
+            later = data[len(saved):].count(b"\n") + (not data.endswith(b"\n"))
+        else:
+            have = [] if data is None else data.split(b"\n")
+            first = next((i + 1 for i, line in enumerate(saved.encode().split(b"\n"))
+                          if i >= len(have) or have[i] != line), 1)
+            aside = keep_aside(progress, data)
+            notes.append(f"{progress} " + ("was missing" if data is None else
+                         f"differed from the checkpoint's rows from line {first} on (a copy "
+                         f"is kept as {aside})") + f": rebuilt from checkpoint.pt, iterations "
+                         f"1-{iterations}")
+        text = saved
+    else:
+        text, later = old_history(progress, data, iterations)
+    if later:
+        notes.append(f"dropped {plural(later, 'row')} of {progress} after iteration "
+                     f"{iterations}, the checkpoint's: they are recomputed")
+    return History(text, notes)
+
+
+def old_history(progress, data, iterations):
+    """(text, rows after the checkpoint) of a progress.csv whose checkpoint carries no rows
+    (one of an older version): each of rows 1..k must be whole, or it is refused."""
+    def refuse(line, why):
+        raise UserError(f"{progress} line {line} is damaged ({why}); the checkpoint holds "
+                        f"iterations 1-{iterations}: restore the file from a copy, or start the "
+                        "run again with --overwrite; it is left as it was")
+    if data is None:
+        refuse(1, "the file is missing")
+    try:
+        lines = data.decode("utf-8").split("\n")
+    except UnicodeDecodeError as e:
+        refuse(data[:e.start].count(b"\n") + 1, "not UTF-8 text")
+    header = next(csv.reader([lines[0]]), [])
+    unknown = ", ".join(sorted(set(header) - set(COLUMNS)))
+    if "iteration" not in header or unknown:
+        why = (f"it has columns trpo_ou.py does not write ({unknown})" if "iteration" in header
+               else "its header has no iteration column")
+        raise UserError(f"{progress} is damaged or not trpo_ou.py's: {why}; it is left as it "
+                        "was")
+    rows = []
+    for i in range(1, iterations + 1):
+        if i >= len(lines) or not lines[i]:
+            refuse(i + 1, f"iteration {i} is missing")
+        fields = next(csv.reader([lines[i]]), [])
+        row = dict(zip(header, fields))
+        if len(fields) != len(header) or "\0" in lines[i]:
+            refuse(i + 1, f"{len(fields)} fields, not {len(header)}")
+        if row["iteration"] != str(i):
+            refuse(i + 1, f"iteration {row['iteration']!r} where {i} belongs")
+        if not all(v == "" or number(v) for v in fields):
+            refuse(i + 1, "a field that is not a number")
+        rows.append(row)
+    later = sum(1 for line in lines[iterations + 1:] if line)
+    return HEADER + "".join(csv_line(r) for r in rows), later
+
+
+def number(text):
+    with contextlib.suppress(ValueError):
+        return math.isfinite(float(text)) or text.lower() in ("nan", "inf", "-inf")
+    return False
+
+
+def keep_aside(progress, data):
+    """A copy of ``data``, progress.csv's damaged bytes, beside it: its name."""
+    if data is None:
+        return None
+    for k in itertools.count():
+        aside = f"{progress}.damaged" + (f".{k}" if k else "")
+        if not os.path.lexists(aside):
+            atomic_write(aside, lambda f: f.write(data), "wb")
+            return aside
 
 
 def lock_run_dir(run_dir):
@@ -1068,10 +1207,14 @@ def lock_run_dir(run_dir):
     given = f is not None
     if not given:
         try:
-            f = open(path, "a+")  # noqa: SIM115 (open: the lock's life)
+            f = open_no_link(path, os.O_RDWR | os.O_CREAT | os.O_APPEND, "a+")
+        except PlantedLink:
+            raise
         except OSError:  # a read-only folder: a run.lock there still locks, read-only
             try:
-                f = open(path)  # noqa: SIM115
+                f = open_no_link(path, os.O_RDONLY, "r")
+            except PlantedLink:
+                raise
             except OSError:
                 return None
     try:
@@ -1145,7 +1288,7 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
         raise
     print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
           f"steps into {run_dir}")
-    return trainer, [], lock
+    return trainer, History(HEADER, []), lock
 
 
 class StopRequested(Exception):
@@ -1156,21 +1299,16 @@ def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt after each iteration);
     or with ``resume`` continue the run there, to ``total_steps`` if given. One process
     writes a run directory at a time (``lock_run_dir``). Returns the Trainer."""
-    trainer, rows, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
+    trainer, history, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
     with lock or contextlib.nullcontext():
-        return train_locked(trainer, rows, run_dir, quiet)
+        return train_locked(trainer, history, run_dir, quiet)
 
 
-def train_locked(trainer, rows, run_dir, quiet):
+def train_locked(trainer, history, run_dir, quiet):
     cfg, steps, saved = trainer.cfg, trainer.env_steps, trainer.iteration  # saved: checkpointed
-    if saved and steps >= cfg.total_steps:
-        print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
-              f"with --resume {run_dir} --total-steps N")
-        return trainer
-    if saved:
-        print(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
-              f"{cfg.total_steps - steps:,} left")
     progress, ckpt_path = (os.path.join(run_dir, n) for n in ("progress.csv", "checkpoint.pt"))
+    for note in history.notes:  # rows dropped or rebuilt
+        print(note, file=sys.stderr)
 
     def kept():  # what a stopped run keeps, and how to go on
         return (f"checkpoint.pt holds its last whole iteration; continue with: {command()} "
@@ -1185,6 +1323,15 @@ def train_locked(trainer, rows, run_dir, quiet):
             raise UserError(f"{e.strerror or e} while writing {e.filename or progress}; nothing "
                             f"already written is lost: {fix}{kept()}") from None
 
+    if saved and steps >= cfg.total_steps:
+        if history.notes:  # its history rebuilt
+            written(atomic_write, progress, lambda f: f.write(history.text))
+        print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
+              f"with --resume {run_dir} --total-steps N")
+        return trainer
+    if saved:
+        print(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
+              f"{cfg.total_steps - steps:,} left")
     # A stop signal ends the run at once, wherever it is (a second one then does nothing),
     # but while a row and its checkpoint are being written it waits for both: progress.csv
     # then has a row per checkpointed iteration. (After a kill -9 between the two, a resume
@@ -1197,25 +1344,36 @@ def train_locked(trainer, rows, run_dir, quiet):
             if not saving:
                 raise StopRequested(signum)
 
-    def save(writer, f, row):  # the row, flushed before its checkpoint
+    history = [history.text]  # progress.csv's text so far, which each checkpoint carries
+
+    def save(f, row):  # the row, flushed before its checkpoint
         saving.append(row)
         try:
-            written(lambda r: (writer.writerow(r), f.flush()), row)
-            written(atomic_write, ckpt_path, functools.partial(torch.save, state_of(trainer)),
-                    "wb")
+            line = csv_line(row)
+            written(lambda: (f.write(line), f.flush()))
+            history.append(line)
+            state = {**state_of(trainer), "progress": "".join(history)}
+            written(atomic_write, ckpt_path, functools.partial(torch.save, state), "wb")
         finally:
             saving.clear()
         if stop:
             raise StopRequested(stop[0])
     try:
         previous.update((s, signal.signal(s, on_signal)) for s in (signal.SIGINT, signal.SIGTERM))
-        written(atomic_write, progress, lambda f: csv.DictWriter(f, COLUMNS).writerows(
-            [dict(zip(COLUMNS, COLUMNS)), *rows]))  # the header, the kept rows: the rest is redone
-        with open(progress, "a", newline="") as f:
-            writer, t0, accepted = csv.DictWriter(f, COLUMNS), time.perf_counter(), False
+        written(atomic_write, progress, lambda f: f.write(history[0]))  # the rest is redone
+        with open_no_link(progress, os.O_WRONLY | os.O_APPEND, "a") as f:
+            t0, accepted, nonfinite = time.perf_counter(), False, []
             for row in trainer.run():
-                save(writer, f, row)
+                save(f, row)
                 accepted = accepted or row["accepted"]
+                if row["nonfinite"] or not math.isfinite(row["value_loss"]):
+                    nonfinite.append(row["iteration"])
+                    if len(nonfinite) == 1:  # as it happens, once; the run goes on
+                        print(f"warning: iteration {row['iteration']} has non-finite values "
+                              f"(nonfinite {row['nonfinite']}, value_loss "
+                              f"{row['value_loss']:g}): its TRPO step is rejected, its critic "
+                              "fit skipped or diverged; check --vf-lr and the other scales",
+                              file=sys.stderr, flush=True)
                 if not quiet:  # the speed of the whole session, not of the last iteration
                     rate = (trainer.env_steps - steps) / (time.perf_counter() - t0)
                     print(progress_line(row, cfg, rate), flush=True)
@@ -1229,6 +1387,10 @@ def train_locked(trainer, rows, run_dir, quiet):
           f"{plural(cfg.eval_episodes, 'episode')} from eval seeds {cfg.eval_seed}+ (--eval "
           f"scores 10 by default), {trainer.time_s / 60:.1f} min of training; watch it: "
           f"{command()} --eval {run_dir}")
+    if nonfinite:
+        print(f"note: {plural(len(nonfinite), 'iteration')} of this session had non-finite "
+              f"values, the first {nonfinite[0]} (progress.csv: nonfinite, value_loss)",
+              file=sys.stderr)
     if not accepted:  # a policy that never changed: say so, beside the numbers
         print("note: no TRPO step of this session was accepted (its rows of progress.csv: "
               "accepted 0), so the policy did not change: check its settings", file=sys.stderr)
@@ -1399,6 +1561,13 @@ def check_flags(given):
                         "--no-ou-explore")
 
 
+# [OU] Settings that act only with a part of the strategy: given without it they do nothing.
+PART_OF = {**dict.fromkeys(("warmup_steps", "warmup_prob", "warmup_retries", "warmup_sigma",
+                            "warmup_dt", "warmup_x0"), ("ou_start",)),
+           "explore_noise": ("ou_explore",),
+           **dict.fromkeys(("ou_theta", "ou_sigma", "ou_dt", "ou_x0"), ("ou_start", "ou_explore"))}
+
+
 def config_of(given):
     """The validated Config of the training flags in ``given`` (build_parser's namespace)."""
     base = DEFAULTS.get(given.get("defaults", Config.defaults), {})  # validate() names a bad one
@@ -1406,14 +1575,32 @@ def config_of(given):
                                if f.name in given}})
     if "ou" in given:
         cfg.ou_start = cfg.ou_explore = True  # [OU]
+    for name, parts in PART_OF.items():  # [OU] a flag that would do nothing is refused
+        if name in given and not any(getattr(cfg, part) for part in parts):
+            needs = " or ".join("--" + p.replace("_", "-") for p in (*parts, "ou"))
+            raise UserError(f"--{name.replace('_', '-')} does nothing without {needs}")
     check_env_id(cfg.env)  # a typo first: before the budget's checks
     cfg.validate()
     check_bounds(cfg)
     return cfg
 
 
+def negative_values(argv):
+    """argv with a negative number in scientific form (-1e5), which argparse reads as a flag,
+    joined to the flag before it (--log-std-init=-1e5)."""
+    out = []
+    for token in argv:
+        if (token.startswith("-") and out and out[-1].startswith("--") and "=" not in out[-1]
+                and number(token)):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv=None):
-    given = vars(build_parser().parse_args(argv))
+    given = vars(build_parser().parse_args(negative_values(sys.argv[1:] if argv is None
+                                                           else argv)))
     torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
     # SIGTERM as Ctrl-C (train() has handlers of its own): one line, and no temporary left
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
