@@ -31,6 +31,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+if __name__ == "__main__":  # Ctrl-C while matplotlib imports ends it (130), no traceback
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
@@ -237,7 +239,9 @@ def run_dirs(paths):
     dirs = []
     for path in map(Path, paths):
         if not path.is_dir():
-            raise BadInput(f"{path}: no such folder (pass a run directory or a folder of them)")
+            raise BadInput(f"{path}: " + ("a file, not a folder" if path.exists() else
+                                          "no such folder")
+                           + " (pass a run directory or a folder of them)")
         if (path / "progress.csv").exists() or (path / "config.json").exists():
             dirs.append(path)
             continue
@@ -444,6 +448,12 @@ def plot_curves(env, runs, path, title):
     if short:  # a setting's band ends where its shortest run does
         warn(f"{path.name}: runs shorter than the others of their setting, its curve cut at "
              "the shortest: " + ", ".join(short))
+    for s in settings:  # n counts seeds: runs of one seed are one sample, said so
+        seeds = [r.seed for r in runs if r.setting == s]
+        if shared := sorted({k for k in seeds if seeds.count(k) > 1}):
+            warn(f"{Path(path or '').name or 'the figure'}: {len(seeds)} runs of {label(s)} "
+                 f"share seed {seeds_text(shared)}: the same seed gives the same run, so its "
+                 "band is no spread over seeds")
     windows = [smooth_window(len(r.train_return)) for r in runs if len(r.train_return)] or [5]
     low, high = min(windows), max(windows)  # the title says what was averaged: "2-5", say
     span = f"{low}" if low == high else f"{low}-{high}"
@@ -456,13 +466,16 @@ def plot_curves(env, runs, path, title):
     colors = {s: COLORS.get(s) or next(others) for s in settings}
     for ax, (panel, curve_of) in zip(axes, panels):
         for s in settings:
-            curves = [curve_of(r) for r in runs if r.setting == s]
-            curves = [c for c in curves if len(c[0])]  # e.g. no training return logged
+            pairs = [(r.seed, curve_of(r)) for r in runs if r.setting == s]
+            pairs = [(k, c) for k, c in pairs if len(c[0])]  # e.g. no training return logged
+            curves, seeds = [c for _, c in pairs], {k for k, _ in pairs}
+            n = (f"n={len(curves)}" if len(seeds) == len(curves) else
+                 f"{len(curves)} runs of {len(seeds)} seed{'s' * (len(seeds) > 1)}")
             if not curves:
                 ax.plot([], [], color=colors[s], label=f"{label(s)}: not logged")
                 continue
             grid, mean, low, high = band(curves)
-            ax.plot(grid, mean, color=colors[s], label=f"{label(s)} (n={len(curves)})",
+            ax.plot(grid, mean, color=colors[s], label=f"{label(s)} ({n})",
                     marker="o" if len(grid) == 1 else None)
             ax.fill_between(grid, low, high, color=colors[s], alpha=0.25, linewidth=0)
         ax.set(title=panel, xlabel="simulator steps (agent + warm-up)", ylabel="return")
@@ -678,7 +691,7 @@ def plot_colored_noise(path, steps=1000, theta=0.15, dt=0.01, seed=5, spectra=20
     each spectrum) and of the OU at the paper's theta and dt, all of std 1 (the OU started
     in its stationary law); the body each pushes (push_body); and the spectra, averaged
     periodograms of ``spectra`` paths."""
-    rng = lambda: np.random.default_rng(seed)  # noqa: E731
+    rng = lambda: np.random.default_rng(seed)
     ou = OUNoise(spectra, theta=theta, sigma=math.sqrt(2 * theta), dt=dt, x0="stationary",
                  rng=seed)
     ou_paths = np.array([ou.sample() for _ in range(steps)]).T  # (spectra, steps)
@@ -789,7 +802,12 @@ def main(argv=None):
         p.error("RUN_DIR and --results do not go together: --results is the study's folder")
     if args.figures is not None and not args.figures.strip():
         p.error("--figures: an empty path")
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
+    stop = []
+
+    def on_signal(signum, frame):  # SIGINT or SIGTERM: one line, exit 128 + its number
+        stop.append(signum)
+        raise KeyboardInterrupt
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         if args.runs:
             draw_runs(args.runs, args.figures)
@@ -801,9 +819,12 @@ def main(argv=None):
     except BadInput as e:
         sys.exit(f"plot.py: error: {e}")
     except KeyboardInterrupt:
-        sys.exit("plot.py: interrupted; every file it wrote is whole, the others as they were")
+        print("plot.py: interrupted; every file it wrote is whole, the others as they were",
+              file=sys.stderr)
+        raise SystemExit(128 + (stop[0] if stop else signal.SIGINT)) from None
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def out_folder(figures, make=True):

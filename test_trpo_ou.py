@@ -1144,6 +1144,94 @@ def test_a_run_of_the_installed_command_records_the_package_version(monkeypatch)
     assert trpo_ou.code_version() == {"commit": None, "clean": None, "version": "0.1.0"}
 
 
+def test_a_new_run_that_loses_its_new_folder_to_another_leaves_it_alone(tmp_path, monkeypatch):
+    # Two fresh starts on one new folder at once: this one makes it, the other takes its lock
+    # first (here, between the two). The loser is refused and leaves the winner's folder.
+    import fcntl
+    run, real, held = tmp_path / "run", trpo_ou.lock_run_dir, []
+
+    def other_run_locks_first(run_dir):
+        f = open(os.path.join(run_dir, "run.lock"), "a+")  # noqa: SIM115
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        f.write("4242\n")
+        f.flush()
+        held.append(f)
+        return real(run_dir)
+    monkeypatch.setattr(trpo_ou, "lock_run_dir", other_run_locks_first)
+    out = run_main("--env", "Pendulum-v1", "--logdir", run, *TINY_FLAGS.split())
+    assert out.returncode == 1 and "is in use by process 4242" in out.stderr
+    assert (run / "run.lock").exists() and os.path.samestat(os.fstat(held[0].fileno()),
+                                                           os.stat(run / "run.lock"))
+    held[0].close()
+
+
+def test_suggested_commands_quote_a_path_with_spaces(tmp_path):
+    run = tmp_path / "my runs" / "a b"
+    out = run_main("--env", "Pendulum-v1", "--logdir", run, *TINY_FLAGS.split(), "--total-steps",
+                   200)
+    assert f"--eval '{run}'" in out.stdout
+    again = run_main("--resume", run)
+    assert f"--resume '{run}' --total-steps N" in again.stdout
+
+
+def test_a_closed_stdout_is_no_failure_the_run_goes_on_quietly(tmp_path):
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
+                             "Pendulum-v1", "--logdir", str(tmp_path / "run"),
+                             *TINY_FLAGS.split(), "--total-steps", "1000"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=HERE)
+    proc.stdout.readline()  # `| head -1`: one line, then the reader is gone
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0 and err == "", err
+    assert len(read_rows(tmp_path / "run" / "progress.csv")) == 10
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--eval", "README.md"], "README.md is not a checkpoint"),
+    (["--env", "walker2d-v5"], "no such env id; use Walker2d-v5"),
+])
+def test_messages_say_what_is_wrong(args, says):
+    out = run_main(*args)
+    assert out.returncode == 1 and says in out.stderr and len(out.stderr.splitlines()) == 1
+
+
+def test_a_one_episode_eval_has_no_spread(six_rows):
+    out = run_main("--eval", six_rows, "--episodes", 1)
+    assert out.returncode == 0 and "1 episode, return" in out.stdout and "+-" not in out.stdout
+
+
+def test_a_stop_signal_at_any_moment_stops_with_one_line_and_leaves_a_whole_run(tmp_path):
+    # Fault injection: SIGINT or SIGTERM at many moments, from the imports (torch's, about a
+    # second) through the first iterations and their writes; two at a time, one per core.
+    delays = [0.05, 0.3, 0.6, 0.9, 1.2, 1.5, 1.8, 2.2, 2.7, 3.3]
+    for pair in range(0, len(delays), 2):
+        procs = []
+        for i in range(pair, pair + 2):
+            run = tmp_path / f"run{i}"
+            procs.append((i, run, subprocess.Popen(
+                [sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env", "Pendulum-v1",
+                 "--logdir", str(run), *TINY_FLAGS.split(), "--total-steps", "1e5", "--quiet"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=HERE)))
+        start = time.monotonic()
+        for i, run, proc in procs:
+            time.sleep(max(0.0, start + delays[i] - time.monotonic()))
+            proc.send_signal(signal.SIGINT if i % 2 else signal.SIGTERM)
+        for i, run, proc in procs:
+            _, err = proc.communicate(timeout=60)
+            signum = signal.SIGINT if i % 2 else signal.SIGTERM
+            assert proc.returncode in (128 + signum, -signum), (delays[i], proc.returncode, err)
+            assert "Traceback" not in err and len(err.strip().splitlines()) <= 1, (delays[i], err)
+            if not run.exists():
+                continue  # stopped before it made its folder
+            assert not list(run.glob("*.tmp")), delays[i]
+            json.loads((run / "config.json").read_text())  # whole
+            if (run / "checkpoint.pt").exists():  # the rows agree with the checkpoint
+                ckpt, _ = trpo_ou.load_checkpoint(str(run))
+                assert (run / "progress.csv").read_text() == ckpt["progress"], delays[i]
+                trainer, history = trpo_ou.resume_trainer(str(run))  # a resume would take it
+                assert history.notes == [] and trainer.iteration == ckpt["counters"][0]
+
+
 def without_saved_rows(run):
     """The run's checkpoint as an older version wrote it: without progress.csv's rows."""
     ckpt, _ = trpo_ou.load_checkpoint(str(run))
@@ -1313,8 +1401,11 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
         os.kill(os.getpid(), signal.SIGTERM)
         raise AssertionError("SIGTERM did not stop the write")
     monkeypatch.setattr(Image.Image, "save", stopped_mid_write)
-    with pytest.raises(SystemExit, match="^trpo_ou.py: interrupted$"):
+    with pytest.raises(SystemExit) as stopped:
         trpo_ou.main(["--eval", str(tmp_path / "run"), "--video", path])
+    assert stopped.value.code == 143  # 128 + SIGTERM
+    assert capsys.readouterr().err == "trpo_ou.py: stopped by signal 15; nothing was " \
+        "half-written\n"
     assert sorted(os.listdir(tmp_path)) == ["clip.gif", "run"]  # no temporary left
     assert (tmp_path / "clip.gif").read_bytes() == old
     assert signal.getsignal(signal.SIGTERM) == handler
@@ -1882,6 +1973,22 @@ def user_runs(tmp_path_factory):
     return runs
 
 
+def test_plot_counts_seeds_not_runs_and_says_when_runs_share_one(user_runs, tmp_path,
+                                                                 monkeypatch):
+    runs = tmp_path / "runs"
+    shutil.copytree(user_runs / "trpo0", runs / "a")
+    shutil.copytree(user_runs / "trpo0", runs / "b")  # the same seed, twice
+    shutil.copytree(user_runs / "trpo1", runs / "c")
+    drawn = []
+    monkeypatch.setattr(plot, "save", lambda fig, path: drawn.append(fig))
+    code, _, err = plot_main(runs)
+    assert code == 0 and "3 runs of TRPO share seed 0" in err
+    legend = [t.get_text() for t in drawn[0].axes[0].get_legend().get_texts()]
+    assert legend == ["TRPO (3 runs of 2 seeds)"]
+    for fig in drawn:
+        plot.plt.close(fig)
+
+
 def test_plot_draws_a_users_runs_a_figure_per_env_seeds_pooled(user_runs, tmp_path):
     runs = tmp_path / "runs"
     shutil.copytree(user_runs, runs)
@@ -2032,7 +2139,7 @@ def test_the_colored_noise_figure_draws_each_colour_at_std_1_and_its_spectrum(mo
     drawn = []
     monkeypatch.setattr(plot, "save", lambda fig, path: drawn.append((fig, path)))
     plot.plot_colored_noise(tmp_path / "c.png", steps=512, spectra=100)
-    (fig, path), = drawn
+    (fig, _), = drawn
     traces = [ax.lines[0].get_ydata() for ax in fig.axes[:5]]
     spectrum = fig.axes[-1]
     assert [line.get_label() for line in spectrum.lines] == [

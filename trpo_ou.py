@@ -29,11 +29,16 @@ eq. 4 and 7) is ``ou_noise.py``. Settings marked "ours" are not the paper's.
 import dataclasses
 import itertools
 import math
+import os
+import signal
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "trpo-ou":  # the command line:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C while torch imports ends it (130)
 import gymnasium as gym
 import numpy as np
 import torch
@@ -445,6 +450,8 @@ def make_env(env_id, start_states=None, render_mode=None):
             RuntimeError) as e:
         v5 = env_id.split("/")[-1].rsplit("-v", 1)[0] + "-v5"  # where an old version fails
         hint = f"; use {v5}" if v5 in gym.registry and v5 != env_id else ""
+        if same := [i for i in gym.registry if i != env_id and i.lower() == env_id.lower()]:
+            raise UserError(f"cannot make {env_id}: no such env id; use {same[0]}") from None
         first = (str(e).strip() or repr(e)).splitlines()[0].rstrip(".")
         raise UserError(f"cannot make {env_id}: {first}{hint}") from None
     obs_space, act_space = env.observation_space, env.action_space
@@ -727,16 +734,13 @@ import copy
 import csv
 import errno
 import functools
-import hashlib
 import importlib.metadata
 import io
 import json
-import os
 import pickle
 import re
-import signal
+import shlex
 import subprocess
-import sys
 import zipfile
 
 # ---------------------------------------------------- guards, applied around the Trainer
@@ -766,7 +770,7 @@ def check_bounds(cfg):
                             f"got {getattr(cfg, name)}")
     for name, cap in CAPS.items():
         if getattr(cfg, name) is not None and getattr(cfg, name) > cap:
-            shown = lambda v: f"{v:,}" if isinstance(v, int) else f"{v:g}"  # noqa: E731
+            shown = lambda v: f"{v:,}" if isinstance(v, int) else f"{v:g}"
             raise UserError(f"--{name.replace('_', '-')} must be at most {shown(cap)}, got "
                             f"{shown(getattr(cfg, name))}")
     if cfg.batch_steps > cfg.total_steps:
@@ -980,9 +984,14 @@ def load_checkpoint(path):
         raise UserError(f"no checkpoint at {path}" + (": it is a folder" * os.path.isdir(path)))
     bad = None
     try:  # torch.load checks no CRC: a flipped bit would load as a changed number
-        if zipfile.is_zipfile(path):  # (not: torch's legacy format, or no checkpoint at all)
+        if zipfile.is_zipfile(path):
             with zipfile.ZipFile(path) as zf:
                 bad = zf.testzip()
+        else:  # torch's legacy format is a pickle: anything else is no checkpoint at all
+            with open(path, "rb") as f:
+                if f.read(1) != b"\x80":
+                    raise UserError(f"{path} is not a checkpoint (trpo_ou.py writes a zip "
+                                    "archive of torch's, RUN_DIR/checkpoint.pt)")
     except (zipfile.BadZipFile, EOFError, ValueError) as e:
         bad = f"its archive ({e})"
     except OSError as e:
@@ -1188,6 +1197,10 @@ def keep_aside(progress, data):
             return aside
 
 
+class InUse(UserError):
+    """Another process holds the run directory's lock."""
+
+
 def lock_run_dir(run_dir):
     """Make ``run_dir`` this process's alone: an exclusive flock on run_dir/run.lock, which
     names the writer's PID. The OS drops it when the process ends, kill -9 included, so it
@@ -1223,8 +1236,8 @@ def lock_run_dir(run_dir):
         f.seek(0)
         owner = f.read().strip() or "unknown"
         f.close()
-        raise UserError(f"{run_dir} is in use by process {owner}: a run directory has one "
-                        "writer; wait for it to end, or stop it") from None
+        raise InUse(f"{run_dir} is in use by process {owner}: a run directory has one "
+                    "writer; wait for it to end, or stop it") from None
     except OSError as e:  # a filesystem without flock (Lustre without -o flock), ...
         f.close()
         raise UserError(f"cannot lock {path}: {e.strerror or e}") from None
@@ -1262,11 +1275,19 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
                 lock.close()
             raise
     trainer = guarded_trainer(cfg)  # the settings are checked before anything is written
-    created = not os.path.isdir(run_dir)
-    os.makedirs(run_dir, exist_ok=True)
-    lock = None
+    os.makedirs(os.path.dirname(os.path.abspath(run_dir)), exist_ok=True)
+    try:  # of two runs started at once on a new folder, one makes it: mkdir is atomic
+        os.mkdir(run_dir)
+        created = True
+    except FileExistsError:
+        created = False
+    lock, in_use = None, False
     try:
-        lock = lock_run_dir(run_dir)
+        try:
+            lock = lock_run_dir(run_dir)
+        except InUse:  # it lost the folder to another run, which may have made it
+            in_use = True
+            raise
         old = [path for path in (ckpt_path, progress) if os.path.exists(path)]
         if old and not overwrite:
             raise UserError(f"{run_dir} already holds a run: " + (
@@ -1278,7 +1299,8 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
                   "code": code_version()}
         atomic_write(config_path, lambda f: json.dump(config, f, indent=2))
     except BaseException:  # a full disk, say: no empty run directory is left behind
-        if created:  # the lock file goes while still held: no one else can have taken it
+        if created and not in_use:  # the lock file goes while still held: no one else
+            # has it (a run that lost the lock to another leaves the winner's folder alone)
             with contextlib.suppress(OSError):
                 os.remove(os.path.join(run_dir, "run.lock"))
             with contextlib.suppress(OSError):
@@ -1286,7 +1308,7 @@ def open_run(cfg, run_dir, resume, overwrite, total_steps):
         if lock:
             lock.close()
         raise
-    print(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
+    say(f"training {cfg.variant} on {cfg.env}, seed {cfg.seed}, for {cfg.total_steps:,} "
           f"steps into {run_dir}")
     return trainer, History(HEADER, []), lock
 
@@ -1312,7 +1334,7 @@ def train_locked(trainer, history, run_dir, quiet):
 
     def kept():  # what a stopped run keeps, and how to go on
         return (f"checkpoint.pt holds its last whole iteration; continue with: {command()} "
-                f"--resume {run_dir}" if os.path.exists(ckpt_path) else
+                f"--resume {shlex.quote(run_dir)}" if os.path.exists(ckpt_path) else
                 "there is no checkpoint yet; start it again with --overwrite")
 
     def written(write, *args):  # a failed write (a full disk): one line, and what is kept
@@ -1326,11 +1348,11 @@ def train_locked(trainer, history, run_dir, quiet):
     if saved and steps >= cfg.total_steps:
         if history.notes:  # its history rebuilt
             written(atomic_write, progress, lambda f: f.write(history.text))
-        print(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
-              f"with --resume {run_dir} --total-steps N")
+        say(f"{run_dir} is finished ({steps:,} of {cfg.total_steps:,} steps); extend it "
+              f"with --resume {shlex.quote(run_dir)} --total-steps N")
         return trainer
     if saved:
-        print(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
+        say(f"resuming {run_dir}: {steps:,} of {cfg.total_steps:,} steps done, "
               f"{cfg.total_steps - steps:,} left")
     # A stop signal ends the run at once, wherever it is (a second one then does nothing),
     # but while a row and its checkpoint are being written it waits for both: progress.csv
@@ -1360,6 +1382,8 @@ def train_locked(trainer, history, run_dir, quiet):
             raise StopRequested(stop[0])
     try:
         previous.update((s, signal.signal(s, on_signal)) for s in (signal.SIGINT, signal.SIGTERM))
+        if PENDING:  # a signal before this one took over, swallowed on its way (by an import)
+            raise StopRequested(PENDING[0])
         written(atomic_write, progress, lambda f: f.write(history[0]))  # the rest is redone
         with open_no_link(progress, os.O_WRONLY | os.O_APPEND, "a") as f:
             t0, accepted, nonfinite = time.perf_counter(), False, []
@@ -1376,17 +1400,17 @@ def train_locked(trainer, history, run_dir, quiet):
                               file=sys.stderr, flush=True)
                 if not quiet:  # the speed of the whole session, not of the last iteration
                     rate = (trainer.env_steps - steps) / (time.perf_counter() - t0)
-                    print(progress_line(row, cfg, rate), flush=True)
+                    say(progress_line(row, cfg, rate), flush=True)
     except StopRequested as e:
         print(f"stopped by signal {e.args[0]}; {kept()}", file=sys.stderr)
         raise SystemExit(128 + e.args[0])
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-    print(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f}, the mean of "
+    say(f"finished {run_dir}: final evaluation return {row['eval_return']:.1f}, the mean of "
           f"{plural(cfg.eval_episodes, 'episode')} from eval seeds {cfg.eval_seed}+ (--eval "
           f"scores 10 by default), {trainer.time_s / 60:.1f} min of training; watch it: "
-          f"{command()} --eval {run_dir}")
+          f"{command()} --eval {shlex.quote(run_dir)}")
     if nonfinite:
         print(f"note: {plural(len(nonfinite), 'iteration')} of this session had non-finite "
               f"values, the first {nonfinite[0]} (progress.csv: nonfinite, value_loss)",
@@ -1395,6 +1419,14 @@ def train_locked(trainer, history, run_dir, quiet):
         print("note: no TRPO step of this session was accepted (its rows of progress.csv: "
               "accepted 0), so the policy did not change: check its settings", file=sys.stderr)
     return trainer
+
+
+def say(*args, **kwargs):
+    """print, but a closed stdout (``| head``) is no failure: the run goes on quietly."""
+    try:
+        print(*args, **kwargs)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
 
 
 def progress_line(row, cfg, rate):
@@ -1472,9 +1504,12 @@ def watch(path, episodes=None, video=None):
             e.__traceback__, e = None, e.__cause__ or e.__context__
         sys.unraisablehook = hook
         raise UserError(message) from None
-    print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
-          f"{returns.std():.1f} (min {returns.min():.1f}, max {returns.max():.1f}), length "
-          f"{lengths.mean():.0f} (min {lengths.min()}, max {lengths.max()})")
+    if episodes == 1:
+        print(f"{cfg.env}: 1 episode, return {returns[0]:.1f}, length {lengths[0]}")
+    else:
+        print(f"{cfg.env}: {plural(episodes, 'episode')}, return {returns.mean():.1f} +- "
+              f"{returns.std():.1f} (min {returns.min():.1f}, max {returns.max():.1f}), length "
+              f"{lengths.mean():.0f} (min {lengths.min()}, max {lengths.max()})")
     if video:  # by Pillow (a matplotlib dependency), at half size; a failed write keeps
         from PIL import Image  # an older file whole
         images = [Image.fromarray(f).reduce(2) for f in frames]
@@ -1540,7 +1575,8 @@ def check_gl():
         try:
             import mujoco  # noqa: F401
         except RuntimeError as e:
-            raise UserError(f"{e} (egl renders headless; unset it for no rendering)") from None
+            raise UserError(f"{e} (egl renders headless, osmesa without a GPU; unset, "
+                            "trpo_ou.py films with egl)") from None
 
 
 def check_flags(given):
@@ -1598,15 +1634,27 @@ def negative_values(argv):
     return out
 
 
+PENDING = []  # stop signals main() caught, in case a library swallowed the interrupt
+
+
+def stop_now(signum, frame):
+    PENDING.append(signum)
+    raise KeyboardInterrupt
+
+
 def main(argv=None):
-    given = vars(build_parser().parse_args(negative_values(sys.argv[1:] if argv is None
-                                                           else argv)))
-    torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
-    # SIGTERM as Ctrl-C (train() has handlers of its own): one line, and no temporary left
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # A stop signal, SIGINT or SIGTERM, ends the program with one line and 128 + its number,
+    # wherever it lands (train() has handlers of its own, which wait for a row's checkpoint)
+    previous = {s: signal.signal(s, stop_now) for s in (signal.SIGINT, signal.SIGTERM)}
+    PENDING.clear()
     try:
+        given = vars(build_parser().parse_args(negative_values(sys.argv[1:] if argv is None
+                                                               else argv)))
+        torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
         check_flags(given)
         check_gl()
+        if PENDING:  # swallowed inside an import (mujoco's, say): stop all the same
+            raise KeyboardInterrupt
         if "eval" in given:
             watch(given["eval"], given.get("episodes"), given.get("video"))
         elif "resume" in given:
@@ -1622,9 +1670,14 @@ def main(argv=None):
     except OSError as e:  # a folder that cannot be written, ...
         sys.exit(f"trpo_ou.py: error: {e.strerror or e}: {e.filename or '(no file named)'}")
     except KeyboardInterrupt:  # before training started, or in --eval: nothing half written
-        sys.exit("trpo_ou.py: interrupted")
+        signum = PENDING[0] if PENDING else signal.SIGINT
+        print(f"trpo_ou.py: stopped by signal {signum}; nothing was half-written",
+              file=sys.stderr)
+        raise SystemExit(128 + signum) from None
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        PENDING.clear()  # for a later train() of the same process
 
 
 if __name__ == "__main__":

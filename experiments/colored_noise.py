@@ -73,7 +73,7 @@ def simulated_power(means, sds, n, gains, level, studies=1000, resamples=1000, s
     return power
 
 
-def power_section(decl, results=os.path.join(ROOT, "results")):
+def power_section(decl, results):
     from experiments.power import detectable  # scipy: only here
     scores = committed_scores(results, decl["envs"], decl["last_evals"])
     n, family, alpha = len(decl["seeds"]), 2 * len(decl["envs"]), decl["alpha"]

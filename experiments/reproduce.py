@@ -450,9 +450,10 @@ def lock_run_dir(run_dir):
     return f
 
 
-def run(env, setting, seed, total_steps, results, trpo_flags=()):
+def run(env, setting, seed, total_steps, results, trpo_flags=(), progress=None):
     """Do one run unless it is finished, or another process has its directory (exit status
-    EX_TEMPFAIL); stdout and stderr go to the run's stdout.log.
+    EX_TEMPFAIL); stdout and stderr go to the run's stdout.log. ``progress``, if given, is a
+    Progress that hears of the run's start and, while it trains, of its steps.
 
     Returns (exit code, a line saying what happened)."""
     run_dir = run_dir_of(results, env, setting, seed)
@@ -469,6 +470,8 @@ def run(env, setting, seed, total_steps, results, trpo_flags=()):
     with lock:
         if is_finished(run_dir, total_steps):  # by the process that held it a moment ago
             return 0, f"{run_dir}: done, skipped"
+        if STOPPING:
+            return 130, f"{run_dir}: not started, the grid is stopping"
         cmd = command_of(env, setting, seed, total_steps, run_dir, trpo_flags)
         log_path = os.path.join(run_dir, "stdout.log")
         with open(log_path, "a") as log, subprocess.Popen(
@@ -477,12 +480,61 @@ def run(env, setting, seed, total_steps, results, trpo_flags=()):
                 env={**os.environ, "TRPO_OU_LOCK_FD": str(lock.fileno())},  # ours: its lock
                 preexec_fn=die_with_parent(signal.SIGTERM)) as proc:  # noqa: PLW1509 (prctl only)
             note_owner(lock, proc.pid)  # the process that writes the run
-            code = proc.wait()  # SIGTERM: trpo_ou.py stops at once; its checkpoint is whole
+            CHILDREN.add(proc)
+            if progress:
+                progress.started(run_dir, log_path, "--resume" in cmd)
+            while True:  # SIGTERM: trpo_ou.py stops at once; its checkpoint is whole
+                try:
+                    code = proc.wait(timeout=progress.every if progress else None)
+                    break
+                except subprocess.TimeoutExpired:
+                    progress.training(run_dir)
+            CHILDREN.discard(proc)
         if code == 0 and seed == 0 and setting != PEER:  # one small final policy per cell in git
             shutil.copy(os.path.join(run_dir, "checkpoint.pt"),
                         os.path.join(os.path.dirname(run_dir), "policy_seed0.pt"))
     why = last_line(log_path) or "its stdout.log holds no line: a full disk, or a kill?"
     return code, f"{run_dir}: exit {code}" + (f" ({why})" if code else "")
+
+
+CHILDREN = set()  # the runs in training: a stopped grid stops them (a terminal's Ctrl-C
+# reaches them itself; a kill -INT of this process alone does not)
+STOPPING = []  # set once the grid stops: a run about to start does not
+
+
+class Progress:
+    """The console's view of a local grid: a line when a run starts (or resumes) naming its
+    log, and every ``every`` seconds one per run in training, with its steps of the budget,
+    its steps/s, and the time the grid's remaining steps need at the runs' current speed."""
+
+    def __init__(self, todo, results, total_steps, every=60.0):
+        self.budget, self.every = total_steps, every
+        self.left = {run_dir_of(results, *r): total_steps - min(last_env_steps(
+            run_dir_of(results, *r)), total_steps) for r in todo}  # steps still to train
+        self.speed, self.seen = {}, {}  # run_dir -> steps/s, (time, steps) last seen
+
+    def started(self, run_dir, log_path, resumed):
+        steps = last_env_steps(run_dir)
+        self.seen[run_dir] = (time.monotonic(), steps)
+        print(f"{shown(run_dir)}: " + (f"resumes at {steps:,} of {self.budget:,} steps"
+                                        if resumed else "starts")
+              + f"; its log: {shown(log_path)}", flush=True)
+
+    def training(self, run_dir):
+        now, steps = time.monotonic(), last_env_steps(run_dir)
+        then, before = self.seen.get(run_dir, (now, steps))
+        self.seen[run_dir] = (now, steps)
+        if now > then and steps > before:
+            self.speed[run_dir] = (steps - before) / (now - then)
+        self.left[run_dir] = max(self.budget - steps, 0)
+        rate = sum(self.speed.values())  # the runs in training side by side
+        eta = f"{sum(self.left.values()) / rate / 60:,.0f} min" if rate else "unknown yet"
+        print(f"{shown(run_dir)}: {steps:,} of {self.budget:,} steps, "
+              f"{self.speed.get(run_dir, 0):,.0f} steps/s; the grid: about {eta} left",
+              flush=True)
+
+    def finished(self, run_dir):
+        self.left[run_dir], _ = 0, self.speed.pop(run_dir, None)
 
 
 def summary(outcomes):
@@ -746,20 +798,39 @@ def grid(argv):
         return
     if todo and not args.scheduler and (error := cannot_write(results, create=True)):
         p.error(f"--results: {error}")  # not once per run (workers may see another mount)
-    print(f"{len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to do", flush=True)
+    resumable = sum(os.path.exists(os.path.join(run_dir_of(results, *r), "checkpoint.pt"))
+                    for r in todo if r[1] != PEER)
+    print(f"{len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to do"
+          + (f" ({resumable} of them resume from their checkpoint)" if resumable else ""),
+          flush=True)
     try:
         if args.scheduler:
             outcomes = run_on_dask(args.scheduler, todo, args.total_steps, results, trpo_flags)
         else:
-            outcomes = []
+            outcomes, progress = [], Progress(todo, results, args.total_steps)
+
+            def one(r):
+                code, message = run(*r, args.total_steps, results, trpo_flags, progress)
+                progress.finished(run_dir_of(results, *r))
+                return code, message
             with ThreadPoolExecutor(args.jobs) as pool:
-                for code, message in pool.map(
-                        lambda r: run(*r, args.total_steps, results, trpo_flags), todo):
-                    outcomes.append((code, message))
-                    print(message, flush=True)
-    except KeyboardInterrupt:  # the local runs got the Ctrl-C too and keep a checkpoint
-        sys.exit("reproduce.py: stopped; the same command goes on (finished runs are skipped)"
-                 + ("; runs already started on workers go on there" if args.scheduler else ""))
+                try:
+                    for code, message in pool.map(one, todo):
+                        outcomes.append((code, message))
+                        print(message, flush=True)
+                except KeyboardInterrupt:  # no run starts now; those in training stop
+                    STOPPING.append(True)
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    for proc in list(CHILDREN):  # and keep their checkpoint
+                        with contextlib.suppress(OSError):
+                            proc.send_signal(signal.SIGTERM)
+                    raise
+    except KeyboardInterrupt:
+        print("reproduce.py: stopped; the same command goes on (finished runs are skipped, "
+              "stopped ones resume)"
+              + ("; runs already started on workers go on there" if args.scheduler else ""),
+              file=sys.stderr, flush=True)
+        raise SystemExit(130) from None
     summary(outcomes)
 
 

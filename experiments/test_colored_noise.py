@@ -77,7 +77,7 @@ def test_the_primary_endpoint_says_helps_level_or_hurts():
         finals[env, "trpo_v2"] = rng.normal(1000, 100, 10)
         finals[env, "cn1_v2"] = finals[env, "trpo_v2"] * 1.5  # +50% on every task
         finals[env, "cn0.5_v2"] = rng.normal(1000, 100, 10)  # no difference
-    est, low, high, verdict = colored_noise.primary(finals, decl, "cn1_v2")
+    est, low, _, verdict = colored_noise.primary(finals, decl, "cn1_v2")
     assert est == pytest.approx(0.5) and low > 0.3 and verdict == "helps"
     assert colored_noise.primary(finals, decl, "cn0.5_v2")[3] == "level"
     for env in decl["envs"]:

@@ -603,3 +603,40 @@ def test_print_commands_lists_the_runs_of_a_fresh_folder_and_says_when_all_are_d
     monkeypatch.setattr(reproduce, "run", lambda *a: pytest.fail("a run was started"))
     reproduce.main(["--groups", "paper"])  # the same answer, and nothing run
     assert capsys.readouterr().out == done
+
+
+def test_a_local_grid_says_each_runs_start_log_and_progress(tmp_path, capsys):
+    progress = reproduce.Progress([("Pendulum-v1", "trpo", 0)], str(tmp_path), 3000,
+                                  every=0.2)
+    code, _ = reproduce.run("Pendulum-v1", "trpo", 0, 3000, str(tmp_path),
+                                  ["--batch-steps", "100", "--hidden", "16,16", "--vf-epochs",
+                                   "2", "--eval-every", "0", "--eval-episodes", "1"], progress)
+    out = capsys.readouterr().out.splitlines()
+    run_dir = reproduce.shown(reproduce.run_dir_of(str(tmp_path), "Pendulum-v1", "trpo", 0))
+    assert code == 0 and out[0] == f"{run_dir}: starts; its log: {run_dir}/stdout.log"
+    assert any(line.startswith(f"{run_dir}: ") and " of 3,000 steps, " in line
+               and "steps/s; the grid: about " in line for line in out[1:]), out
+    # a stopped run resumes, and says so
+    rows = (tmp_path / "Pendulum-v1" / "trpo" / "seed0" / "progress.csv").read_text()
+    (tmp_path / "Pendulum-v1" / "trpo" / "seed0" / "progress.csv").write_text(
+        "\n".join(rows.splitlines()[:11]) + "\n")
+    progress = reproduce.Progress([("Pendulum-v1", "trpo", 0)], str(tmp_path), 3000)
+    progress.started(reproduce.run_dir_of(str(tmp_path), "Pendulum-v1", "trpo", 0),
+                     "x/stdout.log", True)
+    assert "resumes at 1,000 of 3,000 steps; its log: x/stdout.log" in capsys.readouterr().out
+
+
+def test_ctrl_c_stops_a_grid_with_status_130(tmp_path):
+    proc = subprocess.Popen([sys.executable, REPRODUCE, "--groups", "paper", "--envs",
+                             "Pendulum-v1", "--seeds", "0", "--settings", "trpo", "--results",
+                             str(tmp_path), "--trpo-flags", "--batch-steps 100 --eval-every 0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    log = tmp_path / "Pendulum-v1" / "trpo" / "seed0" / "progress.csv"
+    while not log.exists() and time.monotonic() < deadline:  # the run is training
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "reproduce.py: stopped; the same command goes on" in err and "Traceback" not in err
+    assert "starts; its log: " in out
