@@ -15,6 +15,7 @@ the committed runs at v2 on the same tasks (seeds 3-7):
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
@@ -26,7 +27,13 @@ if __name__ == "__main__" and not __package__:  # run by path: import from the c
     sys.path[0] = ROOT
 import plot
 from experiments import reproduce
-from experiments.stats import mean_relative_difference, stratified_bootstrap
+from experiments.stats import (
+    auc,
+    holm,
+    mean_relative_difference,
+    stratified_bootstrap,
+    welch,
+)
 
 DECLARATION = os.path.join(ROOT, "experiments", "colored_noise.json")
 SOURCE = ("trpo_v2", "trpo_ou_v2", "start_p0.25_v2")  # committed v2 runs of suite_ou, seeds 3-7
@@ -41,6 +48,108 @@ def primary(finals, decl, setting):
     est, low, high = stratified_bootstrap(strata, mean_relative_difference, boot["resamples"],
                                           boot["bootstrap_seed"], boot["level"])
     return est, low, high, "helps" if low > 0 else "hurts" if high < 0 else "level"
+
+
+def family_scores(runs, decl):
+    """({(env, setting): {"final": scores, "auc": scores}} of the family's finished runs, in
+    seed order, and whether every declared run has finished)."""
+    finished = [r for r in runs if not r.in_progress]
+    arms = [decl["baseline"] + reproduce.V2, *(s + reproduce.V2 for s in decl["settings"])]
+    scores = {}
+    for env in decl["envs"]:
+        for arm in arms:
+            rs = sorted(plot.pick(finished, {(env, arm): decl["seeds"]}), key=lambda r: r.seed)
+            scores[env, arm] = {
+                "final": np.array([plot.final_eval(r, decl["last_evals"]) for r in rs]),
+                "auc": np.array([auc(r.eval_steps, r.eval_return) for r in rs])}
+    return scores, all(len(v["final"]) == len(decl["seeds"]) for v in scores.values())
+
+
+def family_tests(scores, decl):
+    """The declared tests on complete scores: {setting: primary (estimate, low, high,
+    verdict)}, and per measure ('final', 'auc') one row per (env, setting): (env, setting,
+    diff, low, high, p, Holm p, verdict), Holm over the family of each measure."""
+    base = decl["baseline"] + reproduce.V2
+    arms = [s + reproduce.V2 for s in decl["settings"]]
+    finals = {cell: v["final"] for cell, v in scores.items()}
+    primaries = {arm: primary(finals, decl, arm) for arm in arms}
+    secondary = {}
+    for measure in ("final", "auc"):
+        pairs = [(env, arm) for env in decl["envs"] for arm in arms]
+        tests = [welch(scores[env, base][measure], scores[env, arm][measure])
+                 for env, arm in pairs]
+        adjusted = holm([t[3] for t in tests], family=len(pairs))
+        secondary[measure] = [
+            (env, arm, *t, p_holm, "level" if not p_holm < decl["alpha"] else
+             "helps" if t[0] > 0 else "hurts")
+            for (env, arm), t, p_holm in zip(pairs, tests, adjusted)]
+    return primaries, secondary
+
+
+def block(runs, path=None):
+    """docs/study.md's block: the runs finished per cell until all are in, then the primary
+    endpoint per setting and the per-task table of the secondary tests."""
+    from experiments.report import (  # report imports this file lazily
+        fmt_ci,
+        fmt_p,
+        table,
+    )
+    decl = reproduce.read_json(path or DECLARATION)
+    scores, complete = family_scores(runs, decl)
+    base, n = decl["baseline"] + reproduce.V2, len(decl["seeds"])
+    arms = [s + reproduce.V2 for s in decl["settings"]]
+    power = decl["power"]["primary_detectable_gain_at_power_0.8"]
+    named = ", ".join(f"`{s}{reproduce.V2}` (`{' '.join(flags)}`)"
+                      for s, flags in decl["settings"].items())
+    declared = (f"Declared in experiments/colored_noise.json before its first run: at the v2 "
+                f"defaults, on seeds {plot.seeds_text(decl['seeds'])}, {named} against TRPO. "
+                f"Primary: the mean over the {len(decl['envs'])} tasks of the relative "
+                f"difference in final eval return, with a {decl['primary']['level']:.1%} "
+                f"stratified bootstrap interval ({decl['primary']['resamples']:,} resamples); "
+                f"its power: a gain of {power:.0%} on every task is detected 80% of the time. "
+                f"Secondary: Welch per task, Holm over the {len(decl['envs']) * len(arms)} "
+                "comparisons, on the final eval return and on the AUC.")
+    lines = [declared, ""]
+    if not complete:
+        done = sum(len(v["final"]) for v in scores.values())
+        return lines + table(["env", *(f"{a}: runs finished" for a in (base, *arms))],
+                             [[env, *(f"{len(scores[env, a]['final'])} of {n}" for a in
+                                      (base, *arms))] for env in decl["envs"]]) + [
+            "", (f"{done} of {len(scores) * n} runs have finished; the tests are reported "
+                 "once every run has.")]
+    primaries, secondary = family_tests(scores, decl)
+    lines += table(["setting", "mean relative difference in final eval return [97.5% CI]",
+                    "verdict"],
+                   [[f"`{arm}`", f"{est:+.1%} [{low:+.1%}, {high:+.1%}]", f"**{verdict}**"]
+                    for arm, (est, low, high, verdict) in primaries.items()]) + [""]
+    rows = []
+    for (env, arm, diff, low, high, p, p_holm, verdict), auc_row in zip(
+            secondary["final"], secondary["auc"]):
+        rows.append([env, f"`{arm}`", fmt_ci(scores[env, base]["final"]),
+                     fmt_ci(scores[env, arm]["final"]),
+                     f"{diff:+.0f}" + ("" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"),
+                     fmt_p(p), fmt_p(p_holm), verdict,
+                     f"{auc_row[2]:+.0f}", fmt_p(auc_row[6]), auc_row[7]])
+    return lines + table(["env", "setting", "TRPO (v2): final eval [95% t-CI]",
+                          "setting: final eval [95% t-CI]",
+                          "setting - TRPO [Welch 95% CI]", "p (Welch)", "p (Holm)", "verdict",
+                          "AUC: setting - TRPO", "AUC p (Holm)", "AUC verdict"], rows)
+
+
+def answer(runs, path=None):
+    """The README's sentence: not yet (runs finished), or each setting's primary verdict."""
+    decl = reproduce.read_json(path or DECLARATION)
+    scores, complete = family_scores(runs, decl)
+    if not complete:
+        done = sum(len(v["final"]) for v in scores.values())
+        return [(f"Not yet answered: {done} of its {len(scores) * len(decl['seeds'])} runs "
+                 "have finished (the committed TRPO seeds 3-7 among them); the test waits "
+                 "for all of them.")]
+    primaries, _ = family_tests(scores, decl)
+    verdicts = "; ".join(f"`{arm}` is **{verdict}**, {est:+.1%} [{low:+.1%}, {high:+.1%}]"
+                         for arm, (est, low, high, verdict) in primaries.items())
+    return [verdicts + (" (the mean over the six tasks of the relative difference in final "
+                        "eval return, with its 97.5% stratified bootstrap interval).")]
 
 
 def committed_scores(results, envs, last):

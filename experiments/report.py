@@ -38,6 +38,7 @@ from scipy import stats
 if not __package__:  # run by path (python experiments/report.py): import from the checkout
     sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 from experiments import reproduce
+from experiments.stats import auc, holm, welch
 from ou_noise import OUNoise
 from plot import (
     LABELS,
@@ -67,41 +68,9 @@ PUBLISHED = json.loads((Path(__file__).resolve().parent / "published.json").read
 
 
 # --------------------------------------------------------------------------- statistics
-def welch(a, b):
-    """mean(b) - mean(a), its 95% Welch-Satterthwaite t-interval and the two-sided p-value of
-    Welch's t-test (scipy.stats.ttest_ind, equal_var=False); NaN where undefined (fewer than
-    2 seeds, or no spread at all)."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    diff = b.mean() - a.mean() if len(a) and len(b) else math.nan  # no warning on none
-    if len(a) < 2 or len(b) < 2 or a.var() + b.var() == 0:
-        return diff, math.nan, math.nan, math.nan
-    test = stats.ttest_ind(b, a, equal_var=False)
-    low, high = test.confidence_interval(0.95)
-    return diff, float(low), float(high), float(test.pvalue)
-
-
-def holm(p_values, family=None):
-    """Holm's step-down adjustment of a family of p-values. NaN ones (tests not run) get no
-    adjusted value; ``family``, the size of the family planned (default: the tests run),
-    counts them as if their p were 1, which keeps the adjustment valid while some are
-    missing."""
-    p = np.asarray(p_values, dtype=float)
-    adjusted, tested = np.full(len(p), math.nan), np.flatnonzero(~np.isnan(p))
-    m, running = max(len(tested), family or 0), 0.0
-    for rank, i in enumerate(tested[np.argsort(p[tested], kind="stable")]):
-        running = max(running, min(1.0, (m - rank) * p[i]))  # monotone in the sorted order
-        adjusted[i] = running
-    return adjusted
-
-
-
 def mean_eval_return(run):
     """Area under the eval curve over its steps span: the mean return over the run."""
-    span = run.eval_steps[-1] - run.eval_steps[0]
-    if span <= 0:
-        return run.eval_return[0]
-    return np.trapezoid(run.eval_return, run.eval_steps) / span
-
+    return auc(run.eval_steps, run.eval_return)
 
 
 # --------------------------------------------------------------------------- groups of runs
@@ -849,7 +818,10 @@ def docs_blocks(results, last, runs=None):
     reruns = [r for r in load_runs(Path(results) / "reruns") if not r.in_progress]
     blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
               for key, _, cells, refs in sections()}
+    from experiments import colored_noise  # it imports this file's formatters
     blocks.update({"suite": lambda: suite_block(runs, last),  # not the section's v1 table
+                   "colored_noise": lambda: colored_noise.block(runs),
+                   "colored_noise_answer": lambda: colored_noise.answer(runs),
                    "suite_short": lambda: suite_short_block(runs, last),
                    "aggregate": lambda: aggregate_block(runs, last),
                    "defaults_rule": lambda: defaults_block(runs),

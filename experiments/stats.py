@@ -1,4 +1,5 @@
-"""Statistics over seeds, as pure functions of arrays (numpy only).
+"""Statistics over seeds, as pure functions of arrays: Welch's test, Holm's correction, the
+area under a curve, and a stratified bootstrap.
 
 ``stratified_bootstrap`` is the one bootstrap an aggregate over tasks needs (after Agarwal et
 al. 2021, "Deep RL at the edge of the statistical precipice", whose rliable library has the
@@ -7,7 +8,10 @@ each stratum on its own, and the statistic is recomputed on every resample; the 
 the resamples' percentile interval.
 """
 
+import math
+
 import numpy as np
+from scipy import stats
 
 
 def stratified_bootstrap(strata, statistic, resamples=10_000, seed=0, level=0.95):
@@ -44,3 +48,40 @@ def mean_relative_difference(pairs):
     ratios = [(arm.mean(-1) - base.mean(-1)) / base.mean(-1)
               for base, arm in zip(pairs[::2], pairs[1::2])]
     return np.mean(ratios, axis=0)
+
+
+def welch(a, b):
+    """mean(b) - mean(a), its 95% Welch-Satterthwaite t-interval and the two-sided p-value of
+    Welch's t-test (scipy.stats.ttest_ind, equal_var=False); NaN where undefined (fewer than
+    2 seeds, or no spread at all)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    diff = b.mean() - a.mean() if len(a) and len(b) else math.nan  # no warning on none
+    if len(a) < 2 or len(b) < 2 or a.var() + b.var() == 0:
+        return diff, math.nan, math.nan, math.nan
+    test = stats.ttest_ind(b, a, equal_var=False)
+    low, high = test.confidence_interval(0.95)
+    return diff, float(low), float(high), float(test.pvalue)
+
+
+def holm(p_values, family=None):
+    """Holm's step-down adjustment of a family of p-values. NaN ones (tests not run) get no
+    adjusted value; ``family``, the size of the family planned (default: the tests run),
+    counts them as if their p were 1, which keeps the adjustment valid while some are
+    missing."""
+    p = np.asarray(p_values, dtype=float)
+    adjusted, tested = np.full(len(p), math.nan), np.flatnonzero(~np.isnan(p))
+    m, running = max(len(tested), family or 0), 0.0
+    for rank, i in enumerate(tested[np.argsort(p[tested], kind="stable")]):
+        running = max(running, min(1.0, (m - rank) * p[i]))  # monotone in the sorted order
+        adjusted[i] = running
+    return adjusted
+
+
+
+def auc(steps, returns):
+    """Area under an evaluation curve over its steps span, divided by the span: the mean
+    return over the run (the first return where the curve is one point)."""
+    span = steps[-1] - steps[0]
+    if span <= 0:
+        return returns[0]
+    return np.trapezoid(returns, steps) / span

@@ -94,3 +94,38 @@ def test_the_declaration_states_its_power_and_matches_the_settings():
     assert set(power["per_task"]) == set(decl["envs"])
     assert all(t["trpo_v2_95ci"][0] > 0 for t in power["per_task"].values())  # normalisable
     assert {s: reproduce.SETTINGS[s] for s in decl["settings"]} == decl["settings"]
+
+
+def finished(env, setting, seed, final, curve=1.0):
+    """A run of 1M steps: 3 evaluations at its end, of ``final``; its AUC is curve x final."""
+    import plot
+    steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
+    return plot.Run(env, setting, seed, 1e6, False, np.array([0.0, *steps]),
+                    np.array([final * (2 * curve - 1), final, final, final]), steps, np.ones(3))
+
+
+def test_the_block_waits_for_every_run_then_gives_the_declared_tests():
+    decl = reproduce.read_json(reproduce.COLORED_NOISE)
+    rng = np.random.default_rng(0)
+    runs = []
+    for env in decl["envs"]:
+        for k in decl["seeds"]:
+            base = 1000 + 100 * rng.standard_normal()
+            runs += [finished(env, "trpo_v2", k, base),
+                     finished(env, "cn0.5_v2", k, base * (1.5 if env == "Hopper-v5" else 1.0)),
+                     finished(env, "cn1_v2", k, 0.5 * base, curve=0.5)]
+    waiting = colored_noise.block(runs[1:])
+    assert "179 of 180 runs have finished" in waiting[-1]
+    assert "| Hopper-v5 | 9 of 10 | 10 of 10 | 10 of 10 |" in waiting
+    assert colored_noise.answer(runs[1:])[0].startswith("Not yet answered: 179 of its 180")
+    lines = colored_noise.block(runs)
+    text = "\n".join(lines)
+    # cn0.5: +50% on one task of six, +8.3% on the mean; cn1: -50% everywhere
+    assert "| `cn0.5_v2` | +8.3% [" in text and "| `cn1_v2` | -50.0% [" in text
+    assert "**hurts**" in text
+    rows = [line for line in lines if line.startswith("| Hopper-v5 | `cn0.5_v2`")]
+    assert rows and rows[0].split(" | ")[7] == "helps"  # Holm over 12, on the final return
+    auc = [line for line in lines if line.startswith("| Ant-v5 | `cn1_v2`")][0].split(" | ")
+    assert auc[-1].rstrip(" |") == "hurts" and float(auc[8]) < -500  # AUC: its own measure
+    said = colored_noise.answer(runs)[0]
+    assert said.startswith("`cn0.5_v2` is **") and "`cn1_v2` is **hurts**, -50.0%" in said
