@@ -11,6 +11,10 @@ the committed runs at v2 on the same tasks (seeds 3-7):
 
     python experiments/colored_noise.py              # prints the power section
     python experiments/colored_noise.py --write      # writes it into the declaration, once
+    python experiments/colored_noise.py --figure figures/colored_noise_final.png  # once done
+
+Its report is experiments/report.py --docs's blocks colored_noise (docs/study.md) and
+colored_noise_answer (README.md), from this file's block and answer.
 """
 
 import argparse
@@ -152,6 +156,36 @@ def answer(runs, path=None):
                         "eval return, with its 97.5% stratified bootstrap interval).")]
 
 
+def draw_figure(runs, path, decl_path=None):
+    """The per-seed strip of final eval returns, once every run has finished: a panel per
+    task, TRPO and each beta side by side, a dot per seed (a line joins a seed's three) and
+    the mean with its 95% t-interval. Returns whether it was drawn."""
+    decl = reproduce.read_json(decl_path or DECLARATION)
+    scores, complete = family_scores(runs, decl)
+    if not complete:
+        return False
+    plt = plot.plt
+    arms = [decl["baseline"] + reproduce.V2, *(s + reproduce.V2 for s in decl["settings"])]
+    colours = dict(zip(arms, ("tab:blue", "tab:green", "tab:pink")))
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
+    for ax, env in zip(axes.flat, decl["envs"]):
+        for seed_index in range(len(decl["seeds"])):  # scores are in seed order
+            ax.plot(range(len(arms)), [scores[env, a]["final"][seed_index] for a in arms],
+                    color="0.6", linewidth=0.7, marker="o", ms=4, zorder=3)
+        for x, arm in enumerate(arms):
+            mean, low, high = plot.t_interval(scores[env, arm]["final"])
+            ax.errorbar(x + 0.18, mean, yerr=[[mean - low], [high - mean]], fmt="D", ms=5,
+                        capsize=3, zorder=4, color=colours[arm])
+        ax.set_xticks(range(len(arms)), [f"{a}\n(n={len(scores[env, a]['final'])})"
+                                         for a in arms], fontsize="small")
+        ax.set(title=env, ylabel="final eval return")
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle("Colored policy noise at the v2 defaults: final eval return per seed (a line "
+                 "per seed), mean and 95% t-interval")
+    plot.save(fig, path)
+    return True
+
+
 def committed_scores(results, envs, last):
     """{env: {setting: final eval scores}} of the finished committed runs of SOURCE."""
     runs = [r for r in plot.load_runs(results) if not r.in_progress]
@@ -233,17 +267,24 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default=os.path.join(ROOT, "results"))
     p.add_argument("--write", action="store_true", help="store it in the declaration")
+    p.add_argument("--figure", metavar="PNG", help="draw the per-seed strip of final returns "
+                   "into PNG (figures/colored_noise_final.png), once every run has finished")
     p.error = lambda message: sys.exit(f"colored_noise.py: error: {message}")  # one line
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):
-        p.error(f"--results {args.results} is not a folder")
+        p.error(f"--results {reproduce.shown(args.results)} is not a folder")
+    if args.figure:
+        if not draw_figure(plot.load_runs(args.results), args.figure):
+            p.error(f"not every run of the family has finished under "
+                    f"{reproduce.shown(args.results)}: {args.figure} not drawn")
+        return
     decl = reproduce.read_json(DECLARATION)
     if args.write and "power" in decl:  # stated before the runs: later runs do not move it
         p.error(f"{os.path.relpath(DECLARATION, ROOT)} states its power already; it stands")
     try:
         stated = power_section(decl, args.results)
     except ValueError as e:
-        p.error(f"no power from the runs under {args.results}: {e}")
+        p.error(f"no power from the runs under {reproduce.shown(args.results)}: {e}")
     print(json.dumps(stated, indent=1))
     if args.write:
         text = json.dumps({**decl, "power": stated}, indent=1) + "\n"

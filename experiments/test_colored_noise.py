@@ -125,7 +125,24 @@ def test_the_block_waits_for_every_run_then_gives_the_declared_tests():
     assert "**hurts**" in text
     rows = [line for line in lines if line.startswith("| Hopper-v5 | `cn0.5_v2`")]
     assert rows and rows[0].split(" | ")[7] == "helps"  # Holm over 12, on the final return
-    auc = [line for line in lines if line.startswith("| Ant-v5 | `cn1_v2`")][0].split(" | ")
+    auc = next(line for line in lines if line.startswith("| Ant-v5 | `cn1_v2`")).split(" | ")
     assert auc[-1].rstrip(" |") == "hurts" and float(auc[8]) < -500  # AUC: its own measure
     said = colored_noise.answer(runs)[0]
     assert said.startswith("`cn0.5_v2` is **") and "`cn1_v2` is **hurts**, -50.0%" in said
+
+
+def test_the_figure_waits_for_every_run_then_draws_a_dot_per_seed(tmp_path, monkeypatch):
+    import plot
+    decl = reproduce.read_json(reproduce.COLORED_NOISE)
+    runs = [finished(env, arm, k, 100.0 * k + {"trpo_v2": 0, "cn0.5_v2": 1, "cn1_v2": 2}[arm])
+            for env in decl["envs"] for arm in ("trpo_v2", "cn0.5_v2", "cn1_v2")
+            for k in decl["seeds"]]
+    assert not colored_noise.draw_figure(runs[1:], tmp_path / "f.png")
+    drawn = []
+    monkeypatch.setattr(plot, "save", lambda fig, path: drawn.append(fig))
+    assert colored_noise.draw_figure(runs, tmp_path / "f.png")
+    ax = drawn[0].axes[0]
+    assert ax.get_title() == "Hopper-v5"
+    seeds = [line.get_ydata().tolist() for line in ax.lines[:10]]  # a line per seed
+    assert seeds[0] == [300.0, 301.0, 302.0] and seeds[-1] == [1200.0, 1201.0, 1202.0]
+    plot.plt.close(drawn[0])
