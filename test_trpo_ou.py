@@ -749,6 +749,29 @@ def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(tmp_path, monk
     assert read_rows(tmp_path / "cut" / "progress.csv") == whole
 
 
+GOLDEN = ["Walker2d-v5/trpo/seed0", "Walker2d-v5/trpo_ou/seed0",  # v1: plain, both parts
+          "Walker2d-v5/trpo_ou_start/seed0", "Walker2d-v5/trpo_ou_explore/seed0",
+          "Hopper-v5/trpo_v2/seed3", "Hopper-v5/cn1_v2/seed3"]  # v2: plain, colored noise
+
+
+@pytest.mark.parametrize("run", GOLDEN)
+def test_the_first_rows_of_committed_runs_come_out_again(run):
+    # Rows 1-2 of committed runs, from their config.json: row 1's KL, entropy and critic
+    # follow the first update, row 2's training return the updated policy. On another CPU
+    # type the same code drifts (1e-8 in row 1's return, 1e-5 in its KL, measured), so the
+    # tolerance is relative 1e-3: that drift passes, a change to the update (a damping of
+    # 0.11 for 0.1, a step 1% short of the trust region's edge) fails.
+    path = os.path.join(HERE, "results", run)
+    cfg = trpo_ou.saved_config(json.loads(open(os.path.join(path, "config.json")).read()))
+    cfg.total_steps = 2 * cfg.batch_steps
+    rows = list(trpo_ou.Trainer(cfg).run())[:2]
+    committed = read_rows(os.path.join(path, "progress.csv"))[:2]
+    for i, (row, want) in enumerate(zip(rows, committed)):
+        names = ["kl", "entropy", "value_loss", "explained_variance"] + ["train_return"] * i
+        for name in names:
+            assert row[name] == pytest.approx(float(want[name]), rel=1e-3), (run, i + 1, name)
+
+
 def test_a_run_of_the_older_code_resumes_and_evaluates(tmp_path):
     # Before every iteration was checkpointed, files held checkpoint_every (10) and
     # progress.csv could hold rows after the checkpoint: every committed policy_seed0.pt does.
