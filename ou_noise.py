@@ -38,8 +38,11 @@ Usage::
     x = noise.sample()     # advance one step, returns an array of shape (6,)
 
 ``WhiteNoise`` has the same interface and draws i.i.d. N(0, std^2): with std set to the OU's
-stationary std it is the control that tells what the OU's correlation does. ``ZeroNoise``
-has it too and adds nothing: its ``sample`` is the scalar 0.0 (a part switched off).
+stationary std it is a control for the OU's correlation, provided the OU starts in its
+stationary law too (x0="stationary"). From x0 = 0 the OU is also smaller: its RMS over a
+1000-step episode at theta 0.15, dt 0.01 is about 0.83 of the stationary std, and its std
+is at most 0.51 of it in the first 100 steps. ``ZeroNoise`` has the interface too and adds nothing:
+its ``sample`` is the scalar 0.0 (a part switched off).
 
 ``ColoredNoise`` has it too: Gaussian noise whose power spectral density goes as 1/f^beta
 (beta = 0 white, 1 pink, 2 red), with unit marginal variance, drawn a sequence at a time by
@@ -135,6 +138,8 @@ class WhiteNoise:
     """I.i.d. N(0, std^2) noise with OUNoise's interface (``reset`` does nothing)."""
 
     def __init__(self, size, std, rng=None):
+        if not (math.isfinite(std) and std >= 0):
+            raise ValueError(f"white noise std must be finite and >= 0, got {std}")
         self.shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
         self.std = std
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
@@ -154,10 +159,7 @@ class WhiteNoise:
 
 class ZeroNoise:
     """No noise, with OUNoise's interface: ``sample`` returns the scalar 0.0, which adds
-    nothing to an array of any shape (``size`` is taken for the interface's sake)."""
-
-    def __init__(self, size=None):
-        self.shape = size
+    nothing to an array of any shape."""
 
     def reset(self):
         pass

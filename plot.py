@@ -791,11 +791,8 @@ def main(argv=None):
                    "study; for RUN_DIRs, a figures folder beside the run directories)")
     p.add_argument("--last", type=int, default=3,
                    help="evaluations averaged as a run's final return (the study's figures)")
-    p.add_argument("--docs", action="store_true", help=argparse.SUPPRESS)  # moved
     p.error = lambda message: sys.exit(f"plot.py: error: {message} (see --help)")  # one line
     args = p.parse_args(argv)
-    if args.docs:
-        p.error("the tables and the docs blocks moved: python experiments/report.py --docs")
     if args.last < 1:
         p.error("--last must be at least 1")
     if args.runs and args.results:

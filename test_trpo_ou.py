@@ -762,7 +762,8 @@ def test_the_first_rows_of_committed_runs_come_out_again(run):
     # tolerance is relative 1e-3: that drift passes, a change to the update (a damping of
     # 0.11 for 0.1, a step 1% short of the trust region's edge) fails.
     path = os.path.join(HERE, "results", run)
-    cfg = trpo_ou.saved_config(json.loads(open(os.path.join(path, "config.json")).read()))
+    with open(os.path.join(path, "config.json")) as f:
+        cfg = trpo_ou.saved_config(json.load(f))
     cfg.total_steps = 2 * cfg.batch_steps
     rows = list(trpo_ou.Trainer(cfg).run())[:2]
     committed = read_rows(os.path.join(path, "progress.csv"))[:2]
@@ -1787,7 +1788,7 @@ def test_the_algorithm_half_calls_nothing_below_the_plumbing_banner():
         source = f.read()
     banner = source.index("\n# PLUMBING")
     first = source[:banner].rsplit("\n", 1)[0]  # up to the ==== line above the banner
-    assert first.count("\n") <= 740
+    assert first.count("\n") <= 760
     below = {node.name for node in ast.parse(source).body[0:]
              if isinstance(node, (ast.FunctionDef, ast.ClassDef))
              and node.lineno > first.count("\n") + 1}
@@ -2110,8 +2111,8 @@ def test_plot_refuses_a_bad_run_directory_in_one_line_and_writes_nothing(
 def test_plot_of_the_study_needs_its_results_folder_and_refuses_a_mix(tmp_path, user_runs):
     code, _, err = plot_main(user_runs, "--results", tmp_path)
     assert code == 1 and "RUN_DIR and --results do not go together" in err
-    code, _, err = plot_main("--docs")
-    assert code == 1 and "moved: python experiments/report.py --docs" in err
+    code, _, err = plot_main("--docs")  # the docs blocks are experiments/report.py's
+    assert code == 1 and "unrecognized arguments: --docs" in err
     code, _, err = plot_main("--results", tmp_path / "none")
     assert code == 1 and err == f"plot.py: error: --results {tmp_path / 'none'} is not a folder\n"
 
@@ -2216,3 +2217,33 @@ def test_plot_on_a_full_disk_is_one_line_and_keeps_the_old_files(tmp_path, monke
     assert (figures / "fig2_gaussian_noise.png").read_bytes() == b"the old figure"
     with pytest.raises(SystemExit, match=r"^plot.py: error: --results .* is not a folder"):
         plot.main(["--results", str(tmp_path / "none"), "--figures", str(figures)])
+
+
+def test_help_is_grouped_with_examples_and_names_what_each_default_set_changes():
+    text = trpo_ou.build_parser().format_help()
+    for title in trpo_ou.HELP_GROUPS:
+        assert f"\n{title}:\n" in text
+    assert "examples:\n  python trpo_ou.py --env Walker2d-v5 --ou" in text
+    assert "(v1: --log-std-init 0.0; v2: the newest)" in " ".join(text.split())
+    grouped = [n for names in trpo_ou.HELP_GROUPS.values() for n in names.split()]
+    assert sorted(grouped) == sorted(f.name for f in dataclasses.fields(trpo_ou.Config))
+
+
+@pytest.mark.parametrize("kwargs, says", [({"steps": -3}, "steps must be a whole number >= 0"),
+                                          ({"steps": 2.5}, "steps must be a whole number"),
+                                          ({"retries": float("nan")}, "retries must be"),
+                                          ({"prob": 2}, "prob must be in [0, 1]")])
+def test_the_warm_up_wrapper_checks_its_own_arguments(kwargs, says):
+    with pytest.raises(ValueError, match=re.escape(says)):
+        trpo_ou.OUStartStates(gym.make("Pendulum-v1"), **kwargs)
+    with pytest.raises(ValueError, match="white noise std"):
+        WhiteNoise(2, std=-1.0)
+
+
+def test_gae_ignores_a_nan_value_after_a_death():
+    ones = np.ones(3)
+    adv, _ = trpo_ou.compute_gae(ones, ones, np.array([1.0, 1.0, np.nan]), np.array([0, 0, 1.0]),
+                                 np.array([0, 0, 1.0]), 0.99, 0.95)
+    assert np.isfinite(adv).all()
+    with pytest.raises(ValueError, match="the rewards' shape"):
+        trpo_ou.compute_gae(ones, ones[:2], ones, ones, ones, 0.99, 0.95)

@@ -14,11 +14,15 @@ The PLUMBING: guards, exact resume, checkpoints, the run lock, run directories, 
 
 It implements "Better Sampling Strategy for Locomotion Control Tasks" on TRPO (Schulman
 et al. 2015) with GAE (2016). The strategy changes only how samples are collected; each line
-that does so carries the tag ``[OU]``: 1. start states (eq. 4): at each training episode
+that does so carries the tag ``[OU]`` (``grep -nF '[OU]'`` lists them), and each of the
+study's own additions, which are not the paper's, the tag ``[ours]``: 1. start states (eq.
+4): at each training episode
 start, drive the robot T steps with actions a_0 + x_t, a_0 = 0, x an OU process, and begin
 the episode there; 2. exploration (eq. 5): the env receives a_t + x_t, not the policy's a_t;
-the batch stores a_t, so TRPO's ratios stay exact. The OU process (eq. 6-7, and the typo in
-eq. 4 and 7) is ``ou_noise.py``. Settings marked "ours" are not the paper's.
+the batch stores a_t, so TRPO's ratios are exact for the policy's own density (but the OU
+state x_t is hidden from V(s): with part 2 GAE runs on a non-Markov env, and its advantages
+are not unbiased). The OU process (eq. 6-7, and the typo in
+eq. 4 and 7) is ``ou_noise.py``.
 
     python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy, 1M steps
     python trpo_ou.py --env Walker2d-v5               # plain TRPO
@@ -87,8 +91,8 @@ class Config:
     norm_reward: bool = arg(True, "scale rewards by the running std of the discounted return")
     obs_clip: float = arg(10.0, "clip of normalised observations")
     reward_clip: float = arg(10.0, "clip of scaled rewards")
-    policy_noise_rho: float = arg(0.0, "[OU] ours: correlation in [0, 1) of the policy noise")
-    policy_noise_beta: float = arg(0.0, "colored policy noise: its spectrum goes as 1/f^beta, "
+    policy_noise_rho: float = arg(0.0, "[ours] correlation in [0, 1) of the policy noise")
+    policy_noise_beta: float = arg(0.0, "[ours] colored policy noise: spectrum 1/f^beta, "
                                    "beta in [0, 2] (0: i.i.d., 1: pink)")
     ou_start: bool = arg(False, "[OU] part 1: OU warm-up start states (eq. 4)")
     ou_explore: bool = arg(False, "[OU] part 2: OU exploration noise on actions (eq. 5)")
@@ -97,15 +101,15 @@ class Config:
     ou_dt: float = arg(1e-2, "[OU] time step dt (> 0)")
     ou_x0: str = arg("zero", "[OU] both processes' state at an episode start (stationary: "
                      "drawn from N(0, sigma^2 / 2 theta))", choices=("zero", "stationary"))
-    explore_noise: str = arg("ou", "[OU] part 2's noise (white: i.i.d., the OU's stationary "
+    explore_noise: str = arg("ou", "[ours] part 2's noise (white: i.i.d., the OU's stationary "
                              "std, a control)", choices=("ou", "white"))
-    warmup_sigma: float = arg(None, "[OU] part 1's own sigma, when not --ou-sigma's")
-    warmup_dt: float = arg(None, "[OU] part 1's own dt, when not --ou-dt's")
-    warmup_x0: str = arg(None, "[OU] part 1's own x0, when not --ou-x0's",
+    warmup_sigma: float = arg(None, "[ours] part 1's own sigma, when not --ou-sigma's")
+    warmup_dt: float = arg(None, "[ours] part 1's own dt, when not --ou-dt's")
+    warmup_x0: str = arg(None, "[ours] part 1's own x0, when not --ou-x0's",
                          choices=("zero", "stationary"))
     warmup_steps: int = arg(10, "[OU] warm-up length T, in steps per episode start (>= 0)")
-    warmup_prob: float = arg(1.0, "[OU] ours: share of training episodes with a warm-up")
-    warmup_retries: int = arg(10, "[OU] re-resets after a fallen warm-up, then a plain reset")
+    warmup_prob: float = arg(1.0, "[ours] share of training episodes with a warm-up")
+    warmup_retries: int = arg(10, "[ours] re-resets after a fallen warm-up, then a plain reset")
     eval_every: int = arg(25_000, "evaluate every this many simulator steps (0: only at the end)")
     eval_episodes: int = arg(5, "deterministic evaluation episodes")
     eval_seed: int = arg(1_000_000, "env seed of the first evaluation episode (then +1, ...)")
@@ -292,7 +296,9 @@ def trpo_update(policy, obs, actions, advantages, *, max_kl=0.01, damping=0.1, c
         return {"kl": 0.0, "backtracks": backtrack_iters, "accepted": 0, "improvement": 0.0,
                 "nonfinite": 1}
     # The step s = beta x whose quadratic KL model 1/2 s^T (F + damping I) s equals max_kl
-    # (the damping makes the model a little larger than KL's own: the step a little shorter).
+    # The damping makes the model larger than KL's own, so the step falls short of the edge:
+    # the committed runs' accepted KL has median 0.0081 (Walker2d-v5) and 0.0060 (Humanoid-v5)
+    # at v1, 0.0094 and 0.0088 at v2, for max_kl 0.01, with no backtracking in any iteration.
     full_step = torch.sqrt(2 * max_kl / torch.clamp(curvature, min=1e-8)) * step_dir
 
     def surrogate_and_kl_at(flat):
@@ -313,12 +319,14 @@ def compute_gae(rewards, values, next_values, terminated, episode_ends, gamma, l
     """GAE(gamma, lambda) over a batch of consecutive steps, numpy arrays of shape (n,).
 
     next_values[t] = V(s_{t+1}), s_{t+1} the true next state (the final observation on
-    truncation), is ignored where terminated[t] (a death is worth 0). episode_ends[t] marks
-    an episode segment's last step (terminated, truncated, or end of batch): advantages
-    never flow across it. Returns (advantages, returns = advantages + values)."""
+    truncation), is not used where terminated[t] (a death is worth 0; a NaN there too).
+    episode_ends[t] marks an episode segment's last step (terminated, truncated, or end of
+    batch): advantages never flow across it. Returns (advantages, returns = advantages +
+    values)."""
     n = len(rewards)
-    assert all(a.shape == (n,) for a in (values, next_values, terminated, episode_ends))
-    deltas = rewards + gamma * next_values * (1.0 - terminated) - values
+    if not all(np.shape(a) == (n,) for a in (values, next_values, terminated, episode_ends)):
+        raise ValueError(f"compute_gae: every array must have the rewards' shape ({n},)")
+    deltas = rewards + gamma * np.where(terminated, 0.0, next_values) - values
     advantages, running = np.zeros(n), 0.0
     for t in reversed(range(n)):
         running = deltas[t] + (0.0 if episode_ends[t] else gamma * lam * running)
@@ -396,11 +404,17 @@ class OUStartStates(gym.Wrapper):
     box's half-range unless given). The agent keeps its full episode: wrap ``gym.make(id)``
     itself, whose TimeLimit then does not count the warm-up, or an env without a limit as
     TimeLimit(OUStartStates(env)). A fall in the warm-up resets again, ``retries`` times at
-    most, then a plain reset. ``prob`` < 1 (ours): only that share of episodes warms up.
+    most, then a plain reset. ``prob`` < 1 ([ours]): only that share of episodes warms up.
     ``steps_taken`` counts warm-up steps. The noise (and ``prob``'s coin) draws from ``rng``
     (seed or Generator) alone: ``reset(seed=...)`` seeds only the env."""
 
     def __init__(self, env, steps=10, scale=None, retries=10, prob=1.0, rng=None, **ou):
+        for name, value in (("steps", steps), ("retries", retries)):
+            if not (value >= 0 and float(value).is_integer()):  # NaN and inf fail too
+                raise ValueError(f"OUStartStates {name} must be a whole number >= 0, got "
+                                 f"{value!r}")
+        if not 0 <= prob <= 1:
+            raise ValueError(f"OUStartStates prob must be in [0, 1], got {prob!r}")
         super().__init__(env)
         self.limit = env if isinstance(env, gym.wrappers.TimeLimit) else None
         if self.limit is None and find_wrapper(env, gym.wrappers.TimeLimit) is not None:
@@ -415,7 +429,7 @@ class OUStartStates(gym.Wrapper):
         self.steps_taken, self.falls = 0, 0
 
     def reset(self, *, seed=None, options=None):
-        if self.prob < 1 and self.noise.rng.random() >= self.prob:  # [OU] ours: no warm-up
+        if self.prob < 1 and self.noise.rng.random() >= self.prob:  # [ours] no warm-up
             return self.env.reset(seed=seed, options=options)
         for attempt in range(self.retries + 1):
             obs, info = self.env.reset(seed=seed if attempt == 0 else None, options=options)
@@ -429,6 +443,7 @@ class OUStartStates(gym.Wrapper):
         self.noise.reset()
         inner = self.limit.env if self.limit else self.env  # under the time limit
         for _ in range(self.steps):
+            # [OU] eq. 4: the action a_0 + x_t, x the OU in units of the half-range, clipped
             action = np.clip(self.a0 + self.scale * self.noise.sample(), self.low, self.high)
             obs, _, terminated, truncated, info = inner.step(action)
             self.steps_taken += 1
@@ -480,9 +495,9 @@ class Batch(NamedTuple):
 
 class PolicyNoise:
     """The policy's noise eps_t ~ N(0, I) in a_t = mean(s_t) + std eps_t, drawn a batch at a
-    time (cheaper than per step): i.i.d., or ([OU] ours, --policy-noise-rho) eps_t = rho
+    time (cheaper than per step): i.i.d., or ([ours], --policy-noise-rho) eps_t = rho
     eps_{t-1} + sqrt(1 - rho^2) n_t within an episode, which starts from a fresh draw, or
-    (--policy-noise-beta, Hollenstein et al. 2024's colored noise for PPO) ``colored``, a
+    ([ours], --policy-noise-beta, Hollenstein et al. 2024's colored noise) ``colored``, a
     ``ColoredNoise``: per dimension one 1/f^beta sequence of the time limit's length, fresh
     at each episode start (so one episode is one sequence, as white noise's episodes are
     independent too; a longer episode goes on into a new sequence).
@@ -502,7 +517,7 @@ class PolicyNoise:
         draws = iter(self.rng.standard_normal((n, self.dim)))
         return self.correlated(draws) if self.rho else draws
 
-    def correlated(self, draws):  # [OU] ours
+    def correlated(self, draws):  # [ours]
         for x in draws:
             self.eps = x.copy() if self.eps is None else (
                 self.rho * self.eps + math.sqrt(1 - self.rho ** 2) * x)
@@ -530,12 +545,13 @@ def warmup_settings(cfg, rng):
 
 
 def exploration_noise(cfg, shape, rng):
-    """[OU] Part 2's noise: the OU (eq. 5), the white control (its stationary std) or none."""
+    """[OU] Part 2's noise: the OU (eq. 5), [ours] the white control (its stationary std),
+    or none."""
     if not cfg.ou_explore:
-        return ZeroNoise(shape)
+        return ZeroNoise()
     if cfg.explore_noise == "white":
         return WhiteNoise(shape, cfg.ou_sigma / math.sqrt(2 * cfg.ou_theta), rng)
-    return OUNoise(shape, rng=rng, **ou_settings(cfg, 2))
+    return OUNoise(shape, rng=rng, **ou_settings(cfg, 2))  # [OU] eq. 5-7
 
 
 class Sampler:
@@ -552,7 +568,8 @@ class Sampler:
         act_dim = self.env.action_space.shape[0]
         self.explore = exploration_noise(cfg, (act_dim,), np.random.default_rng(explore_seed))
         self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
-        limit = find_wrapper(self.env, gym.wrappers.TimeLimit)  # one episode, one sequence
+        limit = find_wrapper(self.env, gym.wrappers.TimeLimit)  # [ours] colored: one
+        # episode, one sequence
         colored = ColoredNoise(act_dim, cfg.policy_noise_beta, max(
             2, limit._max_episode_steps if limit else 1000), rng=np.random.default_rng(
             colored_seed)) if cfg.policy_noise_beta else None
@@ -1541,30 +1558,60 @@ def path(text):
     return text
 
 
+HELP_GROUPS = {  # --help's groups: each Config field in one of them
+    "the run": "defaults env seed total_steps",
+    "TRPO": "batch_steps hidden log_std_init gamma gae_lambda max_kl damping cg_iters "
+            "backtrack_iters backtrack_coef vf_lr vf_epochs vf_minibatch norm_obs norm_reward "
+            "obs_clip reward_clip",
+    "the strategy [OU] (the paper's)": "ou_start ou_explore ou_theta ou_sigma ou_dt ou_x0 "
+                                       "warmup_steps",
+    "the study's own knobs (not the paper's)": "explore_noise warmup_sigma warmup_dt "
+                                               "warmup_x0 warmup_prob warmup_retries "
+                                               "policy_noise_rho policy_noise_beta",
+    "evaluation": "eval_every eval_episodes eval_seed",
+}
+EXAMPLES = """examples:
+  python trpo_ou.py --env Walker2d-v5 --ou              TRPO + the OU strategy, 1M steps
+  python trpo_ou.py --env Hopper-v5 --logdir runs/hop   plain TRPO into runs/hop
+  python trpo_ou.py --env Walker2d-v5 --policy-noise-beta 1   pink policy noise
+  python trpo_ou.py --resume runs/hop --total-steps 2e6 continue a run, to a new budget
+  python trpo_ou.py --eval runs/hop --video hop.gif     score a policy and film it"""
+
+
 def build_parser():
     # No argparse defaults: the namespace holds exactly the flags given (Config the rest).
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=EXAMPLES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
                                 argument_default=argparse.SUPPRESS)
-    p.add_argument("--ou", action="store_true", help="[OU] the paper's strategy: both "
-                   "--ou-start and --ou-explore")
+    groups = {title: p.add_argument_group(title) for title in HELP_GROUPS}
+    group_of = {name: groups[title] for title, names in HELP_GROUPS.items()
+                for name in names.split()}
+    groups["the strategy [OU] (the paper's)"].add_argument(
+        "--ou", action="store_true", help="the paper's strategy: both --ou-start and "
+        "--ou-explore")
+    sets = "; ".join(f"{name}: " + (", ".join(f"--{k.replace('_', '-')} {v}" for k, v in
+                                              changes.items()) or "the newest")
+                     for name, changes in DEFAULTS.items())
     for f in dataclasses.fields(Config):
         shown = "unset" if f.default is None else f.default
         kwargs = ({"action": argparse.BooleanOptionalAction} if f.type is bool else
                   {"type": count if f.type is int else f.type, "choices": f.metadata["choices"]})
-        p.add_argument("--" + f.name.replace("_", "-"), **kwargs,
-                       help=f"{f.metadata['help']} (default: {shown})")
-    p.add_argument("--logdir", type=path,
-                   help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
-    p.add_argument("--overwrite", action="store_true", help="reuse a run directory with a run")
-    p.add_argument("--resume", type=path, metavar="RUN_DIR", help="continue the run in RUN_DIR "
-                   "to its budget, or with --total-steps to a new one")
-    p.add_argument("--quiet", action="store_true", help="no progress line per iteration")
-    p.add_argument("--eval", type=path, metavar="PATH", help="score a run directory or "
-                   "checkpoint file")
-    p.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, or 1 "
-                   "with --video)")
-    p.add_argument("--video", type=path, metavar="FILE.gif",
-                   help="with --eval: film the first episode")
+        more = f" ({sets})" if f.name == "defaults" else ""
+        group_of[f.name].add_argument("--" + f.name.replace("_", "-"), **kwargs,
+                                      help=f"{f.metadata['help']}{more} (default: {shown})")
+    run = groups["the run"]
+    run.add_argument("--logdir", type=path,
+                     help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
+    run.add_argument("--overwrite", action="store_true", help="reuse a run directory with a run")
+    run.add_argument("--resume", type=path, metavar="RUN_DIR", help="continue the run in "
+                     "RUN_DIR to its budget, or with --total-steps to a new one")
+    run.add_argument("--quiet", action="store_true", help="no progress line per iteration")
+    run.add_argument("--eval", type=path, metavar="PATH", help="score a run directory or "
+                     "checkpoint file")
+    run.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, or 1 "
+                     "with --video)")
+    run.add_argument("--video", type=path, metavar="FILE.gif",
+                     help="with --eval: film the first episode")
     p.error = lambda message: sys.exit(f"trpo_ou.py: error: {message} (see --help)")  # one line
     return p
 
