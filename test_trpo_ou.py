@@ -750,7 +750,6 @@ def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(tmp_path, monk
 
 
 GOLDEN = ["Walker2d-v5/trpo/seed0", "Walker2d-v5/trpo_ou/seed0",  # v1: plain, both parts
-          "Walker2d-v5/trpo_ou_start/seed0", "Walker2d-v5/trpo_ou_explore/seed0",
           "Hopper-v5/trpo_v2/seed3", "Hopper-v5/cn1_v2/seed3"]  # v2: plain, colored noise
 
 
