@@ -218,10 +218,22 @@ def suite_peer():
     return [(env, PEER, k) for env in SUITE[2:] for k in range(3)]
 
 
+def check_declared(path, decl, field, v2=False):
+    """A declaration's settings (its ``field``) must be SETTINGS' own, and a v2 family's
+    defaults and budget the study's: else a DamagedFile naming the file and the field (not an
+    assert, which python -O drops)."""
+    for name, flags in decl[field].items():
+        if SETTINGS.get(name) != flags:
+            raise DamagedFile(f"{shown(path)}: {field}: {name} has flags {flags}, SETTINGS "
+                              f"{SETTINGS.get(name)}")
+    for key, want in ({"defaults": "v2", "total_steps": TOTAL_STEPS} if v2 else {}).items():
+        if decl.get(key) != want:
+            raise DamagedFile(f"{shown(path)}: {key} must be {want!r}, got {decl.get(key)!r}")
+
+
 def replication():
     decl = read_json(REPLICATION)
-    for name, flags in decl["flags"].items():  # the declaration and SETTINGS must agree
-        assert SETTINGS[name] == flags, f"{REPLICATION}: {name} has flags {flags}"
+    check_declared(REPLICATION, decl, "flags")
     return [(decl["env"], s, k) for s in (decl["baseline"], decl["setting"])
             for k in decl["seeds"]]
 
@@ -241,9 +253,7 @@ def suite():
 def suite_ou():
     """The declared comparisons (experiments/suite_ou.json) and their TRPO baseline at v2."""
     decl = read_json(SUITE_OU)
-    for name, flags in decl["settings"].items():  # the declaration and SETTINGS must agree
-        assert SETTINGS[name] == flags, f"{SUITE_OU}: {name} has flags {flags}"
-    assert decl["defaults"] == "v2" and decl["total_steps"] == TOTAL_STEPS, SUITE_OU
+    check_declared(SUITE_OU, decl, "settings", v2=True)
     return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
                                                                *decl["settings"])
             for k in decl["seeds"]]
@@ -253,13 +263,7 @@ def colored_noise():
     """The declared colored-noise family (experiments/colored_noise.json): each setting and
     the TRPO baseline at v2 on its seeds (TRPO's seeds 3-7 are the suite's runs)."""
     decl = read_json(COLORED_NOISE)
-    for name, flags in decl["settings"].items():  # the declaration and SETTINGS must agree
-        if SETTINGS.get(name) != flags:
-            raise DamagedFile(f"{shown(COLORED_NOISE)}: settings: {name} has flags {flags}, "
-                              f"SETTINGS {SETTINGS.get(name)}")
-    if decl["defaults"] != "v2" or decl["total_steps"] != TOTAL_STEPS:
-        raise DamagedFile(f"{shown(COLORED_NOISE)}: defaults and total_steps must be v2 and "
-                          f"{TOTAL_STEPS}")
+    check_declared(COLORED_NOISE, decl, "settings", v2=True)
     return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
                                                                *decl["settings"])
             for k in decl["seeds"]]

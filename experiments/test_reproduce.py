@@ -640,3 +640,25 @@ def test_ctrl_c_stops_a_grid_with_status_130(tmp_path):
     assert proc.returncode == 130, (out, err)
     assert "reproduce.py: stopped; the same command goes on" in err and "Traceback" not in err
     assert "starts; its log: " in out
+
+
+@pytest.mark.parametrize("name, edit, says", [
+    ("suite_ou.json", {"settings": {"trpo_ou": ["--ou-start"]}}, "settings: trpo_ou has flags"),
+    ("suite_ou.json", {"total_steps": 10}, "total_steps must be 1000000, got 10"),
+    ("colored_noise.json", {"defaults": "v1"}, "defaults must be 'v2', got 'v1'"),
+    ("replication.json", {"flags": {"start_p0.25": ["--ou"]}}, "flags: start_p0.25 has flags"),
+])
+def test_a_declaration_that_disagrees_is_one_line_also_under_python_O(tmp_path, name, edit,
+                                                                      says):
+    decl = json.loads((Path(HERE) / "experiments" / name).read_text())
+    (tmp_path / "experiments").mkdir()
+    shutil.copytree(Path(HERE) / "experiments", tmp_path / "experiments", dirs_exist_ok=True,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    (tmp_path / "experiments" / name).write_text(json.dumps({**decl, **edit}))
+    group = {"suite_ou.json": "suite-ou", "colored_noise.json": "colored-noise",
+             "replication.json": "replication"}[name]
+    out = subprocess.run([sys.executable, "-O", str(tmp_path / "experiments" / "reproduce.py"),
+                          "--groups", group, "--print-commands", "--results", str(tmp_path)],
+                         capture_output=True, text=True, check=False)
+    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+    assert f"experiments/{name}: {says}" in out.stderr and len(out.stderr.splitlines()) == 1
