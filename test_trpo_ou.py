@@ -754,6 +754,7 @@ GOLDEN = ["Walker2d-v5/trpo/seed0", "Walker2d-v5/trpo_ou/seed0",  # v1: plain, b
 
 
 @pytest.mark.parametrize("run", GOLDEN)
+@pytest.mark.committed
 def test_the_first_rows_of_committed_runs_come_out_again(run):
     # Rows 1-2 of committed runs, from their config.json: row 1's KL, entropy and critic
     # follow the first update, row 2's training return the updated policy. On another CPU
@@ -796,6 +797,7 @@ def test_a_run_of_the_older_code_resumes_and_evaluates(tmp_path):
         os.path.join(whole, "progress.csv"))
 
 
+@pytest.mark.slow
 def test_sigterm_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
@@ -910,6 +912,7 @@ def test_bad_input_is_one_line_and_nonzero(args, message, tmp_path):
     assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr
 
 
+@pytest.mark.slow
 def test_bad_input_through_the_real_command_line():
     # (the other bad inputs are checked in-process, by test_bad_input_is_one_line_and_nonzero)
     cases = [(["--no-such-flag"], "unrecognized"),  # argparse's own error
@@ -981,6 +984,7 @@ def test_env_without_time_limit_trains_with_the_strategy():
         trainer.sampler.env.np_random.bit_generator.state
 
 
+@pytest.mark.slow
 def test_missing_mujoco_says_how_to_install_it(tmp_path):
     (tmp_path / "mujoco.py").write_text("raise ImportError('no mujoco here')\n")
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}  # shadows the real package
@@ -1197,6 +1201,7 @@ def test_suggested_commands_quote_a_path_with_spaces(tmp_path):
     assert f"--resume '{run}' --total-steps N" in again.stdout
 
 
+@pytest.mark.slow
 def test_a_closed_stdout_is_no_failure_the_run_goes_on_quietly(tmp_path):
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
                              "Pendulum-v1", "--logdir", str(tmp_path / "run"),
@@ -1223,6 +1228,7 @@ def test_a_one_episode_eval_has_no_spread(six_rows):
     assert out.returncode == 0 and "1 episode, return" in out.stdout and "+-" not in out.stdout
 
 
+@pytest.mark.slow
 def test_a_stop_signal_at_any_moment_stops_with_one_line_and_leaves_a_whole_run(tmp_path):
     # Fault injection: SIGINT or SIGTERM at many moments, from the imports (torch's, about a
     # second) through the first iterations and their writes; two at a time, one per core.
@@ -1345,6 +1351,7 @@ def test_damaged_checkpoint_and_existing_run_are_refused_without_damage(tmp_path
 
 
 # ------------------------------------------------------------ CLI and eval
+@pytest.mark.slow
 def test_command_line_run_logs_every_column_and_evaluates(tmp_path):
     run = tmp_path / "run"
     out = run_cli("--env", "Pendulum-v1", "--ou", "--total-steps", "1000", "--batch-steps", "250",
@@ -1386,6 +1393,7 @@ def test_eval_of_a_checkpoint_uses_the_saved_normaliser(tmp_path, monkeypatch):
         trpo_ou.watch(str(tmp_path / "run"), video=str(tmp_path / "clip.gif"))
 
 
+@pytest.mark.slow
 def test_video_is_written(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", "egl"))
     trpo_ou.train(tiny_config(env="InvertedPendulum-v5", total_steps=400, batch_steps=200),
@@ -1434,6 +1442,7 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
     assert signal.getsignal(signal.SIGTERM) == handler
 
 
+@pytest.mark.slow
 def test_a_renderer_that_fails_or_a_bad_mujoco_gl_is_one_line(tmp_path):
     trpo_ou.train(tiny_config(env="InvertedPendulum-v5", total_steps=400, batch_steps=200),
                   str(tmp_path / "run"), quiet=True)
@@ -1586,6 +1595,7 @@ def test_eval_of_a_folder_without_checkpoint_is_one_line(tmp_path):
 
 
 # ---------------------------------------------------------------- learning
+@pytest.mark.slow
 def test_learns_inverted_pendulum():
     cfg = trpo_ou.Config(env="InvertedPendulum-v5", total_steps=25_000, batch_steps=1000,
                          eval_every=0, eval_episodes=5)
@@ -1645,6 +1655,7 @@ def wait_for_rows(run, n, deadline=60):
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_a_run_directory_in_use_is_refused_and_kill_9_leaves_a_resumable_run(tmp_path):
     run = tmp_path / "run"
     first = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
@@ -1804,6 +1815,7 @@ def python_blocks(path):
         return re.findall(r"^```python\n(.*?)^```$", f.read(), re.DOTALL | re.MULTILINE)
 
 
+@pytest.mark.slow
 def test_the_reuse_snippets_run_as_printed(tmp_path):
     # each as its own __main__, from a folder outside the checkout, as a user with the
     # project installed would (one interpreter for all: torch's import takes seconds)
@@ -1822,6 +1834,7 @@ def test_the_reuse_snippets_run_as_printed(tmp_path):
     assert "episode of" in out.stdout and "'accepted'" in out.stdout
 
 
+@pytest.mark.committed
 def test_every_committed_policy_loads_safely_and_one_scores_as_committed():
     paths = sorted(glob.glob(os.path.join(HERE, "results", "*", "*", "policy_seed0.pt")))
     assert len(paths) >= 50
@@ -1928,6 +1941,7 @@ def test_a_second_stop_signal_does_not_break_the_first_stop(tmp_path, monkeypatc
     assert stopped.value.code == 128 + signal.SIGTERM
 
 
+@pytest.mark.slow
 def test_a_stop_signal_ends_a_huge_batch_at_once(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
@@ -2116,6 +2130,7 @@ def test_plot_of_the_study_needs_its_results_folder_and_refuses_a_mix(tmp_path, 
     assert code == 1 and err == f"plot.py: error: --results {tmp_path / 'none'} is not a folder\n"
 
 
+@pytest.mark.slow
 def test_the_command_line_plots_runs_without_scipy(user_runs, tmp_path):
     # plot.py needs only requirements.txt: a scipy that cannot be imported changes nothing.
     (tmp_path / "scipy").mkdir()

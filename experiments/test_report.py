@@ -70,6 +70,7 @@ def test_welch_test_against_scipy():
     assert math.isclose(high - mean, 2.7764451051977934 * np.std(a, ddof=1) / math.sqrt(5))
 
 
+@pytest.mark.slow
 def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
     results, figures = tmp_path / "results", tmp_path / "figures"
     trpo = [3600, 4200, 3900, 4600, 4200]  # mean 4,100, std 370: p about 0.02
@@ -146,6 +147,7 @@ def test_combined_setting_gives_each_part_its_own_ou_settings():
 
 
 # ---- docs, provenance, statistics (issue 20)
+@pytest.mark.committed
 def test_committed_docs_tables_are_what_report_docs_writes():
     # Every block of README.md and docs/*.md, and results/PROVENANCE.md, as `python
     # experiments/report.py --docs` writes them from the committed results/: a table edited
@@ -325,6 +327,7 @@ def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(t
     assert np.allclose(scores["Swimmer-v5"], 2.0) and "Hopper-v5" not in scores
 
 
+@pytest.mark.committed
 def test_the_committed_random_scores_cover_the_suite_and_are_what_the_script_makes():
     from experiments import random_scores
     committed = json.loads(plot.RANDOM_SCORES.read_text())["scores"]
@@ -367,6 +370,7 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
     assert report.defaults_rule(runs, tmp_path / "decl.json", recorded="")[4:] == (None, 1)
 
 
+@pytest.mark.committed
 def test_the_defaults_are_the_committed_rules_choice():
     runs = [r for r in plot.load_runs(Path(HERE, "results"))
             if not r.in_progress]

@@ -199,6 +199,7 @@ def alive(pid):
         return False
 
 
+@pytest.mark.slow
 def test_print_commands_into_a_closed_pipe_is_quiet(tmp_path):
     # The v1 groups: about 400 lines, more than the pipe takes before its reader is gone.
     # The commands (about 40 kB) fit in a default 64 kB pipe: a fast writer could finish
@@ -240,6 +241,7 @@ def test_a_task_on_a_worker_that_cannot_see_the_results_fails_in_one_line(tmp_pa
         reproduce.dask_task(str(tmp_path), str(tmp_path), ".reproduce-token", [])
 
 
+@pytest.mark.slow
 def test_a_run_directory_has_one_writer(tmp_path, capsys):
     """flock conflicts between two opens of the file, in one process as in two: the lock
     held here stands for a live run of another grid."""
@@ -325,6 +327,7 @@ def test_a_task_waits_while_its_run_is_in_use(tmp_path, monkeypatch):
                     not sys.platform.startswith("linux"),
                     reason="needs Dask distributed (pip install -r experiments/requirements.txt)"
                            " and Linux")
+@pytest.mark.slow
 def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
     results, total, seeds = tmp_path / "results", 2000, range(2)  # a run for each worker
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -502,6 +505,7 @@ def test_a_failed_run_of_reproduce_says_so_on_stderr(tmp_path, monkeypatch, caps
     assert e.value.code == 1 and out.err == "its last line\n" and out.out == ""
 
 
+@pytest.mark.slow
 def test_reproduce_extends_a_run_made_with_a_smaller_budget(tmp_path):
     run_dir = tmp_path / "Pendulum-v1" / "trpo" / "seed1"
     trpo_ou.train(tiny_config(seed=1, total_steps=800), str(run_dir), quiet=True)
@@ -605,6 +609,7 @@ def test_print_commands_lists_the_runs_of_a_fresh_folder_and_says_when_all_are_d
     assert capsys.readouterr().out == done
 
 
+@pytest.mark.slow
 def test_a_local_grid_says_each_runs_start_log_and_progress(tmp_path, capsys):
     progress = reproduce.Progress([("Pendulum-v1", "trpo", 0)], str(tmp_path), 3000,
                                   every=0.2)
@@ -626,6 +631,7 @@ def test_a_local_grid_says_each_runs_start_log_and_progress(tmp_path, capsys):
     assert "resumes at 1,000 of 3,000 steps; its log: x/stdout.log" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_a_grid_with_status_130(tmp_path):
     proc = subprocess.Popen([sys.executable, REPRODUCE, "--groups", "paper", "--envs",
                              "Pendulum-v1", "--seeds", "0", "--settings", "trpo", "--results",
