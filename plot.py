@@ -186,9 +186,17 @@ def read_progress(path, strict=False):
     return np.array(rows, dtype=float).reshape(-1, 3)
 
 
+def finished(last_step, budget, study=False):
+    """The one rule of a finished run: its last row at its budget (config.json's
+    total_steps), and, for the study's results/ (``study``), at the study's 1M steps too, so
+    that a quick check of a smaller budget gives no final score there."""
+    return last_step >= (max(budget or 0, STUDY_STEPS) if study else budget)
+
+
 def make_run(env, setting, seed, rows, total, where=""):
     has_eval, has_train = ~np.isnan(rows[:, 2]), ~np.isnan(rows[:, 1])
-    return Run(env, setting, seed, rows[-1, 0], bool(rows[-1, 0] < total), rows[has_eval, 0],
+    return Run(env, setting, seed, rows[-1, 0], not finished(rows[-1, 0], total),
+               rows[has_eval, 0],
                rows[has_eval, 2], rows[has_train, 0], rows[has_train, 1], where)
 
 
@@ -216,9 +224,8 @@ def load_runs(results):
                  f"study's {STUDY_STEPS:,} steps")
         if total is not None and total < STUDY_STEPS:  # a quick check, say
             short.append(name)
-        # finished: at its budget and at the study's; a shorter run is no final score of it
         runs.append(make_run(run_dir.parts[-3], run_dir.parts[-2], seed, rows,
-                             max(total or 0, STUDY_STEPS)))
+                             max(total or 0, STUDY_STEPS)))  # finished(..., study=True)
     running = [r.name for r in runs if r.in_progress and r.name not in short]  # said once
     for names, what in ((no_eval, "have no evaluation yet, skipped"),
                         (short, (f"have a budget below the study's {STUDY_STEPS:,} steps, "

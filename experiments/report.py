@@ -51,6 +51,7 @@ from plot import (
     band,
     final_eval,
     final_train,
+    finished,
     label,
     load_runs,
     normalised_scores,
@@ -793,7 +794,8 @@ def provenance(results):
             config.get("total_steps")
         except (ValueError, AttributeError):  # load_runs has said so
             continue
-        if not reproduce.is_finished(str(path.parent), config.get("total_steps", math.inf)):
+        if not finished(reproduce.last_env_steps(str(path.parent)),
+                        config.get("total_steps", math.inf), study=True):  # as every block
             continue
         code = config.get("code") or {}
         commit, clean = code.get("commit"), code.get("clean")

@@ -537,7 +537,7 @@ class Progress:
               f"{self.speed.get(run_dir, 0):,.0f} steps/s; the grid: about {eta} left",
               flush=True)
 
-    def finished(self, run_dir):
+    def done(self, run_dir):
         self.left[run_dir], _ = 0, self.speed.pop(run_dir, None)
 
 
@@ -815,7 +815,7 @@ def grid(argv):
 
             def one(r):
                 code, message = run(*r, args.total_steps, results, trpo_flags, progress)
-                progress.finished(run_dir_of(results, *r))
+                progress.done(run_dir_of(results, *r))
                 return code, message
             with ThreadPoolExecutor(args.jobs) as pool:
                 try:

@@ -55,7 +55,6 @@ if __name__ == "__main__" and not __package__:  # run by path: import from the c
 import trpo_ou
 from experiments.reproduce import (
     SETTINGS,
-    TOTAL_STEPS,
     DamagedFile,
     cannot_write,
     confirm,
@@ -64,6 +63,7 @@ from experiments.reproduce import (
     load_confirmation,
     unknown_env,
 )
+from plot import finished as study_finished
 from plot import seeds_text
 
 ENVS = ["Walker2d-v5", "Humanoid-v5"]
@@ -179,7 +179,7 @@ def finished(run_dir):
     try:
         with open(os.path.join(run_dir, "config.json")) as f:
             total = json.load(f)["total_steps"]
-        return last_env_steps(run_dir) >= max(total, TOTAL_STEPS)
+        return study_finished(last_env_steps(run_dir), total, study=True)
     except (OSError, ValueError, KeyError, TypeError) as e:  # damaged: not a policy to score
         print(f"note: {run_dir} has no readable config.json ({type(e).__name__}): skipped",
               file=sys.stderr)

@@ -47,7 +47,8 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     out = tmp_path / "check.md"
     check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
     assert not out.exists()  # tiny runs, short of the study's budget: not study policies
-    monkeypatch.setattr(check, "TOTAL_STEPS", tiny_config().total_steps)
+    import plot  # the one rule of a finished run, and the study's budget in it
+    monkeypatch.setattr(plot, "STUDY_STEPS", tiny_config().total_steps)
     check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
     with open(tmp_path / "check.csv", newline="") as f:
         rows = {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
