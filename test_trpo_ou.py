@@ -418,8 +418,8 @@ def test_warmup_over_gym_make_keeps_the_full_episode_and_a_deeper_limit_is_refus
 
 def test_exploration_noise_reaches_the_env_but_not_the_batch():
     cfg = tiny_config(ou_explore=True, ou_sigma=0.5, norm_obs=False)
-    plain = trpo_ou.Sampler(tiny_config(norm_obs=False), np.random.SeedSequence(0))
-    noisy = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
+    plain, _ = trpo_ou.make_sampler(tiny_config(norm_obs=False), np.random.SeedSequence(0))
+    noisy, _ = trpo_ou.make_sampler(cfg, np.random.SeedSequence(0))
     policy = trpo_ou.GaussianPolicy(3, 1, [16])
     sent = []
     step = noisy.env.step
@@ -435,7 +435,7 @@ def test_exploration_noise_reaches_the_env_but_not_the_batch():
 
 def test_exploration_noise_restarts_from_zero_each_episode():
     cfg = tiny_config(ou_explore=True, ou_sigma=0.5, norm_obs=False)
-    sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
+    sampler, _ = trpo_ou.make_sampler(cfg, np.random.SeedSequence(0))
     states = []
     sample = sampler.explore.sample
     sampler.explore.sample = lambda: (states.append(sampler.explore.x.copy()), sample())[1]
@@ -446,7 +446,7 @@ def test_exploration_noise_restarts_from_zero_each_episode():
 
 
 def test_white_noise_control_replaces_the_ou_with_its_stationary_std():
-    sampler = trpo_ou.Sampler(tiny_config(ou_explore=True, explore_noise="white", ou_sigma=0.3,
+    sampler, _ = trpo_ou.make_sampler(tiny_config(ou_explore=True, explore_noise="white", ou_sigma=0.3,
                                           ou_theta=0.5), np.random.SeedSequence(0))
     assert isinstance(sampler.explore, WhiteNoise)
     assert math.isclose(sampler.explore.std, OUNoise(1, theta=0.5, sigma=0.3).stationary_std)
@@ -455,7 +455,7 @@ def test_white_noise_control_replaces_the_ou_with_its_stationary_std():
 def test_part_1_can_have_its_own_ou_settings():
     def noises(**kw):  # (warm-up noise, exploration noise) of a Sampler with both parts
         cfg = tiny_config(ou_start=True, ou_explore=True, ou_sigma=0.3, ou_dt=0.05, **kw)
-        sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
+        sampler, _ = trpo_ou.make_sampler(cfg, np.random.SeedSequence(0))
         return [(n.sigma, n.dt, n.stationary) for n in (sampler.warmup.noise, sampler.explore)]
     assert noises() == [(0.3, 0.05, False)] * 2  # unset: one set of settings for both
     assert noises(warmup_sigma=0.0, warmup_dt=0.5, warmup_x0="stationary") == [
@@ -466,7 +466,7 @@ def test_part_1_can_have_its_own_ou_settings():
 
 def test_correlated_policy_noise_is_a_unit_ar1_within_episodes():
     rho = 0.9
-    sampler = trpo_ou.Sampler(tiny_config(policy_noise_rho=rho, norm_obs=False),
+    sampler, _ = trpo_ou.make_sampler(tiny_config(policy_noise_rho=rho, norm_obs=False),
                               np.random.SeedSequence(3))
     policy = trpo_ou.GaussianPolicy(3, 1, [8])
     with torch.no_grad():
@@ -477,9 +477,9 @@ def test_correlated_policy_noise_is_a_unit_ar1_within_episodes():
     lag1 = (eps[:, :-1] * eps[:, 1:]).mean() / eps.var()
     assert abs(lag1 - rho) < 0.03
     assert abs(np.corrcoef(eps[:-1, -1], eps[1:, 0])[0, 1]) < 0.6  # fresh at episode starts
-    white = trpo_ou.Sampler(tiny_config(norm_obs=False), np.random.SeedSequence(3))
+    white, _ = trpo_ou.make_sampler(tiny_config(norm_obs=False), np.random.SeedSequence(3))
     plain, _, _ = white.collect(policy, lambda o: o, 400)
-    np.testing.assert_array_equal(plain.actions, white.rng.__class__(  # rho 0: i.i.d. draws
+    np.testing.assert_array_equal(plain.actions, np.random.Generator(  # rho 0: i.i.d. draws
         np.random.PCG64(np.random.SeedSequence(3).spawn(4)[3])).standard_normal((400, 1)))
 
 
@@ -551,7 +551,7 @@ def test_colored_noise_seeding_sequences_state_and_checks():
 def test_colored_policy_noise_is_one_sequence_per_episode_and_dimension():
     beta = 1.0
     cfg = tiny_config(env="Hopper-v5", policy_noise_beta=beta, norm_obs=False)
-    sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(3))
+    sampler, rng = trpo_ou.make_sampler(cfg, np.random.SeedSequence(3))
     policy = trpo_ou.GaussianPolicy(11, 3, [8])
     with torch.no_grad():
         policy.mean[-1].weight.zero_()  # mean 0, std 1: the stored actions are eps_t itself
@@ -566,9 +566,9 @@ def test_colored_policy_noise_is_one_sequence_per_episode_and_dimension():
         reference.reset()
         np.testing.assert_array_equal(batch.actions[start:end],
                                       [reference.sample() for _ in range(end - start)])
-    rng_before = sampler.rng.bit_generator.state  # the critic's RNG is not drawn from
+    rng_before = rng.bit_generator.state  # the critic's RNG is not drawn from
     sampler.collect(policy, lambda o: o, 10)
-    assert sampler.rng.bit_generator.state == rng_before
+    assert rng.bit_generator.state == rng_before
 
 
 def test_colored_policy_noise_takes_no_rho_and_a_beta_in_range():
@@ -580,7 +580,7 @@ def test_colored_policy_noise_takes_no_rho_and_a_beta_in_range():
 
 
 def test_truncation_bootstraps_from_the_true_final_observation():
-    sampler = trpo_ou.Sampler(tiny_config(norm_obs=False), np.random.SeedSequence(1))
+    sampler, _ = trpo_ou.make_sampler(tiny_config(norm_obs=False), np.random.SeedSequence(1))
     first_obs = []
     reset = sampler.env.reset
 
@@ -655,13 +655,33 @@ def test_reward_scaling_against_a_plain_loop(monkeypatch):
         running = trainer.cfg.gamma * running + r
         expected.append(running)
         running = 0.0 if end else running
-    np.testing.assert_allclose(batch.discounted_returns, expected, rtol=1e-12)
-    std = np.std(expected)  # the running statistics after one batch, up to the tiny prior
+    norm = trainer.reward_scaler.norm  # the running statistics after one batch
+    np.testing.assert_allclose([norm.mean, norm.var], [np.mean(expected), np.var(expected)],
+                               rtol=1e-6)
+    std = np.std(expected)  # up to the tiny prior
     np.testing.assert_allclose(scaled, np.clip(batch.rewards / std, -10, 10), rtol=1e-5)
 
 
+def test_the_discounted_return_of_reward_scaling_carries_over_batches():
+    rng = np.random.default_rng(0)
+    rewards, done = rng.normal(size=50), rng.random(50) < 0.1
+    whole, halves = trpo_ou.RewardScaler(0.9, 10.0), trpo_ou.RewardScaler(0.9, 10.0)
+    whole(rewards, done)
+    halves(rewards[:23], done[:23])  # a batch that ends mid-episode
+    halves(rewards[23:], done[23:])
+    assert halves.running == whole.running
+    running, sums = 0.0, []
+    for r, d in zip(rewards, done):
+        running = 0.9 * running + r
+        sums.append(running)
+        running = 0.0 if d else running
+    assert whole.norm.mean == pytest.approx(np.mean(sums), rel=1e-3)  # the prior's 1e-4 count
+    off = trpo_ou.RewardScaler(0.9, 10.0, enabled=False)
+    assert off(rewards, done) is rewards
+
+
 def test_the_batch_stores_the_policy_sample_and_the_env_gets_it_clipped():
-    sampler = trpo_ou.Sampler(tiny_config(norm_obs=False), np.random.SeedSequence(2))
+    sampler, _ = trpo_ou.make_sampler(tiny_config(norm_obs=False), np.random.SeedSequence(2))
     sent = []
     step = sampler.env.step
     sampler.env.step = lambda a: (sent.append(np.array(a)), step(a))[1]
@@ -1798,7 +1818,7 @@ def test_the_algorithm_half_calls_nothing_below_the_plumbing_banner():
         source = f.read()
     banner = source.index("\n# PLUMBING")
     first = source[:banner].rsplit("\n", 1)[0]  # up to the ==== line above the banner
-    assert first.count("\n") <= 760
+    assert first.count("\n") <= 780
     below = {node.name for node in ast.parse(source).body[0:]
              if isinstance(node, (ast.FunctionDef, ast.ClassDef))
              and node.lineno > first.count("\n") + 1}

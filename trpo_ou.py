@@ -374,6 +374,29 @@ class RunningNorm:
         self.std = np.sqrt(self.var + 1e-8)  # cached: __call__ runs once per env step
 
 
+class RewardScaler:
+    """Rewards divided by the running std of the discounted return, the sum of
+    gamma^k r_{t-k} over the episode so far (as Gymnasium's NormalizeReward, but with its
+    statistics updated a batch at a time), then clipped to +-limit. All the state of reward
+    scaling: the sum of the episode in progress (``running``) and its RunningNorm."""
+
+    def __init__(self, gamma, limit, enabled=True):
+        self.gamma, self.limit, self.enabled = gamma, limit, enabled
+        self.norm, self.running = RunningNorm(), 0.0
+
+    def __call__(self, rewards, done):  # (n,) rewards and episode ends (not the batch's end)
+        if not self.enabled:
+            return rewards
+        sums = np.zeros(len(rewards))
+        for t, reward in enumerate(rewards):
+            self.running = self.running * self.gamma + reward
+            sums[t] = self.running
+            if done[t]:
+                self.running = 0.0
+        self.norm.update(sums)
+        return np.clip(rewards / self.norm.std, -self.limit, self.limit)
+
+
 def clip(x, low, high):
     """np.clip, but faster on the small arrays of a single env step (benchmarks/micro.py:
     0.66 us against 1.48 us)."""
@@ -490,7 +513,7 @@ class Batch(NamedTuple):
     next_obs: np.ndarray  # (n, obs_dim) s_{t+1}, the true next state (before any reset)
     terminated: np.ndarray  # (n,) 1 where s_{t+1} is terminal: a death, worth 0
     episode_ends: np.ndarray  # (n,) 1 at a death, a time limit or the end of the batch
-    discounted_returns: np.ndarray  # (n,) running discounted return, for reward scaling
+    truncated: np.ndarray  # (n,) 1 where the time limit ended the episode
 
 
 class PolicyNoise:
@@ -555,28 +578,18 @@ def exploration_noise(cfg, shape, rng):
 
 
 class Sampler:
-    """The training env and what lives across batches: the observation, the episode in
-    progress, the RNG and the noise sources, each knob of the study settled here, once."""
+    """Collects batches from one env; the observation and the episode in progress live across
+    batches. Plain pieces: ``env`` (make_env's stack, OUStartStates inside for part 1),
+    ``explore`` (part 2's noise: OUNoise, WhiteNoise or ZeroNoise, added to the action),
+    ``policy_noise`` (a PolicyNoise: the policy's own eps_t) and ``seed``, the env's first
+    reset's; ``make_sampler`` builds them from a Config."""
 
-    def __init__(self, cfg, seed_seq):
-        env_seed, start_seed, explore_seed, rng_seed, colored_seed = seed_seq.spawn(5)
-        start_states = (warmup_settings(cfg, np.random.default_rng(start_seed))  # [OU] part 1
-                        if cfg.ou_start else None)
-        self.env = make_env(cfg.env, start_states)
-        self.warmup = find_wrapper(self.env, OUStartStates)  # [OU] None without part 1
-        self.mid, self.scale, self.bound = action_map(self.env.action_space)
-        act_dim = self.env.action_space.shape[0]
-        self.explore = exploration_noise(cfg, (act_dim,), np.random.default_rng(explore_seed))
-        self.rng = np.random.default_rng(rng_seed)  # policy noise, then critic minibatches
-        limit = find_wrapper(self.env, gym.wrappers.TimeLimit)  # [ours] colored: one
-        # episode, one sequence
-        colored = ColoredNoise(act_dim, cfg.policy_noise_beta, max(
-            2, limit._max_episode_steps if limit else 1000), rng=np.random.default_rng(
-            colored_seed)) if cfg.policy_noise_beta else None
-        self.policy_noise = PolicyNoise(self.rng, act_dim, cfg.policy_noise_rho, colored)  # rho
-        self.gamma = cfg.gamma
-        self.obs, _ = self.env.reset(seed=int(env_seed.generate_state(1)[0]))
-        self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
+    def __init__(self, env, explore, policy_noise, seed):
+        self.env, self.explore, self.policy_noise = env, explore, policy_noise
+        self.warmup = find_wrapper(env, OUStartStates)  # [OU] None without part 1
+        self.mid, self.scale, self.bound = action_map(env.action_space)
+        self.obs, _ = env.reset(seed=seed)
+        self.episode_return, self.episode_length = 0.0, 0
 
     @property
     def warmup_steps_taken(self):
@@ -600,19 +613,37 @@ class Sampler:
             batch.rewards[t] = reward
             self.episode_return += reward
             self.episode_length += 1
-            self.discounted_return = self.discounted_return * self.gamma + reward
-            batch.discounted_returns[t] = self.discounted_return
             if terminated or truncated:
-                batch.terminated[t], batch.episode_ends[t] = float(terminated), 1.0
+                batch.terminated[t], batch.truncated[t] = float(terminated), float(truncated)
+                batch.episode_ends[t] = 1.0
                 returns.append(self.episode_return)
                 lengths.append(self.episode_length)
-                self.episode_return, self.episode_length, self.discounted_return = 0.0, 0, 0.0
+                self.episode_return, self.episode_length = 0.0, 0
                 next_obs, _ = self.env.reset()  # [OU] part 1 runs inside, as a wrapper
                 self.explore.reset()  # [OU] fresh noise each episode
                 self.policy_noise.reset()
             self.obs = next_obs
         batch.episode_ends[n - 1] = 1.0  # the batch boundary: bootstrap V(s_n) there too
         return batch, returns, lengths
+
+
+def make_sampler(cfg, seed_seq):
+    """The Sampler of ``cfg``, each knob of the study settled here, once, and its generator
+    ``rng``, which draws the policy's i.i.d. noise and then the critic's minibatches (one
+    stream, as every committed run drew them). Returns (sampler, rng)."""
+    env_seed, start_seed, explore_seed, rng_seed, colored_seed = seed_seq.spawn(5)
+    start_states = (warmup_settings(cfg, np.random.default_rng(start_seed))  # [OU] part 1
+                    if cfg.ou_start else None)
+    env = make_env(cfg.env, start_states)
+    act_dim = env.action_space.shape[0]
+    explore = exploration_noise(cfg, (act_dim,), np.random.default_rng(explore_seed))
+    rng = np.random.default_rng(rng_seed)
+    limit = find_wrapper(env, gym.wrappers.TimeLimit)  # [ours] colored: an episode, a sequence
+    colored = ColoredNoise(act_dim, cfg.policy_noise_beta, max(
+        2, limit._max_episode_steps if limit else 1000), rng=np.random.default_rng(
+        colored_seed)) if cfg.policy_noise_beta else None
+    policy_noise = PolicyNoise(rng, act_dim, cfg.policy_noise_rho, colored)  # [ours] rho, beta
+    return Sampler(env, explore, policy_noise, int(env_seed.generate_state(1)[0])), rng
 
 
 # ========================================================================= evaluation
@@ -653,14 +684,17 @@ class Trainer:
         self.cfg = cfg
         torch.set_num_threads(1)
         torch.manual_seed(cfg.seed)
-        self.sampler = Sampler(cfg, np.random.SeedSequence(cfg.seed))
+        self.sampler, self.rng = make_sampler(cfg, np.random.SeedSequence(cfg.seed))
         obs_dim = self.sampler.env.observation_space.shape[0]
         act_dim = self.sampler.env.action_space.shape[0]
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_init)
         self.value = mlp([obs_dim, *cfg.hidden_sizes, 1], out_gain=1.0)
         self.vf_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.vf_lr, fused=True)
         self.obs_norm = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
-        self.return_norm = RunningNorm()  # of the discounted return, for reward scaling
+        self.reward_scaler = RewardScaler(cfg.gamma, cfg.reward_clip, cfg.norm_reward)
+        self.trpo_settings = {"max_kl": cfg.max_kl, "damping": cfg.damping,
+                              "cg_iters": cfg.cg_iters, "backtrack_iters": cfg.backtrack_iters,
+                              "backtrack_coef": cfg.backtrack_coef}
         self.eval_env = make_env(cfg.env)
         self.iteration, self.agent_steps, self.episodes, self.time_s = 0, 0, 0, 0.0
         self.next_eval = cfg.eval_every
@@ -682,17 +716,15 @@ class Trainer:
             self.agent_steps += cfg.batch_steps
             self.episodes += len(ep_returns)
             self.iteration += 1
-            obs, advantages, returns, values = self.targets(batch)  # 2-3. normalise, GAE
-            stats = trpo_update(  # 4. the TRPO step, on normalised advantages
-                self.policy, obs, torch.as_tensor(batch.actions, dtype=torch.float32),
-                torch.as_tensor((advantages - advantages.mean()) / (advantages.std() + 1e-8),
-                                dtype=torch.float32),
-                max_kl=cfg.max_kl, damping=cfg.damping, cg_iters=cfg.cg_iters,
-                backtrack_iters=cfg.backtrack_iters, backtrack_coef=cfg.backtrack_coef)
+            obs, advantages, returns, values = self.normalise_then_gae(batch)  # 2-3.
+            advantages_t = torch.as_tensor((advantages - advantages.mean())  # 4. the TRPO step
+                                           / (advantages.std() + 1e-8), dtype=torch.float32)
+            actions_t = torch.as_tensor(batch.actions, dtype=torch.float32)
+            stats = trpo_update(self.policy, obs, actions_t, advantages_t, **self.trpo_settings)
             returns_t = torch.as_tensor(returns, dtype=torch.float32)
             if torch.isfinite(returns_t).all():  # 5. the critic
                 fit_value(self.value, self.vf_optimizer, obs, returns_t, cfg.vf_epochs,
-                          cfg.vf_minibatch, self.sampler.rng)
+                          cfg.vf_minibatch, self.rng)
             else:
                 stats["nonfinite"] += 1
             with torch.no_grad():
@@ -716,19 +748,17 @@ class Trainer:
             row["fps"], row["time_s"] = (self.env_steps - steps_before) / elapsed, self.time_s
             yield row
 
-    def targets(self, batch):
-        """Normalise with the statistics the policy acted on (only then update them), scale
-        the rewards by the discounted return's std and run GAE: obs (n, obs_dim) float32,
-        then numpy (n,) advantages, the critic's targets (returns) and V(s_t)."""
+    def normalise_then_gae(self, batch):
+        """Normalise the observations with the statistics the policy acted on, then update
+        those; scale the rewards (RewardScaler, which updates its own); run GAE. Returns obs
+        (n, obs_dim) float32, then numpy (n,) advantages, lambda-returns (the critic's
+        targets) and V(s_t)."""
         obs = torch.as_tensor(self.obs_norm(batch.obs), dtype=torch.float32)
         next_obs = torch.as_tensor(self.obs_norm(batch.next_obs), dtype=torch.float32)
         if self.cfg.norm_obs:
             self.obs_norm.update(batch.obs)
-        rewards = batch.rewards
-        if self.cfg.norm_reward:
-            self.return_norm.update(batch.discounted_returns)
-            rewards = np.clip(rewards / self.return_norm.std, -self.cfg.reward_clip,
-                              self.cfg.reward_clip)
+        rewards = self.reward_scaler(batch.rewards, np.maximum(batch.terminated,
+                                                               batch.truncated))
         with torch.no_grad():  # V(s_t) and V(s_{t+1}), shape (n,)
             values = self.value(obs).squeeze(-1).double().numpy()
             next_values = self.value(next_obs).squeeze(-1).double().numpy()
@@ -754,6 +784,7 @@ import functools
 import importlib.metadata
 import io
 import json
+import operator
 import pickle
 import re
 import shlex
@@ -872,7 +903,8 @@ def set_env_state(env, state):
         base.state = copy.deepcopy(state["state"])
 
 
-STATE = ("policy", "value", "vf_optimizer", "obs_norm", "return_norm")  # their state_dict()s
+STATE = {"policy": "policy", "value": "value", "vf_optimizer": "vf_optimizer",  # key: the
+         "obs_norm": "obs_norm", "return_norm": "reward_scaler.norm"}  # state_dict's owner
 
 
 def command():
@@ -890,23 +922,26 @@ def state_of(trainer):
     """What checkpoint.pt holds: all that continues the run bit for bit."""
     s = trainer.sampler
     return {"config": dataclasses.asdict(trainer.cfg),
-            **{name: getattr(trainer, name).state_dict() for name in STATE},
+            **{key: operator.attrgetter(owner)(trainer).state_dict()
+               for key, owner in STATE.items()},
             "sampler": {"env": get_env_state(s.env), "obs": s.obs, "eps": s.policy_noise.eps,
                         "colored": s.policy_noise.colored and s.policy_noise.colored.state_dict(),
-                        "rng": s.rng.bit_generator.state, "explore": s.explore.state_dict(),
-                        "episode": (s.episode_return, s.episode_length, s.discounted_return)},
+                        "rng": trainer.rng.bit_generator.state,
+                        "explore": s.explore.state_dict(),
+                        "episode": (s.episode_return, s.episode_length,
+                                    trainer.reward_scaler.running)},
             "counters": (trainer.iteration, trainer.agent_steps, trainer.episodes,
                          trainer.time_s, trainer.next_eval)}
 
 
 def load_state(trainer, state):
     """Put ``trainer`` back where ``state_of`` found it (KeyError, ... when it does not fit)."""
-    for name in STATE:
-        getattr(trainer, name).load_state_dict(state[name])
+    for key, owner in STATE.items():
+        operator.attrgetter(owner)(trainer).load_state_dict(state[key])
     s, saved = trainer.sampler, state["sampler"]
     set_env_state(s.env, saved["env"])
-    s.obs, s.rng.bit_generator.state = saved["obs"], saved["rng"]
-    s.episode_return, s.episode_length, s.discounted_return = saved["episode"]
+    s.obs, trainer.rng.bit_generator.state = saved["obs"], saved["rng"]
+    s.episode_return, s.episode_length, trainer.reward_scaler.running = saved["episode"]
     # eps continues the episode in progress; older checkpoints lack it, or hold the last
     # episode's when none is in progress
     s.policy_noise.eps = saved.get("eps") if s.episode_length else None

@@ -142,7 +142,7 @@ def test_combined_setting_gives_each_part_its_own_ou_settings():
     name, flags = cc.combined("start_sigma0.05", "explore_sigma0.5")
     assert name == "both_start_sigma0.05_explore_sigma0.5"
     cfg = trpo_ou.config_of(vars(trpo_ou.build_parser().parse_args(["--env", "Pendulum-v1", *flags])))
-    sampler = trpo_ou.Sampler(cfg, np.random.SeedSequence(0))
+    sampler, _ = trpo_ou.make_sampler(cfg, np.random.SeedSequence(0))
     assert (sampler.warmup.noise.sigma, sampler.explore.sigma) == (0.05, 0.5)
 
 
