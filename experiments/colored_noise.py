@@ -33,10 +33,9 @@ import plot
 from experiments import reproduce
 from experiments.stats import (
     auc,
-    holm,
     mean_relative_difference,
     stratified_bootstrap,
-    welch,
+    welch_holm,
 )
 
 DECLARATION = os.path.join(ROOT, "experiments", "colored_noise.json")
@@ -77,16 +76,10 @@ def family_tests(scores, decl):
     arms = [s + reproduce.V2 for s in decl["settings"]]
     finals = {cell: v["final"] for cell, v in scores.items()}
     primaries = {arm: primary(finals, decl, arm) for arm in arms}
-    secondary = {}
-    for measure in ("final", "auc"):
-        pairs = [(env, arm) for env in decl["envs"] for arm in arms]
-        tests = [welch(scores[env, base][measure], scores[env, arm][measure])
-                 for env, arm in pairs]
-        adjusted = holm([t[3] for t in tests], family=len(pairs))
-        secondary[measure] = [
-            (env, arm, *t, p_holm, "level" if not p_holm < decl["alpha"] else
-             "helps" if t[0] > 0 else "hurts")
-            for (env, arm), t, p_holm in zip(pairs, tests, adjusted)]
+    pairs = [(env, arm) for env in decl["envs"] for arm in arms]
+    secondary = {measure: [(env, arm, *t) for (env, arm), t in zip(pairs, welch_holm(
+        [(scores[env, base][measure], scores[env, arm][measure]) for env, arm in pairs],
+        decl["alpha"]))] for measure in ("final", "auc")}
     return primaries, secondary
 
 

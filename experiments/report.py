@@ -38,7 +38,7 @@ from scipy import stats
 if not __package__:  # run by path (python experiments/report.py): import from the checkout
     sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 from experiments import reproduce
-from experiments.stats import auc, holm, welch
+from experiments.stats import auc, holm, verdict, welch, welch_holm
 from ou_noise import OUNoise
 from plot import (
     LABELS,
@@ -411,10 +411,6 @@ def swimmer_gamma_block(runs, last):
                   "p"], rows)
 
 
-def verdict_of(diff, p, alpha=0.05):
-    return "level" if not p < alpha else "helps" if diff > 0 else "hurts"
-
-
 def suite_ou_tests(runs, path=None):
     """The pre-declared comparisons of experiments/suite_ou.json on the finished runs:
     (declaration, {(env, setting): finals}, tests), tests None until every run has finished,
@@ -424,12 +420,9 @@ def suite_ou_tests(runs, path=None):
     if not complete:
         return decl, finals, None
     pairs = [(env, s) for env in decl["envs"] for s in decl["settings"]]
-    welches = [welch(finals[env, decl["baseline"]], finals[env, s]) for env, s in pairs]
-    adjusted = holm([w[3] for w in welches], family=len(pairs))  # NaN p: counted as 1
-    tests = []
-    for (env, s), (diff, low, high, p), p_holm in zip(pairs, welches, adjusted):
-        tests.append((env, s, diff, low, high, p, p_holm, verdict_of(diff, p_holm, decl["alpha"])))
-    return decl, finals, tests
+    tests = welch_holm([(finals[env, decl["baseline"]], finals[env, s]) for env, s in pairs],
+                       decl["alpha"])
+    return decl, finals, [(env, s, *t) for (env, s), t in zip(pairs, tests)]
 
 
 def suite_ou_block(runs, path=None):
@@ -471,14 +464,14 @@ def v1_answers(runs, last):
                 and len(ou) == len(paper[env, "trpo_ou"]):
             diff, _, _, p = welch([final_eval(r, last) for r in base],
                                   [final_eval(r, last) for r in ou])
-            answers[env, "trpo_ou"] = (verdict_of(diff, p), (f"{diff:+.0f}, p {fmt_p(p)} "
+            answers[env, "trpo_ou"] = (verdict(diff, p), (f"{diff:+.0f}, p {fmt_p(p)} "
                                                              f"(paper group, {len(ou)} seeds)"))
     conf = reproduce.load_confirmation()
     if conf:
         _, tests, adjusted, complete = confirmation_results(runs, conf, last)
         for (env, a, b, na, _, diff, _, _, _), p_holm in zip(tests, adjusted):
             if complete and b == "trpo":
-                answers[env, a] = (verdict_of(diff, p_holm), (f"{diff:+.0f}, Holm p "
+                answers[env, a] = (verdict(diff, p_holm), (f"{diff:+.0f}, Holm p "
                                    f"{fmt_p(p_holm)} (confirmation, {na} seeds)"))
     return answers
 

@@ -85,3 +85,17 @@ def auc(steps, returns):
     if span <= 0:
         return returns[0]
     return np.trapezoid(returns, steps) / span
+
+
+def verdict(diff, p, alpha=0.05):
+    """'helps' or 'hurts' where p < alpha (by the sign of the difference), else 'level'."""
+    return "level" if not p < alpha else "helps" if diff > 0 else "hurts"
+
+
+def welch_holm(pairs, alpha=0.05):
+    """A declared family's tests: for each (baseline scores, setting scores) of ``pairs``,
+    Welch's (diff, low, high, p), then Holm over the whole family (a test not run counts as
+    p = 1): a list of (diff, low, high, p, Holm p, verdict at alpha on the Holm p)."""
+    tests = [welch(base, arm) for base, arm in pairs]
+    adjusted = holm([t[3] for t in tests], family=len(tests))
+    return [(*t, p_holm, verdict(t[0], p_holm, alpha)) for t, p_holm in zip(tests, adjusted)]

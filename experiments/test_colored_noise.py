@@ -146,3 +146,14 @@ def test_the_figure_waits_for_every_run_then_draws_a_dot_per_seed(tmp_path, monk
     seeds = [line.get_ydata().tolist() for line in ax.lines[:10]]  # a line per seed
     assert seeds[0] == [300.0, 301.0, 302.0] and seeds[-1] == [1200.0, 1201.0, 1202.0]
     plot.plt.close(drawn[0])
+
+
+def test_a_declared_family_is_welch_then_holm_over_all_of_it():
+    from experiments.stats import welch, welch_holm
+    pairs = [([1.0, 2, 3, 4], [5.0, 6, 7, 8]), ([1.0, 2, 3, 4], [1.5, 2, 3, 4.5]),
+             ([1.0], [2.0])]  # the last cannot be tested: p = 1 for Holm's count
+    tests = welch_holm(pairs)
+    p = [welch(a, b)[3] for a, b in pairs[:2]]
+    assert tests[0][4] == pytest.approx(3 * p[0]) and tests[0][5] == "helps"
+    assert p[0] < p[1] and tests[1][4] == pytest.approx(min(1, max(3 * p[0], 2 * p[1])))
+    assert tests[1][5] == "level" and math.isnan(tests[2][4]) and tests[2][5] == "level"
