@@ -90,10 +90,23 @@ class BadInput(ValueError):
 
 
 def write_file(path, write, mode="w"):
-    """``write(f)`` into ``path`` through trpo_ou.atomic_write: a crash or a full disk leaves
-    the file as it was, and no temporary file."""
-    import trpo_ou  # only here: it brings torch
-    trpo_ou.atomic_write(path, write, mode)
+    """``write(f)`` into a temporary renamed over ``path``: a crash or a full disk leaves the
+    file as it was, and no temporary; a link planted as the temporary is refused, never
+    followed. trpo_ou.atomic_write's contract, kept here so that plotting imports no torch."""
+    tmp = f"{path}.tmp"
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_NOFOLLOW", 0),
+                     0o666)
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"newline": ""})) as f:
+            write(f)
+        os.replace(tmp, path)
+    except OSError as e:  # it names the file meant, not the temporary
+        if e.filename in (None, tmp):
+            e.filename, e.filename2 = str(path), None
+        raise
+    finally:
+        if os.path.exists(tmp) and not os.path.islink(tmp):
+            os.remove(tmp)
 
 
 def save(fig, path):

@@ -614,8 +614,10 @@ def test_plots_t_quantiles_are_scipys():
 def test_plot_imports_neither_experiments_nor_scipy():
     # Imports run one way (experiments/ -> plot.py -> trpo_ou.py), and plot.py needs only
     # requirements.txt.
-    code = ("import sys, plot; print(sorted({m.split('.')[0] for m in sys.modules} "
-            "& {'experiments', 'scipy', 'torch'}))")
+    code = ("import sys, tempfile, plot; plot.plot_colored_noise(tempfile.mkdtemp() + "
+            "'/c.png', steps=64, spectra=4); "
+            "print(sorted({m.split('.')[0] for m in sys.modules} "
+            "& {'experiments', 'scipy', 'torch', 'trpo_ou'}))")  # a figure written, too
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=HERE,
                          check=True)
-    assert out.stdout == "[]\n", out.stderr
+    assert out.stdout.splitlines()[-1] == "[]", out.stderr
