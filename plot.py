@@ -21,18 +21,20 @@ from a table, T975 (checked against scipy by experiments/test_report.py), and be
 from the Cornish-Fisher expansion. Every file is written whole or not at all.
 """
 
+import signal
+
+if __name__ == "__main__":  # Ctrl-C while matplotlib imports ends it (130), no traceback
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 import argparse
 import csv
 import json
 import math
 import os
-import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-if __name__ == "__main__":  # Ctrl-C while matplotlib imports ends it (130), no traceback
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np

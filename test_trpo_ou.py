@@ -1252,7 +1252,7 @@ def test_a_one_episode_eval_has_no_spread(six_rows):
 def test_a_stop_signal_at_any_moment_stops_with_one_line_and_leaves_a_whole_run(tmp_path):
     # Fault injection: SIGINT or SIGTERM at many moments, from the imports (torch's, about a
     # second) through the first iterations and their writes; two at a time, one per core.
-    delays = [0.05, 0.3, 0.6, 0.9, 1.2, 1.5, 1.8, 2.2, 2.7, 3.3]
+    delays = [0.25, 0.4, 0.6, 0.9, 1.2, 1.5, 1.8, 2.2, 2.7, 3.3]  # after the first line
     for pair in range(0, len(delays), 2):
         procs = []
         for i in range(pair, pair + 2):
@@ -1466,7 +1466,8 @@ def test_video_is_written(tmp_path, monkeypatch, capsys):
 def test_a_renderer_that_fails_or_a_bad_mujoco_gl_is_one_line(tmp_path):
     trpo_ou.train(tiny_config(env="InvertedPendulum-v5", total_steps=400, batch_steps=200),
                   str(tmp_path / "run"), quiet=True)
-    bad_gl = "trpo_ou.py: error: invalid value for environment variable MUJOCO_GL: bogus ("
+    bad_gl = ("trpo_ou.py: error: invalid value for environment variable MUJOCO_GL: bogus ("
+              "egl renders headless, osmesa without a GPU; unset, trpo_ou.py films with egl)")
     failed = "trpo_ou.py: error: rendering failed ("
     # Gymnasium's renderer refuses glx on any machine; its half-made viewer's __del__ fails in
     # turn, which Python would print as a traceback. GLFW without a display warns twice first.
@@ -2281,3 +2282,22 @@ def test_gae_ignores_a_nan_value_after_a_death():
     assert np.isfinite(adv).all()
     with pytest.raises(ValueError, match="the rewards' shape"):
         trpo_ou.compute_gae(ones, ones[:2], ones, ones, ones, 0.99, 0.95)
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_plot_or_reproduce_starts_is_one_line_and_130(tmp_path):
+    # plot.py imports matplotlib, reproduce.py torch (checking a grid's flags): seconds
+    scripts = [[os.path.join(HERE, "plot.py"), "--results", str(tmp_path)],
+               [os.path.join(HERE, "experiments", "reproduce.py"), "--groups", "paper",
+                "--print-commands", "--results", str(tmp_path / "r")]]
+    for delay in (0.4, 0.9):  # after the first line (Python starts in about 0.05 s)
+        procs = [subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True, cwd=HERE)
+                 for args in scripts]
+        time.sleep(delay)
+        for proc in procs:
+            proc.send_signal(signal.SIGINT)
+        for proc in procs:
+            _, err = proc.communicate(timeout=60)
+            assert "Traceback" not in err and len(err.strip().splitlines()) <= 1, (delay, err)
+            assert proc.returncode in (130, -signal.SIGINT, 0, 1), (delay, proc.returncode, err)

@@ -30,19 +30,21 @@ eq. 4 and 7) is ``ou_noise.py``.
     python trpo_ou.py --eval runs/RUN_DIR --video walker.gif
 """
 
-import dataclasses
-import itertools
-import math
 import os
 import signal
 import sys
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "trpo-ou":  # the command line:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C while torch imports ends it (130)
+
+import dataclasses
+import itertools
+import math
 import time
 import warnings
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "trpo-ou":  # the command line:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C while torch imports ends it (130)
 import gymnasium as gym
 import numpy as np
 import torch

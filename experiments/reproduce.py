@@ -48,6 +48,11 @@ fresh clone, say), pass a fresh --results folder; the figures and the report rea
     python experiments/reproduce.py --run Walker2d-v5 start_T3 1    # one run
 """
 
+import signal
+
+if __name__ == "__main__":  # Ctrl-C while this file imports ends it (130), no traceback
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 import argparse
 import contextlib
 import csv
@@ -57,7 +62,6 @@ import json
 import os
 import shlex
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -692,10 +696,14 @@ results/ holds the study's runs, all finished: pass a fresh --results folder to 
 
 
 def main(argv=None):
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C: one line, and 130
     try:
         grid(argv)
     except DamagedFile as e:
         sys.exit(f"reproduce.py: error: {e}")
+    except KeyboardInterrupt:  # before any run started (checking the runs, importing torch)
+        print("reproduce.py: stopped before any run started", file=sys.stderr)
+        raise SystemExit(130) from None
 
 
 def grid(argv):
