@@ -1617,7 +1617,8 @@ EXAMPLES = """examples:
 
 def build_parser():
     # No argparse defaults: the namespace holds exactly the flags given (Config the rest).
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=EXAMPLES,
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                epilog=EXAMPLES.replace("python trpo_ou.py", command()),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 argument_default=argparse.SUPPRESS)
     groups = {title: p.add_argument_group(title) for title in HELP_GROUPS}
