@@ -19,7 +19,6 @@ colored_noise_answer (README.md), from this file's block and answer.
 
 import argparse
 import json
-import math
 import os
 import signal
 import sys
@@ -86,8 +85,9 @@ def family_tests(scores, decl):
 def block(runs, path=None):
     """docs/study.md's block: the runs finished per cell until all are in, then the primary
     endpoint per setting and the per-task table of the secondary tests."""
-    from experiments.report import (  # report imports this file lazily
+    from experiments.report import (  # it imports this lazily
         fmt_ci,
+        fmt_interval,
         fmt_p,
         table,
     )
@@ -124,7 +124,7 @@ def block(runs, path=None):
             secondary["final"], secondary["auc"]):
         rows.append([env, f"`{arm}`", fmt_ci(scores[env, base]["final"]),
                      fmt_ci(scores[env, arm]["final"]),
-                     f"{diff:+.0f}" + ("" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"),
+                     fmt_interval(diff, low, high),
                      fmt_p(p), fmt_p(p_holm), verdict,
                      f"{auc_row[2]:+.0f}", fmt_p(auc_row[6]), auc_row[7]])
     return lines + table(["env", "setting", "TRPO (v2): final eval [95% t-CI]",

@@ -128,10 +128,15 @@ def fmt_p(p):
     return "n/a" if math.isnan(p) else "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
+def fmt_interval(value, low, high):
+    """A difference and its interval, '+500 [+120, +880]' ('+500' where there is none): the
+    one format of every table's differences."""
+    return f"{value:+.0f}" + ("" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]")
+
+
 def fmt_diff(a, b):
     diff, low, high, p = welch(a, b)
-    interval = "" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"
-    return f"{diff:+.0f}{interval}", fmt_p(p)
+    return fmt_interval(diff, low, high), fmt_p(p)
 
 
 def flags_of_any(setting):
@@ -215,9 +220,8 @@ def confirmation_tests(runs, conf, last):
               "| p (Welch) | p (Holm) |"), "|---|---|---|---|---|---|"]
     for (env, a, b, na, nb, diff, low, high, p), p_holm in zip(tests, adjusted):
         size_a, size_b = len(cells[(env, a)]), len(cells[(env, b)])
-        interval = "" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"
         lines.append(f"| {env} | {label(a)} - {label(b)} | {na} of {size_a} vs {nb} of {size_b} "
-                     f"| {diff:+.0f}{interval} | {fmt_p(p)} | {fmt_p(p_holm)} |")
+                     f"| {fmt_interval(diff, low, high)} | {fmt_p(p)} | {fmt_p(p_holm)} |")
     run = int((~np.isnan([t[-1] for t in tests])).sum())
     all_tested = run == len(planned)
     tested = ("all are tested" if all_tested else f"{run} can be tested so far, "
@@ -443,7 +447,7 @@ def suite_ou_block(runs, path=None):
                                       (base, *decl["settings"]))] for env in decl["envs"]]) + [
             "", "The tests are reported once every run has finished."]
     rows = [[env, label(s), flags_text(s), fmt_ci(finals[env, base]), fmt_ci(finals[env, s]),
-             f"{diff:+.0f}" + ("" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]"),
+             fmt_interval(diff, low, high),
              fmt_p(p), fmt_p(p_holm), verdict]
             for env, s, diff, low, high, p, p_holm, verdict in tests]
     return lines + table(["env", "setting", "flags", f"{label(base)} (v2): final eval [95% t-CI]",
