@@ -388,7 +388,8 @@ def test_the_defaults_are_the_committed_rules_choice():
 
 
 @pytest.mark.filterwarnings("ignore:Precision loss")  # scipy, on the side without spread
-def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_path):
+def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_path,
+                                                                           monkeypatch):
     decl = json.loads(Path(reproduce.SUITE_OU).read_text())
     (tmp_path / "decl.json").write_text(json.dumps(decl))
 
@@ -423,8 +424,15 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     figure = tmp_path / "f.png"
     plot.plot_suite_ou(runs[1:], figure, tmp_path / "decl.json")  # not before all are in
     assert not figure.exists()
+    drawn = []
+    monkeypatch.setattr(plot, "save", lambda fig, path: drawn.append(fig))
     plot.plot_suite_ou(runs, figure, tmp_path / "decl.json")
-    assert figure.stat().st_size > 10_000
+    hopper = drawn[0].axes[0]  # what is drawn: a line per seed through its three finals
+    assert hopper.get_title() == "Hopper-v5"
+    seed_lines = [line.get_ydata().tolist() for line in hopper.lines[-len(decl["seeds"]):]]
+    assert seed_lines[0] == [3000 + 100 * decl["seeds"][0] + d for d in shift.values()]
+    assert [t.get_text().split("\n")[1] for t in hopper.get_xticklabels()] == ["(n=5)"] * 3
+    plot.plt.close(drawn[0])
     # A comparison without spread on either side has no p: Holm still counts the family as
     # 12 (the declared size), not 11.
     flat = [run(env, s, k, 3000) if env == "Ant-v5" and s != "trpo_ou_v2" else r
