@@ -15,14 +15,13 @@ The PLUMBING: guards, exact resume, checkpoints, the run lock, run directories, 
 It implements "Better Sampling Strategy for Locomotion Control Tasks" on TRPO (Schulman
 et al. 2015) with GAE (2016). The strategy changes only how samples are collected; each line
 that does so carries the tag ``[OU]`` (``grep -nF '[OU]'`` lists them), and each of the
-study's own additions, which are not the paper's, the tag ``[ours]``: 1. start states (eq.
-4): at each training episode
-start, drive the robot T steps with actions a_0 + x_t, a_0 = 0, x an OU process, and begin
-the episode there; 2. exploration (eq. 5): the env receives a_t + x_t, not the policy's a_t;
-the batch stores a_t, so TRPO's ratios are exact for the policy's own density (but the OU
-state x_t is hidden from V(s): with part 2 GAE runs on a non-Markov env, and its advantages
-are not unbiased). The OU process (eq. 6-7, and the typo in
-eq. 4 and 7) is ``ou_noise.py``.
+study's own additions, which are not the paper's, the tag ``[ours]``. 1. Start states (eq.
+4): at each training episode start, drive the robot T steps with actions a_0 + x_t, a_0 = 0,
+x an OU process, and begin the episode there. 2. Exploration (eq. 5): the env receives
+a_t + x_t, not the policy's a_t; the batch stores a_t, so TRPO's ratios are exact for the
+policy's own density (but the OU state x_t is hidden from V(s): with part 2 GAE runs on a
+non-Markov env, and its advantages are not unbiased). The OU process (eq. 6-7, and the typo
+in eq. 4 and 7) is ``ou_noise.py``.
 
     python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy, 1M steps
     python trpo_ou.py --env Walker2d-v5               # plain TRPO
