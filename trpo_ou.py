@@ -1588,7 +1588,8 @@ EVAL_FLAGS = {"eval", "episodes", "video"}  # what --eval takes
 RESUME_FLAGS = {"resume", "total_steps", "quiet"}  # what --resume takes
 
 
-def path(text):
+def a_path(text):
+    """A path flag's value: any text but an empty one (which would mean the folder here)."""
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty path")
     return text
@@ -1637,17 +1638,17 @@ def build_parser():
         group_of[f.name].add_argument("--" + f.name.replace("_", "-"), **kwargs,
                                       help=f"{f.metadata['help']}{more} (default: {shown})")
     run = groups["the run"]
-    run.add_argument("--logdir", type=path,
+    run.add_argument("--logdir", type=a_path,
                      help="run directory (default: runs/ENV_VARIANT_seedSEED_TIME)")
     run.add_argument("--overwrite", action="store_true", help="reuse a run directory with a run")
-    run.add_argument("--resume", type=path, metavar="RUN_DIR", help="continue the run in "
+    run.add_argument("--resume", type=a_path, metavar="RUN_DIR", help="continue the run in "
                      "RUN_DIR to its budget, or with --total-steps to a new one")
     run.add_argument("--quiet", action="store_true", help="no progress line per iteration")
-    run.add_argument("--eval", type=path, metavar="PATH", help="score a run directory or "
+    run.add_argument("--eval", type=a_path, metavar="PATH", help="score a run directory or "
                      "checkpoint file")
     run.add_argument("--episodes", type=count, help="with --eval: episodes (default: 10, or 1 "
                      "with --video)")
-    run.add_argument("--video", type=path, metavar="FILE.gif",
+    run.add_argument("--video", type=a_path, metavar="FILE.gif",
                      help="with --eval: film the first episode")
     p.error = lambda message: sys.exit(f"trpo_ou.py: error: {message} (see --help)")  # one line
     return p
