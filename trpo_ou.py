@@ -943,9 +943,9 @@ def load_state(trainer, state):
     set_env_state(s.env, saved["env"])
     s.obs, trainer.rng.bit_generator.state = saved["obs"], saved["rng"]
     s.episode_return, s.episode_length, trainer.reward_scaler.running = saved["episode"]
-    # eps continues the episode in progress; older checkpoints lack it, or hold the last
-    # episode's when none is in progress
-    s.policy_noise.eps = saved.get("eps") if s.episode_length else None
+    # eps continues the episode in progress (a checkpoint holds the last episode's when none
+    # is in progress)
+    s.policy_noise.eps = saved["eps"] if s.episode_length else None
     if s.policy_noise.colored:  # the sequence and the position in it
         s.policy_noise.colored.load_state_dict(saved["colored"])
     s.explore.load_state_dict(saved["explore"])
