@@ -15,6 +15,7 @@ the replication (``SUITE_START``) came from a clean checkout made for them.
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -23,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
     sys.path[0] = str(ROOT)
-import trpo_ou  # atomic_write
+import plot  # write_file, seeds_text, finished
 from experiments import reproduce  # the groups: which cells and seeds a statement names
 
 CONFIRMED = list(json.loads((ROOT / "experiments" / "confirmation.json").read_text())
@@ -69,6 +70,37 @@ def stated_code(env, setting, seed):
     return {"commit": None, "clean": None}
 
 
+def provenance_md(results):
+    """results/PROVENANCE.md: the code commit of each cell's finished runs, from their
+    config.json (a run still going is left out, as from every docs block);
+    experiments/report.py --docs writes it."""
+    from experiments.report import table  # report imports this file
+    cells = {}
+    for path in sorted(Path(results).glob("**/seed*/config.json")):
+        try:
+            config = reproduce.read_json(path)
+            config.get("total_steps")
+        except (ValueError, AttributeError):  # load_runs has said so
+            continue
+        if not plot.finished(reproduce.last_env_steps(str(path.parent)),
+                        config.get("total_steps", math.inf), study=True):  # as every block
+            continue
+        code = config.get("code") or {}
+        commit, clean = code.get("commit"), code.get("clean")
+        state = ("unknown" if commit is None else
+                 f"{commit}" + {True: "", False: ", tree not clean", None: ", clean: unknown"}[clean])
+        cell = str(path.parent.parent.relative_to(results))
+        cells.setdefault((cell, state), []).append(int(path.parent.name[len("seed"):]))
+    rows = [[cell, plot.seeds_text(seeds), state]
+            for (cell, state), seeds in sorted(cells.items())]
+    return "\n".join([
+        "# Provenance of the committed runs", "",
+        ("The code commit that ran each run, from the `code` field of its config.json "
+         "(`commit`, and `clean`: whether the working tree had no uncommitted change); "
+         "\"unknown\" where nobody can tell. Written by `python experiments/report.py --docs`."), "",
+        *table(["cell", "seeds", "code commit"], rows)]) + "\n"
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default=str(ROOT / "results"))
@@ -89,7 +121,7 @@ def main(argv=None):
         if args.write:  # a committed config.json: whole or not at all
             text = json.dumps({**config, "code": code}, indent=2) + "\n"
             try:
-                trpo_ou.atomic_write(str(path), lambda f, text=text: f.write(text))
+                plot.write_file(str(path), lambda f, text=text: f.write(text))
             except OSError as e:  # the file stays as it was
                 sys.exit(f"provenance.py: error: {e.strerror or e}: {e.filename}")
 

@@ -38,6 +38,7 @@ from scipy import stats
 if not __package__:  # run by path (python experiments/report.py): import from the checkout
     sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 from experiments import reproduce
+from experiments.provenance import provenance_md
 from experiments.stats import auc, holm, verdict, welch, welch_holm
 from ou_noise import OUNoise
 from plot import (
@@ -51,7 +52,6 @@ from plot import (
     band,
     final_eval,
     final_train,
-    finished,
     label,
     load_runs,
     normalised_scores,
@@ -781,35 +781,6 @@ def file_block(path):
     return rows or ["```text", *text.rstrip("\n").splitlines(), "```"]
 
 
-def provenance(results):
-    """results/PROVENANCE.md: the code commit of each cell's finished runs, from their
-    config.json (a run still going is left out, as from every docs block)."""
-    cells = {}
-    for path in sorted(Path(results).glob("**/seed*/config.json")):
-        try:
-            config = reproduce.read_json(path)
-            config.get("total_steps")
-        except (ValueError, AttributeError):  # load_runs has said so
-            continue
-        if not finished(reproduce.last_env_steps(str(path.parent)),
-                        config.get("total_steps", math.inf), study=True):  # as every block
-            continue
-        code = config.get("code") or {}
-        commit, clean = code.get("commit"), code.get("clean")
-        state = ("unknown" if commit is None else
-                 f"{commit}" + {True: "", False: ", tree not clean", None: ", clean: unknown"}[clean])
-        cell = str(path.parent.parent.relative_to(results))
-        cells.setdefault((cell, state), []).append(int(path.parent.name[len("seed"):]))
-    rows = [[cell, seeds_text(seeds), state]
-            for (cell, state), seeds in sorted(cells.items())]
-    return "\n".join([
-        "# Provenance of the committed runs", "",
-        ("The code commit that ran each run, from the `code` field of its config.json "
-         "(`commit`, and `clean`: whether the working tree had no uncommitted change); "
-         "\"unknown\" where nobody can tell. Written by `python experiments/report.py --docs`."), "",
-        *table(["cell", "seeds", "code commit"], rows)]) + "\n"
-
-
 def docs_blocks(results, last, runs=None):
     """name -> a function giving the block's lines; each reads only committed files.
     ``runs``: load_runs(results), where the caller has it."""
@@ -857,7 +828,7 @@ def refresh_docs(root=".", results="results", last=3, write=True, runs=None):
 
     texts = {path: BLOCK.sub(fill, path.read_text())
              for pattern in DOC_FILES for path in sorted(root.glob(pattern))}
-    texts[root / results / "PROVENANCE.md"] = provenance(root / results)
+    texts[root / results / "PROVENANCE.md"] = provenance_md(root / results)
     for path, text in texts.items():
         if not path.exists() or path.read_text() != text:
             if write:
