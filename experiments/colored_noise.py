@@ -18,7 +18,6 @@ colored_noise_answer (README.md), from this file's block and answer.
 """
 
 import argparse
-import json
 import os
 import signal
 import sys
@@ -271,21 +270,10 @@ def main(argv=None):
             p.error(f"not every run of the family has finished under "
                     f"{reproduce.shown(args.results)}: {args.figure} not drawn")
         return
-    decl = reproduce.read_json(DECLARATION)
-    if args.write and "power" in decl:  # stated before the runs: later runs do not move it
-        p.error(f"{os.path.relpath(DECLARATION, ROOT)} states its power already; it stands")
-    try:
-        stated = power_section(decl, args.results)
-    except ValueError as e:
-        p.error(f"no power from the runs under {reproduce.shown(args.results)}: {e}")
-    print(json.dumps(stated, indent=1))
-    if args.write:
-        text = json.dumps({**decl, "power": stated}, indent=1) + "\n"
-        try:
-            plot.write_file(DECLARATION, lambda f: f.write(text))  # whole or not at all
-        except OSError as e:
-            p.error(f"{e.strerror or e}: {e.filename}: nothing written")
-
+    from experiments.power import state_power  # scipy: only here
+    state_power(p, DECLARATION, reproduce.read_json(DECLARATION),
+                lambda: power_section(reproduce.read_json(DECLARATION), args.results),
+                args.write, reproduce.shown(args.results))
 
 if __name__ == "__main__":
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C

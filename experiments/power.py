@@ -22,7 +22,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
     sys.path[0] = ROOT
 import plot
-import trpo_ou  # atomic_write
 from experiments import reproduce
 
 DECLARATION = os.path.join(ROOT, "experiments", "replication.json")
@@ -47,7 +46,7 @@ def section(decl, results):
                            if r.setting == s]) for s in (decl["baseline"], decl["setting"])}
     few = {s: len(v) for s, v in groups.items() if len(v) < 2}
     if few:  # no std without two runs a side
-        raise ValueError(", ".join(trpo_ou.plural(n, f"finished {s} run") + f" on {decl['env']}"
+        raise ValueError(", ".join(f"{n} finished {s} run{'s' * (n != 1)} on {decl['env']}"
                                    for s, n in few.items())
                          + " off the replication's seeds; it needs 2 a side")
     dof = sum(len(v) - 1 for v in groups.values())
@@ -72,20 +71,27 @@ def main(argv=None):
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
     decl = reproduce.read_json(DECLARATION)
-    if args.write and "power" in decl:  # stated before the runs: later runs do not move it
-        p.error(f"{os.path.relpath(DECLARATION, ROOT)} states its power already; it stands")
+    state_power(p, DECLARATION, decl, lambda: section(decl, args.results), args.write,
+                args.results)
+
+
+def state_power(p, path, decl, section, write, results):
+    """Print a declaration's power section, ``section()``, and with ``write`` store it in the
+    declaration at ``path``, once (stated before the runs: later runs do not move it); a
+    failure is ``p.error``'s one line."""
+    if write and "power" in decl:
+        p.error(f"{os.path.relpath(path, ROOT)} states its power already; it stands")
     try:
-        stated = section(decl, args.results)
+        stated = section()
     except ValueError as e:  # too few committed runs for a std
-        p.error(f"no power from the runs under {args.results}: {e}")
+        p.error(f"no power from the runs under {results}: {e}")
     print(json.dumps(stated, indent=1))
-    if args.write:
+    if write:
         text = json.dumps({**decl, "power": stated}, indent=1) + "\n"
         try:
-            trpo_ou.atomic_write(DECLARATION, lambda f: f.write(text))  # whole or not at all
+            plot.write_file(path, lambda f: f.write(text))  # whole or not at all
         except OSError as e:
             p.error(f"{e.strerror or e}: {e.filename}: nothing written")
-
 
 if __name__ == "__main__":
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
