@@ -1276,7 +1276,7 @@ def test_a_stop_signal_at_any_moment_stops_with_one_line_and_leaves_a_whole_run(
             json.loads((run / "config.json").read_text())  # whole
             if (run / "checkpoint.pt").exists():  # the rows agree with the checkpoint
                 ckpt, _ = trpo_ou.load_checkpoint(str(run))
-                assert (run / "progress.csv").read_text() == ckpt["progress"], delays[i]
+                assert (run / "progress.csv").read_bytes() == ckpt["progress"].encode(), delays[i]
                 trainer, history = trpo_ou.resume_trainer(str(run))  # a resume would take it
                 assert history.notes == [] and trainer.iteration == ckpt["counters"][0]
 
