@@ -948,7 +948,7 @@ def test_bad_input_through_the_real_command_line():
 
 def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
     run = str(tmp_path / "run")
-    trpo_ou.train(tiny_config(seed=1), run, quiet=True)
+    trpo_ou.train(tiny_config(seed=1), run, quiet=True, overlap=False)
     original = trpo_ou.Sampler.collect
 
     def stop_at_once(self, *args):
@@ -956,7 +956,7 @@ def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
     trpo_ou.Sampler.collect = stop_at_once
     try:
         with pytest.raises(KeyboardInterrupt):
-            trpo_ou.train(tiny_config(seed=2), run, overwrite=True, quiet=True)
+            trpo_ou.train(tiny_config(seed=2), run, overwrite=True, quiet=True, overlap=False)
     finally:
         trpo_ou.Sampler.collect = original
     assert not os.path.exists(os.path.join(run, "checkpoint.pt"))  # no stale run to resume
@@ -964,17 +964,17 @@ def test_overwrite_starts_afresh_and_a_torn_row_is_dropped_on_resume(tmp_path):
     assert out.returncode == 1 and "stopped in its first iteration" in out.stderr
     # A run killed mid-row: the torn last line is dropped and recomputed.
     whole = str(tmp_path / "whole")
-    trpo_ou.train(tiny_config(), whole, quiet=True)
+    trpo_ou.train(tiny_config(), whole, quiet=True, overlap=False)
     expected = read_rows(os.path.join(whole, "progress.csv"))
     ckpt = trpo_ou.load_checkpoint(os.path.join(whole, "checkpoint.pt"))[0]
     cut = str(tmp_path / "cut")
-    trpo_ou.train(tiny_config(total_steps=1200), cut, quiet=True)
+    trpo_ou.train(tiny_config(total_steps=1200), cut, quiet=True, overlap=False)
     with open(os.path.join(cut, "progress.csv"), "a") as f:
         f.write("4,1600,0,8,-1200.5,20")  # half a row, no newline
     ckpt = trpo_ou.load_checkpoint(os.path.join(cut, "checkpoint.pt"))[0]
     ckpt["config"]["total_steps"] = 2000  # continue the same run to the longer budget
     torch.save(ckpt, os.path.join(cut, "checkpoint.pt"))
-    trpo_ou.train(None, cut, resume=True, quiet=True)
+    trpo_ou.train(None, cut, resume=True, quiet=True, overlap=False)
     assert read_rows(os.path.join(cut, "progress.csv")) == expected
 
 
@@ -1819,7 +1819,7 @@ def test_the_algorithm_half_calls_nothing_below_the_plumbing_banner():
         source = f.read()
     banner = source.index("\n# PLUMBING")
     first = source[:banner].rsplit("\n", 1)[0]  # up to the ==== line above the banner
-    assert first.count("\n") <= 780
+    assert first.count("\n") <= 820  # 780 before --workers (Segments, ready, the orders)
     below = {node.name for node in ast.parse(source).body[0:]
              if isinstance(node, (ast.FunctionDef, ast.ClassDef))
              and node.lineno > first.count("\n") + 1}
@@ -1888,14 +1888,14 @@ def test_a_logdir_that_is_a_file_is_named_so(tmp_path):
 def test_a_run_stopped_in_its_first_iteration_starts_again_with_overwrite(tmp_path,
                                                                           monkeypatch):
     cfg = tiny_config(total_steps=1200)
-    trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
+    trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True, overlap=False)
     original = trpo_ou.Sampler.collect
 
     def killed(self, *args):  # like kill -9 during the first iteration
         raise KeyboardInterrupt
     monkeypatch.setattr(trpo_ou.Sampler, "collect", killed)
     with pytest.raises(KeyboardInterrupt):
-        trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True)
+        trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True, overlap=False)
     monkeypatch.setattr(trpo_ou.Sampler, "collect", original)
     assert sorted(os.listdir(tmp_path / "cut")) == ["config.json", "progress.csv", "run.lock"]
     again = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "cut")
@@ -1904,7 +1904,7 @@ def test_a_run_stopped_in_its_first_iteration_starts_again_with_overwrite(tmp_pa
     resumed = run_main("--resume", tmp_path / "cut")
     assert resumed.returncode == 1 and "start it again with its flags and --overwrite" in \
         resumed.stderr
-    trpo_ou.train(cfg, str(tmp_path / "cut"), overwrite=True, quiet=True)
+    trpo_ou.train(cfg, str(tmp_path / "cut"), overwrite=True, quiet=True, overlap=False)
     assert read_rows(tmp_path / "cut" / "progress.csv") == \
         read_rows(tmp_path / "whole" / "progress.csv")
 
@@ -1919,7 +1919,7 @@ def test_every_iteration_is_checkpointed(tmp_path, monkeypatch):
         return original(self, *args)
     monkeypatch.setattr(trpo_ou.Sampler, "collect", killed_in_third)
     with pytest.raises(KeyboardInterrupt):
-        trpo_ou.train(tiny_config(), str(tmp_path / "run"), quiet=True)
+        trpo_ou.train(tiny_config(), str(tmp_path / "run"), quiet=True, overlap=False)
     assert trpo_ou.load_checkpoint(tmp_path / "run" / "checkpoint.pt")[0]["counters"][0] == 2
 
 
@@ -1927,7 +1927,7 @@ def test_a_stop_in_the_middle_of_an_iteration_keeps_the_last_whole_one(tmp_path,
     """The signal lands after a batch was collected (the env has moved on): the run must
     keep the state after the previous iteration, not the one the env is in."""
     cfg = tiny_config(total_steps=2400, ou_explore=True)
-    trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True)
+    trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True, overlap=False)
     original, calls = trpo_ou.Sampler.collect, []
 
     def signalled(self, *args):
@@ -1938,11 +1938,11 @@ def test_a_stop_in_the_middle_of_an_iteration_keeps_the_last_whole_one(tmp_path,
         return batch
     monkeypatch.setattr(trpo_ou.Sampler, "collect", signalled)
     with pytest.raises(SystemExit) as stopped:
-        trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True)
+        trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True, overlap=False)
     monkeypatch.setattr(trpo_ou.Sampler, "collect", original)
     assert stopped.value.code == 128 + signal.SIGTERM
     assert trpo_ou.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")[0]["counters"][0] == 3
-    trpo_ou.train(None, str(tmp_path / "cut"), resume=True, quiet=True)
+    trpo_ou.train(None, str(tmp_path / "cut"), resume=True, quiet=True, overlap=False)
     assert read_rows(tmp_path / "cut" / "progress.csv") == \
         read_rows(tmp_path / "whole" / "progress.csv")
 
@@ -1958,7 +1958,7 @@ def test_a_second_stop_signal_does_not_break_the_first_stop(tmp_path, monkeypatc
         print(*args, **kwargs)
     monkeypatch.setattr(trpo_ou, "print", impatient_print, raising=False)
     with pytest.raises(SystemExit) as stopped:
-        trpo_ou.train(tiny_config(), str(tmp_path / "run"), quiet=True)
+        trpo_ou.train(tiny_config(), str(tmp_path / "run"), quiet=True, overlap=False)
     assert stopped.value.code == 128 + signal.SIGTERM
 
 
@@ -2301,3 +2301,167 @@ def test_ctrl_c_while_plot_or_reproduce_starts_is_one_line_and_130(tmp_path):
             _, err = proc.communicate(timeout=60)
             assert "Traceback" not in err and len(err.strip().splitlines()) <= 1, (delay, err)
             assert proc.returncode in (130, -signal.SIGINT, 0, 1), (delay, proc.returncode, err)
+
+
+# ------------------------------------------------------------- --workers and --overlap
+def hopper_config(**kw):  # episodes of every length, deaths and resets inside a batch
+    base = {"env": "Hopper-v5", "total_steps": 1024, "batch_steps": 256, "hidden": "16,16",
+            "vf_epochs": 2, "eval_every": 512, "eval_episodes": 1, "seed": 3}
+    return trpo_ou.Config(**{**base, **kw})
+
+
+def trainer_rows(trainer, overlap=None, stop_after=None):
+    """The rows of trainer.run(), here or (overlap True/False) through collecting()."""
+    rows = []
+    with (contextlib.nullcontext() if overlap is None else
+          trpo_ou.collecting(trainer, overlap)):
+        for row in trainer.run():
+            rows.append({k: v for k, v in row.items() if k not in TIMING})
+            if len(rows) == stop_after:
+                break
+    return rows
+
+
+@pytest.mark.parametrize("setting", [{}, {"ou_start": True, "ou_explore": True},
+                                     {"policy_noise_rho": 0.5}, {"policy_noise_beta": 1.0}])
+def test_worker_processes_give_the_rows_of_one_process(setting):
+    # One worker with the overlap is the run of one process, bit for bit; N workers are the
+    # Segments of one process (the same N samplers, collected in turn), with or without it.
+    for workers in (1, 2):
+        alone = trainer_rows(trpo_ou.Trainer(hopper_config(workers=workers, **setting)))
+        for overlap in (True, False):
+            assert trainer_rows(trpo_ou.Trainer(hopper_config(workers=workers, **setting)),
+                                overlap) == alone, (workers, overlap)
+    one, two = (trainer_rows(trpo_ou.Trainer(hopper_config(workers=n, **setting)))
+                for n in (1, 2))
+    assert one[0]["train_return"] != two[0]["train_return"]  # two envs: another batch
+    # Stopped with a batch on its way: this process takes over from the last row, exactly.
+    trainer = trpo_ou.Trainer(hopper_config(workers=2, **setting))
+    first = trainer_rows(trainer, overlap=True, stop_after=2)
+    assert first + trainer_rows(trainer) == alone
+
+
+def test_segments_split_the_batch_and_each_keeps_its_own_reward_sum():
+    sampler, _ = trpo_ou.make_sampler(hopper_config(workers=2), np.random.SeedSequence(3))
+    assert isinstance(sampler, trpo_ou.Segments) and len(sampler.samplers) == 2
+    policy = trpo_ou.GaussianPolicy(11, 3, [8])
+    batch, _, _ = sampler.collect(policy, lambda o: o, 256)
+    assert batch.obs.shape == (256, 11) and batch.episode_ends[[127, 255]].tolist() == [1, 1]
+    np.testing.assert_array_equal(batch.next_obs[127], sampler.samplers[0].obs)  # each its own
+    # RewardScaler(segments=2) scales each half as a scaler of its own would
+    rewards, done = np.arange(1.0, 9.0), np.array([0, 0, 1, 0, 0, 0, 0, 0])
+    both = trpo_ou.RewardScaler(0.9, 10.0, segments=2)
+    halves = [trpo_ou.RewardScaler(0.9, 10.0) for _ in range(2)]
+    both(rewards, done)
+    for half, r, d in zip(halves, rewards.reshape(2, 4), done.reshape(2, 4)):
+        half(r, d)
+    assert both.running == [h.running[0] for h in halves]
+    assert math.isclose(both.running[1], 5 * 0.9 ** 3 + 6 * 0.9 ** 2 + 7 * 0.9 + 8)  # its own
+
+
+def test_workers_need_a_batch_they_can_split_evenly():
+    out = run_main("--env", "Pendulum-v1", "--workers", "3", "--batch-steps", "100")
+    assert out.returncode == 1 and "--batch-steps 100 must be a multiple of --workers 3" in \
+        out.stderr
+    out = run_main("--env", "Pendulum-v1", "--workers", "0")
+    assert out.returncode == 1 and "--workers must be >= 1" in out.stderr
+
+
+def test_a_failing_worker_stops_the_run_with_its_error(tmp_path, monkeypatch):
+    def unstable(self, *args):  # runs in the worker, a fork of this process
+        raise RuntimeError("the simulator is unstable\nat step 12")
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", unstable)
+    with pytest.raises(trpo_ou.WorkerDied, match="collection worker 1 of 2 failed: "
+                       "RuntimeError: the simulator is unstable$"):
+        trainer_rows(trpo_ou.Trainer(hopper_config(workers=2)), overlap=True)
+    out = run_main("--env", "Pendulum-v1", "--workers", "2", "--logdir", tmp_path / "run",
+                   *TINY_FLAGS.split())
+    assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1
+    assert "RuntimeError: the simulator is unstable; there is no checkpoint yet" in out.stderr
+
+
+def test_a_stop_while_the_workers_collect_keeps_the_last_whole_iteration(tmp_path,
+                                                                        monkeypatch):
+    # SIGTERM while this process fits the critic and the workers already step the next
+    # batch: the checkpoint is the state after the last row, and the resumed run (workers
+    # again) gives every row of the run that was never stopped.
+    cfg = tiny_config(workers=2, ou_explore=True, ou_start=True, total_steps=2400)
+    trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True, overlap=False)
+    fit, calls = trpo_ou.fit_value, []
+
+    def signalled(*args):
+        calls.append(1)
+        if len(calls) == 4:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return fit(*args)
+    monkeypatch.setattr(trpo_ou, "fit_value", signalled)
+    with pytest.raises(SystemExit) as stopped:
+        trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True, overlap=True)
+    monkeypatch.setattr(trpo_ou, "fit_value", fit)
+    assert stopped.value.code == 128 + signal.SIGTERM
+    ckpt = trpo_ou.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")[0]
+    assert ckpt["counters"][0] == 3 and len(ckpt["sampler"]["workers"]) == 2
+    trpo_ou.train(None, str(tmp_path / "cut"), resume=True, quiet=True, overlap=True)
+    assert read_rows(tmp_path / "cut" / "progress.csv") == \
+        read_rows(tmp_path / "whole" / "progress.csv")
+
+
+def children_of(pid):
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return [int(p) for p in f.read().split()]
+
+
+def alive(pid):  # a zombie (dead, not yet reaped) counts as gone
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def started_with_workers(run, workers=2):
+    """A trpo_ou.py run with ``workers`` collecting processes, once it has a checkpoint."""
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
+                             "Pendulum-v1", "--workers", str(workers), "--overlap",
+                             "--total-steps", "1e7", "--logdir", str(run), "--quiet",
+                             *TINY_FLAGS.split()], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=HERE)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (run / "checkpoint.pt").exists():
+        time.sleep(0.05)
+    assert (run / "checkpoint.pt").exists(), proc.stderr and proc.kill()
+    assert len(children_of(proc.pid)) == workers
+    return proc
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads /proc (Linux)")
+def test_a_killed_worker_stops_the_run_in_one_line_and_its_checkpoint_resumes(tmp_path):
+    proc = started_with_workers(tmp_path / "run")
+    os.kill(children_of(proc.pid)[1], signal.SIGKILL)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1 and len(err.strip().splitlines()) == 1, err
+    assert re.search(r"collection worker 2 of 2 \(process \d+\) was killed by signal 9; "
+                     r"checkpoint.pt holds its last whole iteration; continue with: .*--resume",
+                     err), err
+    done = trpo_ou.load_checkpoint(tmp_path / "run" / "checkpoint.pt")[0]["counters"][1]
+    out = run_cli("--resume", str(tmp_path / "run"), "--total-steps", str(done + 200), "--quiet")
+    assert out.returncode == 0, out.stderr
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads /proc (Linux)")
+def test_no_worker_outlives_its_run_even_after_kill_9(tmp_path):
+    proc = started_with_workers(tmp_path / "run")
+    workers = children_of(proc.pid)
+    proc.kill()  # SIGKILL: no handler runs in the parent
+    proc.communicate(timeout=60)
+    deadline = time.time() + 10
+    while time.time() < deadline and any(map(alive, workers)):
+        time.sleep(0.05)
+    assert not any(map(alive, workers))
+    # and a stop signal ends them with the run
+    proc = started_with_workers(tmp_path / "again", workers=1)
+    workers = children_of(proc.pid)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM and "stopped by signal 15" in err
+    assert not any(map(alive, workers))

@@ -76,6 +76,9 @@ class Config:
     total_steps: int = arg(1_000_000, "training budget in simulator steps (agent + warm-up; "
                            "the last batch is collected whole, so a run may end past it)")
     batch_steps: int = arg(2048, "agent steps collected per TRPO update")
+    workers: int = arg(1, "processes collecting each batch, batch_steps / N steps each, each "
+                       "with its own env and noise (1: in this process, or one more where "
+                       "--overlap)")
     hidden: str = arg("64,64", "hidden layer sizes of both MLPs (tanh)")
     log_std_init: float = arg(-1.0, "initial log-std of the Gaussian policy")
     gamma: float = arg(0.99, "discount factor")
@@ -121,6 +124,7 @@ class Config:
             ("total_steps max_kl cg_iters backtrack_iters vf_lr vf_minibatch", lambda v: v > 0,
              "> 0"),
             ("batch_steps", lambda v: v >= 2, ">= 2 (advantages are normalised over a batch)"),
+            ("workers", lambda v: v >= 1, ">= 1"),
             ("obs_clip reward_clip ou_theta ou_dt eval_episodes", lambda v: v > 0, "> 0"),
             ("damping vf_epochs ou_sigma warmup_steps warmup_retries eval_every",
              lambda v: v >= 0, ">= 0"),
@@ -144,6 +148,9 @@ class Config:
                 if not ok(getattr(self, name)):
                     raise UserError(f"--{name.replace('_', '-')} must be {good}, "
                                     f"got {getattr(self, name)!r}")
+        if self.batch_steps % self.workers:  # equal segments: one reward scaling per worker
+            raise UserError(f"--batch-steps {self.batch_steps} must be a multiple of --workers "
+                            f"{self.workers}")
         if self.policy_noise_rho and self.policy_noise_beta:  # two shapes of one noise
             raise UserError("--policy-noise-rho and --policy-noise-beta each shape the policy's "
                             "noise: give one of them")
@@ -335,11 +342,12 @@ def compute_gae(rewards, values, next_values, terminated, episode_ends, gamma, l
     return advantages, advantages + values
 
 
-def fit_value(value_net, optimizer, obs, returns, epochs, minibatch, rng):
-    """Regress V(obs) (n, 1) on returns (n,) with Adam over shuffled minibatches."""
+def fit_value(value_net, optimizer, obs, returns, orders, minibatch):
+    """Regress V(obs) (n, 1) on returns (n,) with Adam over shuffled minibatches: an epoch
+    per entry of ``orders``, a permutation of range(n) that cuts the minibatches."""
     n = obs.shape[0]
-    for _ in range(epochs):
-        perm = torch.as_tensor(rng.permutation(n))
+    for order in orders:
+        perm = torch.as_tensor(order)
         for start in range(0, n, minibatch):
             idx = perm[start:start + minibatch]
             loss = ((value_net(obs[idx]).squeeze(-1) - returns[idx]) ** 2).mean()
@@ -379,21 +387,23 @@ class RewardScaler:
     """Rewards divided by the running std of the discounted return, the sum of
     gamma^k r_{t-k} over the episode so far (as Gymnasium's NormalizeReward, but with its
     statistics updated a batch at a time), then clipped to +-limit. All the state of reward
-    scaling: the sum of the episode in progress (``running``) and its RunningNorm."""
+    scaling: the sums of the episodes in progress (``running``, one per segment: a batch is
+    ``segments`` equal runs of steps, each from its own env, --workers) and the RunningNorm."""
 
-    def __init__(self, gamma, limit, enabled=True):
+    def __init__(self, gamma, limit, enabled=True, segments=1):
         self.gamma, self.limit, self.enabled = gamma, limit, enabled
-        self.norm, self.running = RunningNorm(), 0.0
+        self.norm, self.running = RunningNorm(), [0.0] * segments
 
     def __call__(self, rewards, done):  # (n,) rewards and episode ends (not the batch's end)
         if not self.enabled:
             return rewards
-        sums = np.zeros(len(rewards))
+        sums, size = np.zeros(len(rewards)), len(rewards) // len(self.running)
         for t, reward in enumerate(rewards):
-            self.running = self.running * self.gamma + reward
-            sums[t] = self.running
+            k = t // size  # the segment, whose episode in progress this step continues
+            self.running[k] = self.running[k] * self.gamma + reward
+            sums[t] = self.running[k]
             if done[t]:
-                self.running = 0.0
+                self.running[k] = 0.0
         self.norm.update(sums)
         return np.clip(rewards / self.norm.std, -self.limit, self.limit)
 
@@ -596,6 +606,9 @@ class Sampler:
     def warmup_steps_taken(self):
         return self.warmup.steps_taken if self.warmup else 0  # [OU]
 
+    def ready(self, policy, obs_norm):  # the next batch's policy is final: Workers starts it
+        pass
+
     def collect(self, policy, obs_norm, n):
         """n agent steps with the current policy: a Batch, and the returns and lengths of
         the episodes finished in it."""
@@ -628,23 +641,53 @@ class Sampler:
         return batch, returns, lengths
 
 
+class Segments:
+    """--workers N: a batch of N equal segments, one per Sampler (each its own env and noises;
+    the i.i.d. policy noise from the one rng, segment after segment), joined in order, each
+    ending bootstrapped. Collected here in turn; the PLUMBING's Workers does it at once."""
+
+    def __init__(self, samplers):
+        self.samplers = samplers
+    ready = Sampler.ready  # nothing to do here either
+    warmup_steps_taken = property(lambda self: sum(s.warmup_steps_taken for s in self.samplers))
+
+    def collect(self, policy, obs_norm, n):
+        return self.join([s.collect(policy, obs_norm, n // len(self.samplers))
+                          for s in self.samplers])
+
+    @staticmethod
+    def join(parts):  # [(Batch, returns, lengths), ...] of the segments, as one
+        batches, returns, lengths = zip(*parts)
+        return (Batch(*map(np.concatenate, zip(*batches))), list(itertools.chain(*returns)),
+                list(itertools.chain(*lengths)))
+
+
 def make_sampler(cfg, seed_seq):
-    """The Sampler of ``cfg``, each knob of the study settled here, once, and its generator
-    ``rng``, which draws the policy's i.i.d. noise and then the critic's minibatches (one
-    stream, as every committed run drew them). Returns (sampler, rng)."""
+    """The Sampler of ``cfg`` (Segments of --workers Samplers), each knob of the study settled
+    here, once, and its generator ``rng``, which draws the policy's i.i.d. noise and then the
+    critic's minibatches (one stream, as every committed run drew them). A Sampler's env,
+    [OU] warm-up, exploration and colored noise draw from children of ``seed_seq``: the first
+    five's at one worker, else worker i's from the (5 + i)-th's. Returns (sampler, rng)."""
     env_seed, start_seed, explore_seed, rng_seed, colored_seed = seed_seq.spawn(5)
+    rng = np.random.default_rng(rng_seed)
+    if cfg.workers == 1:
+        return one_sampler(cfg, rng, env_seed, start_seed, explore_seed, colored_seed), rng
+    return Segments([one_sampler(cfg, rng, *child.spawn(4))
+                     for child in seed_seq.spawn(cfg.workers)]), rng
+
+
+def one_sampler(cfg, rng, env_seed, start_seed, explore_seed, colored_seed):
     start_states = (warmup_settings(cfg, np.random.default_rng(start_seed))  # [OU] part 1
                     if cfg.ou_start else None)
     env = make_env(cfg.env, start_states)
     act_dim = env.action_space.shape[0]
     explore = exploration_noise(cfg, (act_dim,), np.random.default_rng(explore_seed))
-    rng = np.random.default_rng(rng_seed)
     limit = find_wrapper(env, gym.wrappers.TimeLimit)  # [ours] colored: an episode, a sequence
     colored = ColoredNoise(act_dim, cfg.policy_noise_beta, max(
         2, limit._max_episode_steps if limit else 1000), rng=np.random.default_rng(
         colored_seed)) if cfg.policy_noise_beta else None
     policy_noise = PolicyNoise(rng, act_dim, cfg.policy_noise_rho, colored)  # [ours] rho, beta
-    return Sampler(env, explore, policy_noise, int(env_seed.generate_state(1)[0])), rng
+    return Sampler(env, explore, policy_noise, int(env_seed.generate_state(1)[0]))
 
 
 # ========================================================================= evaluation
@@ -686,17 +729,18 @@ class Trainer:
         torch.set_num_threads(1)
         torch.manual_seed(cfg.seed)
         self.sampler, self.rng = make_sampler(cfg, np.random.SeedSequence(cfg.seed))
-        obs_dim = self.sampler.env.observation_space.shape[0]
-        act_dim = self.sampler.env.action_space.shape[0]
+        self.eval_env = make_env(cfg.env)
+        obs_dim = self.eval_env.observation_space.shape[0]
+        act_dim = self.eval_env.action_space.shape[0]
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_init)
         self.value = mlp([obs_dim, *cfg.hidden_sizes, 1], out_gain=1.0)
         self.vf_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.vf_lr, fused=True)
         self.obs_norm = RunningNorm(obs_dim, cfg.obs_clip, cfg.norm_obs)
-        self.reward_scaler = RewardScaler(cfg.gamma, cfg.reward_clip, cfg.norm_reward)
+        self.reward_scaler = RewardScaler(cfg.gamma, cfg.reward_clip, cfg.norm_reward,
+                                          cfg.workers)
         self.trpo_settings = {"max_kl": cfg.max_kl, "damping": cfg.damping,
                               "cg_iters": cfg.cg_iters, "backtrack_iters": cfg.backtrack_iters,
                               "backtrack_coef": cfg.backtrack_coef}
-        self.eval_env = make_env(cfg.env)
         self.iteration, self.agent_steps, self.episodes, self.time_s = 0, 0, 0, 0.0
         self.next_eval = cfg.eval_every
 
@@ -723,9 +767,11 @@ class Trainer:
             actions_t = torch.as_tensor(batch.actions, dtype=torch.float32)
             stats = trpo_update(self.policy, obs, actions_t, advantages_t, **self.trpo_settings)
             returns_t = torch.as_tensor(returns, dtype=torch.float32)
-            if torch.isfinite(returns_t).all():  # 5. the critic
-                fit_value(self.value, self.vf_optimizer, obs, returns_t, cfg.vf_epochs,
-                          cfg.vf_minibatch, self.rng)
+            fit = bool(torch.isfinite(returns_t).all())  # 5. the critic: its minibatch orders,
+            orders = [self.rng.permutation(len(returns)) for _ in range(cfg.vf_epochs * fit)]
+            self.sampler.ready(self.policy, self.obs_norm)  # (the next batch may start now)
+            if fit:
+                fit_value(self.value, self.vf_optimizer, obs, returns_t, orders, cfg.vf_minibatch)
             else:
                 stats["nonfinite"] += 1
             with torch.no_grad():
@@ -785,6 +831,8 @@ import functools
 import importlib.metadata
 import io
 import json
+import mmap
+import multiprocessing
 import operator
 import pickle
 import re
@@ -919,18 +967,47 @@ def first_line(e):
     return (str(e).strip() or type(e).__name__).splitlines()[0]
 
 
+def sampler_state(sampler):
+    """One Sampler's part of a checkpoint: its env, observation, noises and the episode in
+    progress (its reward scaling's sum is the Trainer's, added by state_of)."""
+    noise = sampler.policy_noise
+    return {"env": get_env_state(sampler.env), "obs": sampler.obs, "eps": noise.eps,
+            "colored": noise.colored and noise.colored.state_dict(),
+            "explore": sampler.explore.state_dict(),
+            "episode": (sampler.episode_return, sampler.episode_length)}
+
+
+def load_sampler(sampler, saved):
+    """Put a Sampler back where sampler_state found it; returns its reward scaling's sum."""
+    set_env_state(sampler.env, saved["env"])
+    sampler.obs = saved["obs"]
+    sampler.episode_return, sampler.episode_length, running = saved["episode"]
+    # eps continues the episode in progress (a checkpoint holds the last episode's when none
+    # is in progress)
+    sampler.policy_noise.eps = saved["eps"] if sampler.episode_length else None
+    if sampler.policy_noise.colored:  # the sequence and the position in it
+        sampler.policy_noise.colored.load_state_dict(saved["colored"])
+    sampler.explore.load_state_dict(saved["explore"])
+    return running
+
+
+def samplers_of(sampler):
+    return sampler.samplers if isinstance(sampler, Segments) else [sampler]
+
+
 def state_of(trainer):
-    """What checkpoint.pt holds: all that continues the run bit for bit."""
+    """What checkpoint.pt holds: all that continues the run bit for bit. Its "sampler" is one
+    Sampler's state with the rng's, or at --workers N the rng's and each worker's."""
     s = trainer.sampler
+    parts, rng = ((s.saved, s.rng_state()) if isinstance(s, Workers) else
+                  ([sampler_state(x) for x in samplers_of(s)], trainer.rng.bit_generator.state))
+    parts = [{**part, "episode": (*part["episode"], running)}
+             for part, running in zip(parts, trainer.reward_scaler.running, strict=True)]
     return {"config": dataclasses.asdict(trainer.cfg),
             **{key: operator.attrgetter(owner)(trainer).state_dict()
                for key, owner in STATE.items()},
-            "sampler": {"env": get_env_state(s.env), "obs": s.obs, "eps": s.policy_noise.eps,
-                        "colored": s.policy_noise.colored and s.policy_noise.colored.state_dict(),
-                        "rng": trainer.rng.bit_generator.state,
-                        "explore": s.explore.state_dict(),
-                        "episode": (s.episode_return, s.episode_length,
-                                    trainer.reward_scaler.running)},
+            "sampler": {**parts[0], "rng": rng} if len(parts) == 1 else
+                       {"rng": rng, "workers": parts},
             "counters": (trainer.iteration, trainer.agent_steps, trainer.episodes,
                          trainer.time_s, trainer.next_eval)}
 
@@ -939,18 +1016,223 @@ def load_state(trainer, state):
     """Put ``trainer`` back where ``state_of`` found it (KeyError, ... when it does not fit)."""
     for key, owner in STATE.items():
         operator.attrgetter(owner)(trainer).load_state_dict(state[key])
-    s, saved = trainer.sampler, state["sampler"]
-    set_env_state(s.env, saved["env"])
-    s.obs, trainer.rng.bit_generator.state = saved["obs"], saved["rng"]
-    s.episode_return, s.episode_length, trainer.reward_scaler.running = saved["episode"]
-    # eps continues the episode in progress (a checkpoint holds the last episode's when none
-    # is in progress)
-    s.policy_noise.eps = saved["eps"] if s.episode_length else None
-    if s.policy_noise.colored:  # the sequence and the position in it
-        s.policy_noise.colored.load_state_dict(saved["colored"])
-    s.explore.load_state_dict(saved["explore"])
+    saved, samplers = state["sampler"], samplers_of(trainer.sampler)
+    parts = saved["workers"] if len(samplers) > 1 else [saved]
+    if len(parts) != len(samplers):
+        raise ValueError(f"it holds {len(parts)} workers' states, the run has {len(samplers)}")
+    trainer.reward_scaler.running = [load_sampler(s, part) for s, part in zip(samplers, parts)]
+    trainer.rng.bit_generator.state = saved["rng"]
     (trainer.iteration, trainer.agent_steps, trainer.episodes, trainer.time_s,
      trainer.next_eval) = state["counters"]
+
+
+# ------------------------------------ collection in other processes: --workers, --overlap
+class WorkerDied(UserError):
+    """A collecting process ended or failed: the run stops (its last checkpoint is whole)."""
+
+
+def use_overlap(overlap):
+    """--overlap as given, else on where this process may use two cores and can fork."""
+    if overlap is not None:
+        return overlap
+    cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else
+             os.cpu_count() or 1)
+    return cores >= 2 and hasattr(os, "fork")
+
+
+class Feed:
+    """A worker's stand-in for its PolicyNoise's rng: the draws its parent made for the
+    segment, from the one rng, in the order a single process makes them."""
+    draws = None
+
+    def standard_normal(self, shape):
+        if self.draws is None or self.draws.shape != tuple(shape):
+            raise ValueError(f"no policy noise of shape {tuple(shape)} came with the job")
+        return self.draws
+
+
+def collect_worker(conn, out, sampler, policy, obs_norm, parent):
+    """A worker's life, in a fork of the run's process: per job (the policy's weights,
+    obs_norm's state, the noise draws, n) one segment of n steps, its Batch copied into
+    ``out`` (arrays in memory shared with the parent: no pickling of the bulk), and (returns,
+    lengths, sampler_state) or an error's line sent back. It ends at None, when the parent's
+    end of the pipe closes, or (Linux) with the parent, even after a kill -9."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)  # a stop is the parent's, which then ends this
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the parent
+    if os.getppid() != parent:  # it ended before that
+        return
+    feed = sampler.policy_noise.rng = Feed()
+    while (job := conn.recv()) is not None:
+        weights, norm, feed.draws, n = job
+        try:
+            policy.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
+            obs_norm.load_state_dict(norm)
+            batch, returns, lengths = sampler.collect(policy, obs_norm, n)
+            for shared, array in zip(out, batch):
+                shared[...] = array
+            reply = (returns, lengths, sampler_state(sampler))
+        except Exception as e:  # noqa: BLE001 (the env's own error, say: the parent stops with it)
+            reply = f"{type(e).__name__}: {first_line(e)}"
+        conn.send(reply)
+
+
+def close_inherited(keep):
+    """In a fresh fork: close every file descriptor but stdin, stdout, stderr and ``keep``,
+    so that the parent's files (its run lock: a flock lasts while any copy is open) end with
+    the parent, whatever this process is doing then."""
+    with contextlib.suppress(OSError):
+        for fd in map(int, os.listdir("/dev/fd")):  # Linux and macOS
+            if fd > 2 and fd != keep:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+
+
+class Workers:
+    """The Trainer's sampler at --workers N or with --overlap: each of its Samplers in a
+    forked process of its own, collecting what Segments (or the Sampler) would in this
+    process, so the rows are the same; the i.i.d. policy noise is drawn here, from the one
+    rng, in the same order. With ``overlap``, ``ready`` sends the next batch's jobs at once,
+    so the envs step while this process fits the critic (the batch needs the policy and
+    obs_norm, not the critic); without, ``collect`` sends them. ``saved`` holds each
+    Sampler's state after the last batch handed out: a checkpoint's (the workers may be a
+    batch further). ``close`` ends the processes and puts that state back in this one's."""
+
+    def __init__(self, trainer, overlap):
+        self.trainer, self.overlap, self.pending, self.rng_saved = trainer, overlap, None, None
+        self.samplers = samplers_of(trainer.sampler)
+        self.saved = [sampler_state(s) for s in self.samplers]
+        size = trainer.cfg.batch_steps // len(self.samplers)  # steps of a segment
+        obs_dim, act_dim = (trainer.eval_env.observation_space.shape[0],
+                            trainer.policy.log_std.shape[0])
+        self.shapes = Batch((size, obs_dim), (size, act_dim), (size,), (size, obs_dim),
+                            (size,), (size,), (size,))
+        self.shared = []  # per worker, its segment's Batch in shared memory
+        self.colored = trainer.cfg.policy_noise_beta > 0  # its own generators: no draws here
+        self.pids, self.conns = [], []
+        try:
+            for sampler in self.samplers:
+                self.fork(sampler)
+        except BaseException:
+            self.close()
+            raise
+
+    def fork(self, sampler):
+        ours, theirs = multiprocessing.Pipe()
+        sizes = [math.prod(shape) for shape in self.shapes]
+        memory = mmap.mmap(-1, 8 * sum(sizes))  # anonymous, shared with the fork
+        offsets = np.cumsum([0, *sizes])
+        out = Batch(*(np.frombuffer(memory, np.float64, size, 8 * offset).reshape(shape)
+                      for shape, size, offset in zip(self.shapes, sizes, offsets)))
+        parent = os.getpid()
+        pid = os.fork()
+        if pid == 0:  # the worker: it never returns into the caller's code
+            try:
+                close_inherited(keep=theirs.fileno())  # the run lock's among them
+                collect_worker(theirs, out, sampler, self.trainer.policy,
+                               self.trainer.obs_norm, parent)
+            finally:
+                os._exit(0)
+        theirs.close()
+        self.pids.append(pid)
+        self.conns.append(ours)
+        self.shared.append(out)
+
+    @property
+    def warmup_steps_taken(self):  # [OU] as of the batches handed out
+        return sum(s["env"]["warmup"]["counts"][0] for s in self.saved if s["env"]["warmup"])
+
+    def rng_state(self):
+        """The rng's state after the last batch handed out and its critic's orders."""
+        return self.rng_saved if self.pending else self.trainer.rng.bit_generator.state
+
+    def ready(self, policy, obs_norm):
+        cfg = self.trainer.cfg
+        if self.overlap and self.trainer.env_steps < cfg.total_steps:  # a next batch
+            self.send(policy, obs_norm, cfg.batch_steps)
+
+    def send(self, policy, obs_norm, n):
+        self.rng_saved = self.trainer.rng.bit_generator.state  # before the batch's draws
+        weights = {k: v.detach().numpy().copy() for k, v in policy.state_dict().items()}
+        draws = (None if self.colored else
+                 self.trainer.rng.standard_normal((n, policy.log_std.shape[0])))
+        size = n // len(self.conns)
+        for i, conn in enumerate(self.conns):
+            job = (weights, obs_norm.state_dict(),
+                   None if draws is None else draws[i * size:(i + 1) * size], size)
+            self.talk(i, conn.send, job)
+        self.pending = n
+
+    def collect(self, policy, obs_norm, n):
+        if n != self.trainer.cfg.batch_steps:  # the size of the shared memory
+            raise ValueError(f"Workers collect batches of {self.trainer.cfg.batch_steps} "
+                             f"steps, not {n}")
+        if not self.pending:
+            self.send(policy, obs_norm, n)
+        replies = [self.talk(i, conn.recv) for i, conn in enumerate(self.conns)]
+        self.pending = None
+        for i, reply in enumerate(replies):
+            if isinstance(reply, str):
+                raise WorkerDied(f"collection worker {i + 1} of {len(self.conns)} failed: "
+                                 f"{reply}")
+        self.saved = [reply[2] for reply in replies]
+        return Segments.join([(out, *reply[:2]) for out, reply in  # join copies them out
+                              zip(self.shared, replies)])
+
+    def talk(self, i, call, *args):  # a pipe's call; a worker gone: one line
+        try:
+            return call(*args)
+        except (EOFError, OSError):
+            raise WorkerDied(f"collection worker {i + 1} of {len(self.conns)} (process "
+                             f"{self.pids[i]}) {self.end_of(i)}") from None
+
+    def end_of(self, i):
+        for _ in range(100):  # its pipe closes as it dies: it is reaped a moment later
+            with contextlib.suppress(ChildProcessError):
+                pid, status = os.waitpid(self.pids[i], os.WNOHANG)
+                if pid:
+                    self.pids[i] = None
+                    return (f"was killed by signal {os.WTERMSIG(status)}"
+                            if os.WIFSIGNALED(status) else
+                            f"exited with status {os.WEXITSTATUS(status)}")
+            time.sleep(0.01)
+        return "stopped answering"
+
+    def close(self):
+        for conn in self.conns:
+            conn.close()
+        for pid in filter(None, self.pids):
+            with contextlib.suppress(ProcessLookupError, ChildProcessError):
+                os.kill(pid, signal.SIGKILL)  # its state is ours already (saved)
+                os.waitpid(pid, 0)
+        self.pids = []
+        for sampler, saved in zip(self.samplers, self.saved):
+            load_sampler(sampler, {**saved, "episode": (*saved["episode"], None)})
+        if self.pending:  # the draws of a batch never handed out: undone
+            self.trainer.rng.bit_generator.state = self.rng_saved
+        self.pending = None
+
+
+@contextlib.contextmanager
+def collecting(trainer, overlap=None):
+    """Within it, ``trainer`` collects in worker processes where --workers N > 1 or
+    ``use_overlap(overlap)``, else in this one; after it, in this one again, from where the
+    last batch it handed out left off."""
+    if trainer.cfg.workers == 1 and not use_overlap(overlap):
+        yield trainer
+        return
+    if not hasattr(os, "fork"):
+        raise UserError("--workers and --overlap need os.fork (Linux, macOS); pass "
+                        "--workers 1 --no-overlap")
+    plain = trainer.sampler
+    trainer.sampler = workers = Workers(trainer, use_overlap(overlap))
+    try:
+        yield trainer
+    finally:
+        workers.close()
+        trainer.sampler = plain
 
 
 # ----------------------------------------------------------- run directories, resume
@@ -1370,16 +1652,18 @@ class StopRequested(Exception):
     """A stop signal arrived (SIGINT, SIGTERM); args[0] is its number."""
 
 
-def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None):
+def train(cfg, run_dir, resume=False, overwrite=False, quiet=False, total_steps=None,
+          overlap=None):
     """Train into ``run_dir`` (config.json, progress.csv, checkpoint.pt after each iteration);
     or with ``resume`` continue the run there, to ``total_steps`` if given. One process
-    writes a run directory at a time (``lock_run_dir``). Returns the Trainer."""
+    writes a run directory at a time (``lock_run_dir``). ``overlap``: see ``collecting``.
+    Returns the Trainer."""
     trainer, history, lock = open_run(cfg, run_dir, resume, overwrite, total_steps)
     with lock or contextlib.nullcontext():
-        return train_locked(trainer, history, run_dir, quiet)
+        return train_locked(trainer, history, run_dir, quiet, overlap)
 
 
-def train_locked(trainer, history, run_dir, quiet):
+def train_locked(trainer, history, run_dir, quiet, overlap=None):
     cfg, steps, saved = trainer.cfg, trainer.env_steps, trainer.iteration  # saved: checkpointed
     progress, ckpt_path = (os.path.join(run_dir, n) for n in ("progress.csv", "checkpoint.pt"))
     for note in history.notes:  # rows dropped or rebuilt
@@ -1438,7 +1722,8 @@ def train_locked(trainer, history, run_dir, quiet):
         if PENDING:  # a signal before this one took over, swallowed on its way (by an import)
             raise StopRequested(PENDING[0])
         written(atomic_write, progress, lambda f: f.write(history[0]))  # the rest is redone
-        with open_no_link(progress, os.O_WRONLY | os.O_APPEND, "a") as f:
+        with (open_no_link(progress, os.O_WRONLY | os.O_APPEND, "a") as f,
+              collecting(trainer, overlap)):
             t0, accepted, nonfinite = time.perf_counter(), False, []
             for row in trainer.run():
                 save(f, row)
@@ -1457,6 +1742,8 @@ def train_locked(trainer, history, run_dir, quiet):
     except StopRequested as e:
         print(f"stopped by signal {e.args[0]}; {kept()}", file=sys.stderr)
         raise SystemExit(128 + e.args[0])
+    except WorkerDied as e:
+        raise UserError(f"{e}; {kept()}") from None
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -1585,7 +1872,7 @@ def count(text):
 
 
 EVAL_FLAGS = {"eval", "episodes", "video"}  # what --eval takes
-RESUME_FLAGS = {"resume", "total_steps", "quiet"}  # what --resume takes
+RESUME_FLAGS = {"resume", "total_steps", "quiet", "overlap"}  # what --resume takes
 
 
 def a_path(text):
@@ -1596,7 +1883,7 @@ def a_path(text):
 
 
 HELP_GROUPS = {  # --help's groups: each Config field in one of them
-    "the run": "defaults env seed total_steps",
+    "the run": "defaults env seed total_steps workers",
     "TRPO": "batch_steps hidden log_std_init gamma gae_lambda max_kl damping cg_iters "
             "backtrack_iters backtrack_coef vf_lr vf_epochs vf_minibatch norm_obs norm_reward "
             "obs_clip reward_clip",
@@ -1643,6 +1930,9 @@ def build_parser():
     run.add_argument("--overwrite", action="store_true", help="reuse a run directory with a run")
     run.add_argument("--resume", type=a_path, metavar="RUN_DIR", help="continue the run in "
                      "RUN_DIR to its budget, or with --total-steps to a new one")
+    run.add_argument("--overlap", action=argparse.BooleanOptionalAction, help="fit the critic "
+                     "while the next batch is collected, in another process (the same rows; "
+                     "default: on where two cores and os.fork exist)")
     run.add_argument("--quiet", action="store_true", help="no progress line per iteration")
     run.add_argument("--eval", type=a_path, metavar="PATH", help="score a run directory or "
                      "checkpoint file")
@@ -1744,12 +2034,13 @@ def main(argv=None):
             watch(given["eval"], given.get("episodes"), given.get("video"))
         elif "resume" in given:
             train(None, given["resume"], resume=True, quiet="quiet" in given,
-                  total_steps=given.get("total_steps"))
+                  total_steps=given.get("total_steps"), overlap=given.get("overlap"))
         else:
             cfg = config_of(given)
             run_dir = given.get("logdir") or os.path.join(
                 "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
-            train(cfg, run_dir, overwrite="overwrite" in given, quiet="quiet" in given)
+            train(cfg, run_dir, overwrite="overwrite" in given, quiet="quiet" in given,
+                  overlap=given.get("overlap"))
     except UserError as e:
         sys.exit(f"trpo_ou.py: error: {e}")
     except OSError as e:  # a folder that cannot be written, ...

@@ -53,8 +53,8 @@ def main():
         for minibatch in (128, 256):
             value = trpo_ou.mlp([17, 64, 64, 1], out_gain=1.0)
             optimizer = torch.optim.Adam(value.parameters(), lr=1e-3, fused=fused)
-            rng = np.random.default_rng(0)
-            fit = functools.partial(trpo_ou.fit_value, value, optimizer, x, y, 10, minibatch, rng)
+            orders = [np.random.default_rng(0).permutation(2048) for _ in range(10)]
+            fit = functools.partial(trpo_ou.fit_value, value, optimizer, x, y, orders, minibatch)
             seconds = median_time(fit, 1, repeats=5)
             print(f"critic fit, 10 epochs of {minibatch}, {'fused' if fused else 'plain'} Adam: "
                   f"{seconds * 1000:.1f} ms")

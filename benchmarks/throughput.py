@@ -5,6 +5,8 @@ For each env it measures, each in a fresh process (so peak memory is per measure
   trpo      trpo_ou training, plain, evaluation off;
   trpo_ou   trpo_ou training with --ou (both parts of the strategy);
   trpo_cn1  trpo_ou training with --policy-noise-beta 1 (pink policy noise);
+  overlap   trpo plus --overlap: the critic fit while a second process collects;
+  workers2  trpo plus --workers 2 --overlap: two collecting processes;
   sb3       sb3-contrib TRPO with the same samples per update (if installed).
 Repetitions are interleaved (raw, trpo, trpo_ou, sb3, raw, ...) so that drift in the
 machine's speed hits all of them alike; the table shows medians and ratios.
@@ -12,6 +14,7 @@ machine's speed hits all of them alike; the table shows medians and ratios.
     pip install -r benchmarks/requirements.txt
     python benchmarks/throughput.py                      # minutes
     python benchmarks/throughput.py --envs Walker2d-v5 --steps 20480 --repeats 3
+    python benchmarks/throughput.py --kinds raw trpo overlap workers2 sb3
 """
 
 import argparse
@@ -46,16 +49,17 @@ def measure(kind, env_id, steps, batch):
             if terminated or truncated:
                 env.reset()
         elapsed = time.perf_counter() - t0
-    elif kind in ("trpo", "trpo_ou", "trpo_cn1"):
+    elif kind in TRPO_KINDS:
         ou = kind == "trpo_ou"
         cfg = trpo_ou.Config(env=env_id, batch_steps=batch, total_steps=10 ** 9, eval_every=0,
-                             ou_start=ou, ou_explore=ou,
+                             ou_start=ou, ou_explore=ou, workers=2 if kind == "workers2" else 1,
                              policy_noise_beta=1.0 if kind == "trpo_cn1" else 0.0)
         trainer = trpo_ou.Trainer(cfg)
         t0 = time.perf_counter()
-        for _ in trainer.run():  # the training loop, to at least ``steps``
-            if trainer.env_steps >= steps:
-                break
+        with trpo_ou.collecting(trainer, kind in ("overlap", "workers2")):
+            for _ in trainer.run():  # the training loop, to at least ``steps``
+                if trainer.env_steps >= steps:
+                    break
         elapsed, steps = time.perf_counter() - t0, trainer.env_steps
     elif kind == "sb3":
         from sb3_contrib import TRPO
@@ -63,8 +67,13 @@ def measure(kind, env_id, steps, batch):
         t0 = time.perf_counter()
         model.learn(total_timesteps=steps)
         elapsed = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak = max(resource.getrusage(who).ru_maxrss for who in  # the largest process's
+               (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024  # (with workers)
     return {"steps_per_s": steps / elapsed, "peak_mib": peak}
+
+
+TRPO_KINDS = ("trpo", "trpo_ou", "trpo_cn1", "overlap", "workers2")
+KINDS = ("raw", *TRPO_KINDS, "sb3")
 
 
 def run_child(kind, env_id, steps, batch):
@@ -82,6 +91,8 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=20_480, help="simulator steps per measurement")
     p.add_argument("--batch", type=int, default=2048, help="samples per update (both TRPOs)")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS,
+                   help="what to measure (default: all; sb3 needs sb3-contrib)")
     p.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     p.error = lambda message: sys.exit(f"throughput.py: error: {message} (see --help)")  # one line
     args = p.parse_args(argv)
@@ -98,12 +109,14 @@ def main(argv=None):
         kind, env_id, steps, batch = args.child
         print(json.dumps(measure(kind, env_id, int(steps), int(batch))))
         return
+    kinds = list(dict.fromkeys(args.kinds))
     try:
         import sb3_contrib  # noqa: F401
-        kinds = ["raw", "trpo", "trpo_ou", "trpo_cn1", "sb3"]
     except ImportError:
-        print("sb3-contrib not installed (pip install -r benchmarks/requirements.txt): skipped")
-        kinds = ["raw", "trpo", "trpo_ou", "trpo_cn1"]
+        if "sb3" in kinds:
+            print("sb3-contrib not installed (pip install -r benchmarks/requirements.txt): "
+                  "skipped")
+            kinds.remove("sb3")
     results = {(e, k): [] for e in args.envs for k in kinds}
     for r in range(args.repeats):
         for env_id in args.envs:
@@ -120,12 +133,12 @@ def main(argv=None):
         med = {k: statistics.median(m["steps_per_s"] for m in results[env_id, k]) for k in kinds}
         for k in kinds:
             peak = max(m["peak_mib"] for m in results[env_id, k])
-            vs_sb3 = (f"{med[k] / med['sb3']:.2f}x" if "sb3" in med and k.startswith("trpo")
-                      else "")
-            print(f"| {env_id} | {k} | {med[k]:.0f} | {peak:.0f} | {med[k] / med['raw']:.0%} | "
-                  f"{vs_sb3} |")
-        for k in ("trpo_ou", "trpo_cn1"):
-            print(f"| {env_id} | {k} / trpo | {med[k] / med['trpo']:.3f} | | | |")
+            vs_sb3 = f"{med[k] / med['sb3']:.2f}x" if "sb3" in med and k in TRPO_KINDS else ""
+            vs_raw = f"{med[k] / med['raw']:.0%}" if "raw" in med else ""
+            print(f"| {env_id} | {k} | {med[k]:.0f} | {peak:.0f} | {vs_raw} | {vs_sb3} |")
+        for k in TRPO_KINDS[1:]:
+            if k in med and "trpo" in med:
+                print(f"| {env_id} | {k} / trpo | {med[k] / med['trpo']:.3f} | | | |")
 
 
 if __name__ == "__main__":

@@ -788,10 +788,11 @@ def docs_blocks(results, last, runs=None):
     reruns = [r for r in load_runs(Path(results) / "reruns") if not r.in_progress]
     blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
               for key, _, cells, refs in sections()}
-    from experiments import colored_noise  # it imports this file's formatters
+    from experiments import colored_noise, workers_check  # they import its formatters
     blocks.update({"suite": lambda: suite_block(runs, last),  # not the section's v1 table
                    "colored_noise": lambda: colored_noise.block(runs),
                    "colored_noise_answer": lambda: colored_noise.answer(runs),
+                   "workers_check": lambda: workers_check.block(runs),
                    "suite_short": lambda: suite_short_block(runs, last),
                    "aggregate": lambda: aggregate_block(runs, last),
                    "defaults_rule": lambda: defaults_block(runs),

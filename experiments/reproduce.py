@@ -23,6 +23,9 @@ A run is one (env, setting, seed); it trains into results/<env>/<setting>/seed<k
   seeds 3-7.
 * ``colored-noise``: the pre-declared test of experiments/colored_noise.json, colored policy
   noise (beta 0.5 and 1) against TRPO at v2 on the six tasks of suite-ou, seeds 3-12.
+* ``workers-check``: the pre-declared learning check of experiments/workers_check.json,
+  ``--workers 2`` against TRPO at v2 on Walker2d-v5 and Hopper-v5, seeds 3-7 (two cores a
+  run: ``--jobs 1`` here).
 
 Every trpo_ou.py run of these groups passes ``--defaults v1``, the study's defaults, pinned;
 a setting named ``<setting>_v2`` is that setting at ``--defaults v2`` (trpo_v2: TRPO at v2).
@@ -82,6 +85,7 @@ DEFAULTS = os.path.join(ROOT, "experiments", "defaults.json")
 DEFAULTS_CHOICE = os.path.join(ROOT, "experiments", "defaults_choice.json")  # the rule's record
 SUITE_OU = os.path.join(ROOT, "experiments", "suite_ou.json")
 COLORED_NOISE = os.path.join(ROOT, "experiments", "colored_noise.json")
+WORKERS_CHECK = os.path.join(ROOT, "experiments", "workers_check.json")
 ENVS = ("Walker2d-v5", "Humanoid-v5")
 TOTAL_STEPS = 1_000_000  # every run of the study: agent and warm-up simulator steps
 SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
@@ -117,6 +121,8 @@ SETTINGS = {
     # Colored (1/f^beta) policy noise, experiments/colored_noise.json.
     "cn0.5": ["--policy-noise-beta", "0.5"],
     "cn1": ["--policy-noise-beta", "1.0"],
+    # Two collecting processes, experiments/workers_check.json (issue 40's learning check).
+    "w2": ["--workers", "2"],
     # A diagnostic of the suite: the discount of the peer's (rl-zoo's) Swimmer entry.
     "gamma0.9999": ["--gamma", "0.9999"],
     PEER: None,
@@ -273,6 +279,17 @@ def colored_noise():
             for k in decl["seeds"]]
 
 
+def workers_check():
+    """The declared learning check of --workers 2 (experiments/workers_check.json) and its
+    baseline, the committed TRPO at v2 on the same seeds. Each run uses two cores: --jobs 1
+    on a 2-core machine."""
+    decl = read_json(WORKERS_CHECK)
+    check_declared(WORKERS_CHECK, decl, "settings", v2=True)
+    return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
+                                                               *decl["settings"])
+            for k in decl["seeds"]]
+
+
 def swimmer_gamma():
     """A diagnostic, not pre-declared: TRPO at v2 on Swimmer-v5 with the peer's gamma 0.9999,
     on the seeds of the suite's TRPO at v2 (gamma 0.99)."""
@@ -282,7 +299,8 @@ def swimmer_gamma():
 GROUPS = {"paper": paper, "ablation": ablation, "screen": screen, "confirm": confirm,
           "peer": peer, "suite-v1": suite_v1, "suite-peer": suite_peer,
           "replication": replication, "defaults": defaults, "suite": suite,
-          "suite-ou": suite_ou, "swimmer-gamma": swimmer_gamma, "colored-noise": colored_noise}
+          "suite-ou": suite_ou, "swimmer-gamma": swimmer_gamma, "colored-noise": colored_noise,
+          "workers-check": workers_check}
 
 
 # --------------------------------------------------------------------------- one run
