@@ -1032,12 +1032,11 @@ class WorkerDied(UserError):
 
 
 def use_overlap(overlap):
-    """--overlap as given, else on where this process may use two cores and can fork."""
+    """--overlap as given, else on where this process may use two cores, on Linux (forking a
+    process that holds macOS system frameworks is not safe there: --overlap risks it)."""
     if overlap is not None:
         return overlap
-    cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else
-             os.cpu_count() or 1)
-    return cores >= 2 and hasattr(os, "fork")
+    return sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2
 
 
 class Feed:
@@ -1932,7 +1931,7 @@ def build_parser():
                      "RUN_DIR to its budget, or with --total-steps to a new one")
     run.add_argument("--overlap", action=argparse.BooleanOptionalAction, help="fit the critic "
                      "while the next batch is collected, in another process (the same rows; "
-                     "default: on where two cores and os.fork exist)")
+                     "default: on under Linux with two cores)")
     run.add_argument("--quiet", action="store_true", help="no progress line per iteration")
     run.add_argument("--eval", type=a_path, metavar="PATH", help="score a run directory or "
                      "checkpoint file")
