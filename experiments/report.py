@@ -15,7 +15,7 @@ results/PROVENANCE.md, from the runs under results/ (experiments/reproduce.py wr
 Statistics are over seeds (3 to 30): Student-t intervals (plot.t_interval), Welch's t-test
 (scipy.stats.ttest_ind), Holm's correction; the suite's aggregate is an interquartile mean
 with a stratified bootstrap (scipy.stats.bootstrap), after Agarwal et al. (2021). The figures
-are plot.py's (python plot.py); this module imports it, never the other way round.
+are experiments/figures.py's (with plot.py's helpers); plot.py never imports experiments/.
 
     python experiments/report.py [--results results] [--out figures/results_table.md]
     python experiments/report.py --docs
@@ -38,6 +38,14 @@ from scipy import stats
 if not __package__:  # run by path (python experiments/report.py): import from the checkout
     sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 from experiments import reproduce
+from experiments.figures import (
+    SUITE_CELLS,
+    SUITE_SIDES,
+    cells_of,
+    normalised_scores,
+    replication_runs,
+    suite_ou_finals,
+)
 from experiments.provenance import provenance_md
 from experiments.stats import auc, holm, verdict, welch, welch_holm
 from ou_noise import OUNoise
@@ -45,8 +53,6 @@ from plot import (
     LABELS,
     PAPER,
     PAPER_FIGURES,
-    SUITE_CELLS,
-    SUITE_SIDES,
     WALKS,
     BadInput,
     band,
@@ -54,12 +60,9 @@ from plot import (
     final_train,
     label,
     load_runs,
-    normalised_scores,
     ordered,
     pick,
-    replication_runs,
     seeds_text,
-    suite_ou_finals,
     t_interval,
     warn,
     write_file,
@@ -75,14 +78,6 @@ def mean_eval_return(run):
 
 
 # --------------------------------------------------------------------------- groups of runs
-def cells_of(triples):
-    """(env, setting) -> seeds, in the group's order, from reproduce's (env, setting, seed)."""
-    cells = {}
-    for env, setting, seed in triples:
-        cells.setdefault((env, setting), []).append(seed)
-    return cells
-
-
 def sections():
     """(key, title, cells, reference cells) of each group, as the table and figures use them.
 

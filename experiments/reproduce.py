@@ -40,7 +40,8 @@ Every path calls this script's --run mode, which does one run exactly as the loc
 
 The committed results/ holds every run of the study, finished: to run them again (on a
 fresh clone, say), pass a fresh --results folder; the figures and the report read it with
-``python plot.py --results NEW`` and ``python experiments/report.py --results NEW``.
+``python experiments/figures.py --results NEW`` and ``python experiments/report.py --results
+NEW``.
 
     python experiments/reproduce.py --results new            # groups paper and ablation
     python experiments/reproduce.py --groups paper --print-commands --results new

@@ -23,6 +23,7 @@ import torch
 import plot
 import trpo_ou
 from experiments import choose_confirmation, report, reproduce
+from experiments import figures as figures_py
 from test_trpo_ou import fake_study_run as fake_run  # a run of the study's layout
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
@@ -78,7 +79,7 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
         fake_run(results, "Walker2d-v5", "trpo", k, final)
         fake_run(results, "Walker2d-v5", "start_p0.25", k, trpo[(k + 2) % 5] + 700)
     fake_run(results, "Walker2d-v5", "rho0.5", 10, 900, total=2_000_000)  # still running
-    plot.main(["--results", str(results), "--figures", str(figures)])
+    figures_py.main(["--results", str(results), "--figures", str(figures)])
     report.main(["--results", str(results), "--out", str(figures / "results_table.md")])
     table = (figures / "results_table.md").read_text()
     confirm = table.split("## Confirmation")[1].split("## ")[0]
@@ -247,9 +248,9 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     assert f"| +500 [{low:+.0f}, {high:+.0f}] | {p:.3f} |" in whole and diff == 500
     assert "| trpo | 3 | 4000 [" in whole and "| 4000 | 200 | 3/3 |  |  |" in whole  # std ddof 1
     figure = tmp_path / "f.png"
-    plot.plot_replication(base + going, figure, tmp_path / "decl.json")  # not before all are in
+    figures_py.plot_replication(base + going, figure, tmp_path / "decl.json")  # not before all
     assert not figure.exists()
-    plot.plot_replication(base + other, figure, tmp_path / "decl.json")
+    figures_py.plot_replication(base + other, figure, tmp_path / "decl.json")
     assert figure.stat().st_size > 10_000
 
 
@@ -320,7 +321,7 @@ def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(t
         [run("Swimmer-v5", "trpo", k, 80.0) for k in range(3)] + \
         [run("Hopper-v5", reproduce.PEER, k, 15.0) for k in range(3)] + \
         [run("Hopper-v5", "trpo", k, 900.0) for k in range(3)]  # the peer below random
-    scores = plot.normalised_scores(runs, ["trpo"], 3, tmp_path / "random.json")["trpo"]
+    scores = figures_py.normalised_scores(runs, ["trpo"], 3, tmp_path / "random.json")["trpo"]
     # Reacher: better than the peer (-3, -4) scores above 1, worse (-24) below; a plain
     # division by the peer's -5 would give 0.6, 0.8 and 4.8
     assert np.allclose(scores["Reacher-v5"], [40 / 38, 39 / 38, 19 / 38])
@@ -330,7 +331,7 @@ def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(t
 @pytest.mark.committed
 def test_the_committed_random_scores_cover_the_suite_and_are_what_the_script_makes():
     from experiments import random_scores
-    committed = json.loads(plot.RANDOM_SCORES.read_text())["scores"]
+    committed = json.loads(figures_py.RANDOM_SCORES.read_text())["scores"]
     assert list(committed) == list(reproduce.SUITE)
     returns, lengths = random_scores.random_returns("InvertedPendulum-v5")  # 100 short ones
     assert returns.mean() == committed["InvertedPendulum-v5"] and lengths.max() < 100
@@ -422,11 +423,11 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
                           "Walker2d-v5 (level at v1, hurts at v2).")
     assert "Not yet: 89 of its 90" in report.ou_answer_block(runs[1:], tmp_path / "decl.json")[0]
     figure = tmp_path / "f.png"
-    plot.plot_suite_ou(runs[1:], figure, tmp_path / "decl.json")  # not before all are in
+    figures_py.plot_suite_ou(runs[1:], figure, tmp_path / "decl.json")  # not before all are in
     assert not figure.exists()
     drawn = []
-    monkeypatch.setattr(plot, "save", lambda fig, path: drawn.append(fig))
-    plot.plot_suite_ou(runs, figure, tmp_path / "decl.json")
+    monkeypatch.setattr(figures_py, "save", lambda fig, path: drawn.append(fig))
+    figures_py.plot_suite_ou(runs, figure, tmp_path / "decl.json")
     hopper = drawn[0].axes[0]  # what is drawn: a line per seed through its three finals
     assert hopper.get_title() == "Hopper-v5"
     seed_lines = [line.get_ydata().tolist() for line in hopper.lines[-len(decl["seeds"]):]]
@@ -492,8 +493,8 @@ def test_the_report_and_plot_refuse_empty_or_damaged_inputs_before_they_write(tm
     with pytest.raises(SystemExit, match=r"^report.py: error: --docs writes the committed"):
         report.main(["--docs", "--last", "5"])  # the docs say 3; nothing is written
     (results / "start_states.csv").write_text("env,setting,starts\nWalker2d-v5,plain\n")
-    with pytest.raises(SystemExit, match="^plot.py: error: .*start_states.csv is damaged"):
-        plot.main(["--results", "results", "--figures", str(figures)])
+    with pytest.raises(SystemExit, match="^figures.py: error: .*start_states.csv is damaged"):
+        figures_py.main(["--results", "results", "--figures", str(figures)])
     assert not figures.exists()  # refused before the first figure
 
 
@@ -584,25 +585,20 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
         choose_defaults.main(["--results", str(tmp_path), "--write"])
 
 
-# ---- plot.py's copy of the study's groups, and its t quantiles
+# ---- plot.py's copy of the paper's groups, and its t quantiles
 def test_plot_draws_from_a_copy_of_reproduces_groups_that_is_exact():
-    # plot.py runs no code of experiments/: its plain data must be what reproduce.py runs.
-    assert (plot.ENVS, plot.SUITE, plot.PEER, plot.V2, plot.STUDY_STEPS, plot.SCREEN) == (
-        reproduce.ENVS, reproduce.SUITE, reproduce.PEER, reproduce.V2, reproduce.TOTAL_STEPS,
-        reproduce.SCREEN)
+    # plot.py runs no code of experiments/: its plain data must be what reproduce.py runs
+    # (experiments/figures.py takes the rest of the study's groups from reproduce.py itself).
+    assert (plot.ENVS, plot.PEER, plot.V2, plot.STUDY_STEPS) == (
+        reproduce.ENVS, reproduce.PEER, reproduce.V2, reproduce.TOTAL_STEPS)
 
     def items(cells):  # in order: the order of the runs is the order of a mean's terms
         return [(cell, list(seeds)) for cell, seeds in cells.items()]
     cells = report.cells_of
     assert items(plot.PAPER) == items(cells(reproduce.paper()))
     assert items(plot.PEER_CELLS) == items(cells(reproduce.peer()))
-    assert items(plot.ABLATION) == items(cells(reproduce.ablation()))
-    assert items(plot.SCREEN_CELLS) == items(cells(reproduce.screen()))
-    assert items(plot.confirm_cells(plot.load_confirmation())) == items(
+    assert items(figures_py.confirm_cells(figures_py.load_confirmation())) == items(
         cells(reproduce.confirm()))
-    assert items(plot.SUITE_CELLS) == items({
-        **cells(reproduce.paper()), **cells(reproduce.suite_v1()), **cells(reproduce.peer()),
-        **cells(reproduce.suite_peer()), **cells(reproduce.suite())})
     assert [str(plot.STUDY / f"{n}.json") for n in ("confirmation", "replication", "suite_ou")] \
         == [reproduce.CONFIRMATION, reproduce.REPLICATION, reproduce.SUITE_OU]
 
