@@ -2380,6 +2380,52 @@ def test_a_failing_worker_stops_the_run_with_its_error(tmp_path, monkeypatch):
     assert "RuntimeError: the simulator is unstable; there is no checkpoint yet" in out.stderr
 
 
+@pytest.mark.parametrize("overlap", [True, False])
+def test_after_a_dead_worker_this_process_goes_on_from_the_last_row(overlap, monkeypatch):
+    # A worker dies during iteration 2's TRPO step: with the overlap, ready() meets it while
+    # sending batch 3's jobs and keeps it for the next collect, so row 2 stands; without,
+    # collect() meets it. Either way this process then continues from row 2, exactly.
+    cfg = hopper_config(workers=2, ou_explore=True, policy_noise_rho=0.5)
+    alone = trainer_rows(trpo_ou.Trainer(cfg))
+    trainer, rows, update = trpo_ou.Trainer(cfg), [], trpo_ou.trpo_update
+
+    def killing(*args, **kwargs):
+        if len(rows) == 1:
+            pid = trainer.sampler.pids[1]
+            os.kill(pid, signal.SIGKILL)
+            while alive(pid):  # dead (a zombie, still to be reaped by the run)
+                time.sleep(0.01)
+        return update(*args, **kwargs)
+    monkeypatch.setattr(trpo_ou, "trpo_update", killing)
+    with pytest.raises(trpo_ou.WorkerDied, match=r"collection worker 2 of 2 \(process \d+\) "
+                       "was killed by signal 9"), trpo_ou.collecting(trainer, overlap):
+        for row in trainer.run():
+            rows.append({k: v for k, v in row.items() if k not in TIMING})
+    monkeypatch.setattr(trpo_ou, "trpo_update", update)
+    assert len(rows) == 2
+    assert rows + trainer_rows(trainer) == alone
+
+
+def test_after_a_worker_error_this_process_goes_on_from_the_last_row(monkeypatch):
+    cfg = hopper_config(workers=2, policy_noise_rho=0.5)
+    alone = trainer_rows(trpo_ou.Trainer(cfg))
+    collect, calls = trpo_ou.Sampler.collect, []
+
+    def second_fails(self, *args):  # in each worker, a fork: its own count
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("unstable")
+        return collect(self, *args)
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", second_fails)
+    trainer, rows = trpo_ou.Trainer(cfg), []
+    with pytest.raises(trpo_ou.WorkerDied, match="failed: RuntimeError: unstable"), \
+            trpo_ou.collecting(trainer, overlap=False):
+        for row in trainer.run():
+            rows.append({k: v for k, v in row.items() if k not in TIMING})
+    monkeypatch.setattr(trpo_ou.Sampler, "collect", collect)
+    assert len(rows) == 1 and rows + trainer_rows(trainer) == alone
+
+
 def test_a_stop_while_the_workers_collect_keeps_the_last_whole_iteration(tmp_path,
                                                                         monkeypatch):
     # SIGTERM while this process fits the critic and the workers already step the next

@@ -1055,9 +1055,11 @@ def collect_worker(conn, out, sampler, policy, obs_norm, parent):
     obs_norm's state, the noise draws, n) one segment of n steps, its Batch copied into
     ``out`` (arrays in memory shared with the parent: no pickling of the bulk), and (returns,
     lengths, sampler_state) or an error's line sent back. It ends at None, when the parent's
-    end of the pipe closes, or (Linux) with the parent, even after a kill -9."""
+    end of the pipe closes, or (Linux) with the parent, even after a kill -9. Stop signals
+    arrive blocked (fork_worker) and are ignored: a stop is the parent's, which ends this."""
     for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, signal.SIG_IGN)  # a stop is the parent's, which then ends this
+        signal.signal(s, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     with contextlib.suppress(OSError, AttributeError):
         import ctypes
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the parent
@@ -1072,21 +1074,26 @@ def collect_worker(conn, out, sampler, policy, obs_norm, parent):
             batch, returns, lengths = sampler.collect(policy, obs_norm, n)
             for shared, array in zip(out, batch):
                 shared[...] = array
-            reply = (returns, lengths, sampler_state(sampler))
+            reply = pickle.dumps((returns, lengths, sampler_state(sampler)))
         except Exception as e:  # noqa: BLE001 (the env's own error, say: the parent stops with it)
-            reply = f"{type(e).__name__}: {first_line(e)}"
-        conn.send(reply)
+            reply = pickle.dumps(f"{type(e).__name__}: {first_line(e)}")
+        conn.send_bytes(reply)
 
 
 def close_inherited(keep):
     """In a fresh fork: close every file descriptor but stdin, stdout, stderr and ``keep``,
     so that the parent's files (its run lock: a flock lasts while any copy is open) end with
     the parent, whatever this process is doing then."""
-    with contextlib.suppress(OSError):
-        for fd in map(int, os.listdir("/dev/fd")):  # Linux and macOS
-            if fd > 2 and fd != keep:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
+    try:
+        fds = [int(fd) for fd in os.listdir("/dev/fd")]  # Linux and macOS
+    except OSError:  # no /dev/fd here: every number up to the limit
+        os.closerange(3, keep)
+        os.closerange(keep + 1, os.sysconf("SC_OPEN_MAX"))
+        return
+    for fd in fds:
+        if fd > 2 and fd != keep:
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
 
 class Workers:
@@ -1101,6 +1108,7 @@ class Workers:
 
     def __init__(self, trainer, overlap):
         self.trainer, self.overlap, self.pending, self.rng_saved = trainer, overlap, None, None
+        self.died = None  # a WorkerDied that ready() met, raised at the next collect
         self.samplers = samplers_of(trainer.sampler)
         self.saved = [sampler_state(s) for s in self.samplers]
         size = trainer.cfg.batch_steps // len(self.samplers)  # steps of a segment
@@ -1125,17 +1133,28 @@ class Workers:
         offsets = np.cumsum([0, *sizes])
         out = Batch(*(np.frombuffer(memory, np.float64, size, 8 * offset).reshape(shape)
                       for shape, size, offset in zip(self.shapes, sizes, offsets)))
-        parent = os.getpid()
-        pid = os.fork()
-        if pid == 0:  # the worker: it never returns into the caller's code
-            try:
-                close_inherited(keep=theirs.fileno())  # the run lock's among them
-                collect_worker(theirs, out, sampler, self.trainer.policy,
-                               self.trainer.obs_norm, parent)
-            finally:
-                os._exit(0)
+        parent, stops = os.getpid(), {signal.SIGINT, signal.SIGTERM}
+        signal.pthread_sigmask(signal.SIG_BLOCK, stops)  # until the pid is ours to end
+        try:
+            pid = os.fork()
+            if pid == 0:  # the worker: it never returns into the caller's code
+                code = 0
+                try:
+                    close_inherited(keep=theirs.fileno())  # the run lock's among them
+                    collect_worker(theirs, out, sampler, self.trainer.policy,
+                                   self.trainer.obs_norm, parent)
+                except EOFError:  # the parent's end closed: the run is over
+                    pass
+                except BaseException as e:  # noqa: BLE001 (said, if the parent still listens)
+                    code = 1
+                    with contextlib.suppress(BaseException):
+                        theirs.send(f"{type(e).__name__}: {first_line(e)}")
+                finally:
+                    os._exit(code)
+            self.pids.append(pid)
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, stops)
         theirs.close()
-        self.pids.append(pid)
         self.conns.append(ours)
         self.shared.append(out)
 
@@ -1150,10 +1169,14 @@ class Workers:
     def ready(self, policy, obs_norm):
         cfg = self.trainer.cfg
         if self.overlap and self.trainer.env_steps < cfg.total_steps:  # a next batch
-            self.send(policy, obs_norm, cfg.batch_steps)
+            try:
+                self.send(policy, obs_norm, cfg.batch_steps)
+            except WorkerDied as e:  # said at the next collect: this iteration's row first
+                self.died = e
 
     def send(self, policy, obs_norm, n):
-        self.rng_saved = self.trainer.rng.bit_generator.state  # before the batch's draws
+        self.rng_saved = self.trainer.rng.bit_generator.state  # before the batch's draws,
+        self.pending = n  # which close() undoes if the batch is never handed out
         weights = {k: v.detach().numpy().copy() for k, v in policy.state_dict().items()}
         draws = (None if self.colored else
                  self.trainer.rng.standard_normal((n, policy.log_std.shape[0])))
@@ -1162,21 +1185,21 @@ class Workers:
             job = (weights, obs_norm.state_dict(),
                    None if draws is None else draws[i * size:(i + 1) * size], size)
             self.talk(i, conn.send, job)
-        self.pending = n
 
     def collect(self, policy, obs_norm, n):
         if n != self.trainer.cfg.batch_steps:  # the size of the shared memory
             raise ValueError(f"Workers collect batches of {self.trainer.cfg.batch_steps} "
                              f"steps, not {n}")
+        if self.died:
+            raise self.died
         if not self.pending:
             self.send(policy, obs_norm, n)
         replies = [self.talk(i, conn.recv) for i, conn in enumerate(self.conns)]
-        self.pending = None
         for i, reply in enumerate(replies):
             if isinstance(reply, str):
                 raise WorkerDied(f"collection worker {i + 1} of {len(self.conns)} failed: "
                                  f"{reply}")
-        self.saved = [reply[2] for reply in replies]
+        self.saved, self.pending = [reply[2] for reply in replies], None
         return Segments.join([(out, *reply[:2]) for out, reply in  # join copies them out
                               zip(self.shared, replies)])
 
@@ -1211,7 +1234,7 @@ class Workers:
             load_sampler(sampler, {**saved, "episode": (*saved["episode"], None)})
         if self.pending:  # the draws of a batch never handed out: undone
             self.trainer.rng.bit_generator.state = self.rng_saved
-        self.pending = None
+        self.pending, self.shared = None, []  # the mmaps go with their last views
 
 
 @contextlib.contextmanager
@@ -1225,13 +1248,19 @@ def collecting(trainer, overlap=None):
     if not hasattr(os, "fork"):
         raise UserError("--workers and --overlap need os.fork (Linux, macOS); pass "
                         "--workers 1 --no-overlap")
+    if not sys.platform.startswith("linux"):
+        print("note: --workers and --overlap fork this process; outside Linux that is not "
+              "known to be safe, and a worker outlives a kill -9 of the run until its segment "
+              "ends", file=sys.stderr)
     plain = trainer.sampler
     trainer.sampler = workers = Workers(trainer, use_overlap(overlap))
     try:
         yield trainer
     finally:
-        workers.close()
-        trainer.sampler = plain
+        try:
+            workers.close()
+        finally:
+            trainer.sampler = plain
 
 
 # ----------------------------------------------------------- run directories, resume
