@@ -88,6 +88,7 @@ def block(runs, path=None):
         fmt_ci,
         fmt_interval,
         fmt_p,
+        progress_table,
         table,
     )
     decl = reproduce.read_json(path or DECLARATION)
@@ -108,9 +109,8 @@ def block(runs, path=None):
     lines = [declared, ""]
     if not complete:
         done = sum(len(v["final"]) for v in scores.values())
-        return lines + table(["env", *(f"{a}: runs finished" for a in (base, *arms))],
-                             [[env, *(f"{len(scores[env, a]['final'])} of {n}" for a in
-                                      (base, *arms))] for env in decl["envs"]]) + [
+        finals = {cell: v["final"] for cell, v in scores.items()}
+        return lines + progress_table(decl["envs"], (base, *arms), finals, n) + [
             "", (f"{done} of {len(scores) * n} runs have finished; the tests are reported "
                  "once every run has.")]
     primaries, secondary = family_tests(scores, decl)

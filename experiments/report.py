@@ -288,6 +288,13 @@ def table(header, rows):
             *("| " + " | ".join(str(c) for c in row) + " |" for row in rows)]
 
 
+def progress_table(envs, arms, finished, n, name=str):
+    """A declared family's runs finished so far: a row per env, a column per arm (its
+    ``name``), "k of n" in each cell, from {(env, arm): the finished runs' scores}."""
+    return table(["env", *(f"{name(a)}: runs finished" for a in arms)],
+                 [[env, *(f"{len(finished[env, a])} of {n}" for a in arms)] for env in envs])
+
+
 def progress_column(results, run, name):
     """One column of a run's progress.csv as floats (NaN where empty)."""
     path = Path(results) / run.env / run.setting / f"seed{run.seed}" / "progress.csv"
@@ -436,10 +443,8 @@ def suite_ou_block(runs, path=None):
                 f"comparisons, alpha {decl['alpha']}.")
     lines = [declared, ""]
     if tests is None:
-        return lines + table(["env", *(f"{label(s)} (v2): runs finished" for s in
-                                       (base, *decl["settings"]))],
-                             [[env, *(f"{len(finals[env, s])} of {n}" for s in
-                                      (base, *decl["settings"]))] for env in decl["envs"]]) + [
+        return lines + progress_table(decl["envs"], (base, *decl["settings"]), finals, n,
+                                      lambda s: f"{label(s)} (v2)") + [
             "", "The tests are reported once every run has finished."]
     rows = [[env, label(s), flags_text(s), fmt_ci(finals[env, base]), fmt_ci(finals[env, s]),
              fmt_interval(diff, low, high),

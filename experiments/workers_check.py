@@ -74,7 +74,13 @@ def power_section(decl, results):
 def block(runs, path=None):
     """docs/performance.md's block: the runs finished until all are in, then per env the
     declared test and its power."""
-    from experiments.report import fmt_ci, fmt_interval, fmt_p, table  # it imports this
+    from experiments.report import (  # it imports this
+        fmt_ci,
+        fmt_interval,
+        fmt_p,
+        progress_table,
+        table,
+    )
     decl = reproduce.read_json(path or DECLARATION)
     scores, complete = check_scores(runs, decl)
     base, arm = arms(decl)
@@ -85,9 +91,7 @@ def block(runs, path=None):
                 f"over the {len(decl['envs'])} envs.")
     lines = [declared, ""]
     if not complete:
-        return lines + table(["env", *(f"{a}: runs finished" for a in (base, arm))],
-                             [[env, *(f"{len(scores[env, a])} of {n}" for a in (base, arm))]
-                              for env in decl["envs"]]) + [
+        return lines + progress_table(decl["envs"], (base, arm), scores, n) + [
             "", "The test is reported once every run has finished."]
     tests = welch_holm([(scores[env, base], scores[env, arm]) for env in decl["envs"]],
                        decl["alpha"])
