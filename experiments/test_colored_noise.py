@@ -11,6 +11,7 @@ import pytest
 from scipy import stats as scipy_stats
 
 from experiments import colored_noise, reproduce
+from experiments.conftest import finished_run as finished
 from experiments.stats import mean_relative_difference, stratified_bootstrap
 from ou_noise import powerlaw_noise
 
@@ -94,14 +95,6 @@ def test_the_declaration_states_its_power_and_matches_the_settings():
     assert set(power["per_task"]) == set(decl["envs"])
     assert all(t["trpo_v2_95ci"][0] > 0 for t in power["per_task"].values())  # normalisable
     assert {s: reproduce.SETTINGS[s] for s in decl["settings"]} == decl["settings"]
-
-
-def finished(env, setting, seed, final, curve=1.0):
-    """A run of 1M steps: 3 evaluations at its end, of ``final``; its AUC is curve x final."""
-    import plot
-    steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-    return plot.Run(env, setting, seed, 1e6, False, np.array([0.0, *steps]),
-                    np.array([final * (2 * curve - 1), final, final, final]), steps, np.ones(3))
 
 
 def test_the_block_waits_for_every_run_then_gives_the_declared_tests():

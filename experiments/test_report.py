@@ -24,6 +24,7 @@ import plot
 import trpo_ou
 from experiments import choose_confirmation, report, reproduce
 from experiments import figures as figures_py
+from experiments.conftest import finished_run
 from test_trpo_ou import fake_study_run as fake_run  # a run of the study's layout
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
@@ -48,13 +49,6 @@ def study_only(source):
             head, rest = line.split(" = arg(", 1)
             lines[i] = f"{head} = arg({trpo_ou.DEFAULTS['v1'][name]!r},{rest.split(',', 1)[1]}"
     return "".join(lines)
-
-
-def finished_run(env, setting, seed, final, in_progress=False):
-    """A run of 1M steps whose last three evaluations (and training returns of 1) are final."""
-    steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
-    return plot.Run(env, setting, seed, 1e6, in_progress, steps, np.full(3, float(final)),
-                    steps, np.ones(3))
 
 
 # --------------------------------------------------------------- the study's statistics, choice

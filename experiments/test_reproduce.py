@@ -23,7 +23,12 @@ import torch
 
 import trpo_ou
 from experiments import reproduce
-from test_trpo_ou import read_rows, run_main, tiny_config  # the shared helpers
+from test_trpo_ou import (  # the shared helpers
+    TINY_FLAGS,
+    read_rows,
+    run_main,
+    tiny_config,
+)
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
 torch.set_num_threads(1)
@@ -158,7 +163,6 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
 REPRODUCE = os.path.join(HERE, "experiments", "reproduce.py")
 
 
-TINY_FLAGS = "--batch-steps 100 --hidden 16,16 --vf-epochs 2 --eval-every 0 --eval-episodes 1"
 
 
 def children_of():

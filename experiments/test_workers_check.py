@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from experiments import reproduce, workers_check
-from experiments.test_colored_noise import finished
+from experiments.conftest import finished_run as finished
 
 
 def test_the_declaration_states_its_power_and_matches_the_settings():
