@@ -17,27 +17,83 @@ import argparse
 import dataclasses
 import importlib.util
 import json
+import math
 import os
 import signal
 import sys
 from pathlib import Path
 
+import numpy as np
+from scipy import stats
+
 if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
     sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 import plot
 import trpo_ou  # atomic_write
-from experiments import report, reproduce
+from experiments import reproduce
+from plot import final_eval, pick
+
+
+def noise_runs(runs, env, ref):
+    """The runs whose seed-to-seed std is the defaults rule's noise on ``env``: every
+    finished run there of the reference setting, whichever group it came from."""
+    return [r for r in runs if r.env == env and r.setting == ref and not r.in_progress]
+
+
+def defaults_rule(runs, path=None, recorded=None):
+    """The pre-declared rule of experiments/defaults.json on the finished runs: per candidate
+    (v1 first) and env, the mean final eval; its eligibility and IQM of peer-normalised
+    scores; and the choice, None until every run the rule names has finished. Once the
+    choice is recorded (``recorded``, experiments/defaults_choice.json), each env's noise is
+    the recorded one: v1 TRPO runs that land later (the replication's) do not move it.
+
+    Returns (envs, rows, noise, peer means, choice, runs missing); a row is (setting, flags,
+    {env: finals}, eligible, iqm). Candidates that tie on the IQM and on the number of
+    settings changed go in the file's order."""
+    decl = reproduce.read_json(path or reproduce.DEFAULTS)
+    recorded = recorded if recorded is not None else Path(reproduce.DEFAULTS_CHOICE)
+    envs, seeds, last = decl["envs"], decl["seeds"], 3
+    finished = [r for r in runs if not r.in_progress]
+
+    def finals(env, setting, seeds):
+        return np.array([final_eval(r, last) for r in pick(finished, {(env, setting): seeds})])
+    ref = decl["reference"]["setting"]
+    candidates = {ref: [], **decl["candidates"]}
+    by = {s: {env: finals(env, s, seeds) for env in envs} for s in candidates}
+    peer = {env: finals(env, decl["peer"]["setting"], decl["peer"]["seeds"]) for env in envs}
+    noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan for env in envs
+             for v in [np.array([final_eval(r, last) for r in noise_runs(runs, env, ref)])]}
+    if Path(recorded).is_file():  # "" for none
+        record = reproduce.read_json(recorded)
+        noise = {env: record["noise"][env]["sd"] for env in envs}
+    missing = sum(len(seeds) - len(v) for s in by for v in by[s].values()) + sum(
+        len(decl["peer"]["seeds"]) - len(v) for v in peer.values())
+    rows = []
+    for s, flags in candidates.items():
+        have = [env for env in envs if len(by[s][env]) and len(by[ref][env])]
+        eligible = s == ref or all(by[s][env].mean() >= by[ref][env].mean() - noise[env]
+                                   for env in have)  # NaN noise (under 2 runs): not yet
+        scored = [by[s][env] / peer[env].mean() for env in envs if len(peer[env])]
+        iqm = stats.trim_mean(np.concatenate(scored), 0.25) if any(map(len, scored)) \
+            else math.nan
+        rows.append((s, flags, by[s], eligible, iqm))
+    choice = None
+    if missing == 0:  # eligible, then the highest IQM, then fewer changes, v1 first
+        best = max((r for r in rows if r[3]), key=lambda r: (r[4], -len(r[1])))
+        choice = best[0]
+    return envs, rows, noise, {env: v.mean() if len(v) else math.nan
+                               for env, v in peer.items()}, choice, missing
 
 
 def record(results):
     runs = [r for r in plot.load_runs(results) if not r.in_progress]
     decl = reproduce.read_json(reproduce.DEFAULTS)
-    envs, rows, noise, peer, choice, missing = report.defaults_rule(runs, recorded="")  # afresh
+    envs, rows, noise, peer, choice, missing = defaults_rule(runs, recorded="")  # afresh
     ref = decl["reference"]["setting"]
     return missing, {
         "choice": choice, "flags": [] if choice in (None, ref) else reproduce.flags_of(choice),
         "noise": {env: {"sd": float(noise[env]),
-                        "seeds": sorted(r.seed for r in report.noise_runs(runs, env, ref))}
+                        "seeds": sorted(r.seed for r in noise_runs(runs, env, ref))}
                   for env in envs},
         "peer_mean": {env: float(peer[env]) for env in envs},
         "candidates": {s: {"mean": {env: float(v.mean()) if len(v) else None

@@ -542,58 +542,9 @@ def aggregate_block(runs, last):
                   "bootstrap CI]")], rows)
 
 
-def noise_runs(runs, env, ref):
-    """The runs whose seed-to-seed std is the defaults rule's noise on ``env``: every
-    finished run there of the reference setting, whichever group it came from."""
-    return [r for r in runs if r.env == env and r.setting == ref and not r.in_progress]
-
-
-def defaults_rule(runs, path=None, recorded=None):
-    """The pre-declared rule of experiments/defaults.json on the finished runs: per candidate
-    (v1 first) and env, the mean final eval; its eligibility and IQM of peer-normalised
-    scores; and the choice, None until every run the rule names has finished. Once the
-    choice is recorded (``recorded``, experiments/defaults_choice.json), each env's noise is
-    the recorded one: v1 TRPO runs that land later (the replication's) do not move it.
-
-    Returns (envs, rows, noise, peer means, choice, runs missing); a row is (setting, flags,
-    {env: finals}, eligible, iqm). Candidates that tie on the IQM and on the number of
-    settings changed go in the file's order."""
-    decl = reproduce.read_json(path or reproduce.DEFAULTS)
-    recorded = recorded if recorded is not None else Path(reproduce.DEFAULTS_CHOICE)
-    envs, seeds, last = decl["envs"], decl["seeds"], 3
-    finished = [r for r in runs if not r.in_progress]
-
-    def finals(env, setting, seeds):
-        return np.array([final_eval(r, last) for r in pick(finished, {(env, setting): seeds})])
-    ref = decl["reference"]["setting"]
-    candidates = {ref: [], **decl["candidates"]}
-    by = {s: {env: finals(env, s, seeds) for env in envs} for s in candidates}
-    peer = {env: finals(env, decl["peer"]["setting"], decl["peer"]["seeds"]) for env in envs}
-    noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan for env in envs
-             for v in [np.array([final_eval(r, last) for r in noise_runs(runs, env, ref)])]}
-    if Path(recorded).is_file():  # "" for none
-        record = reproduce.read_json(recorded)
-        noise = {env: record["noise"][env]["sd"] for env in envs}
-    missing = sum(len(seeds) - len(v) for s in by for v in by[s].values()) + sum(
-        len(decl["peer"]["seeds"]) - len(v) for v in peer.values())
-    rows = []
-    for s, flags in candidates.items():
-        have = [env for env in envs if len(by[s][env]) and len(by[ref][env])]
-        eligible = s == ref or all(by[s][env].mean() >= by[ref][env].mean() - noise[env]
-                                   for env in have)  # NaN noise (under 2 runs): not yet
-        scored = [by[s][env] / peer[env].mean() for env in envs if len(peer[env])]
-        iqm = stats.trim_mean(np.concatenate(scored), 0.25) if any(map(len, scored)) \
-            else math.nan
-        rows.append((s, flags, by[s], eligible, iqm))
-    choice = None
-    if missing == 0:  # eligible, then the highest IQM, then fewer changes, v1 first
-        best = max((r for r in rows if r[3]), key=lambda r: (r[4], -len(r[1])))
-        choice = best[0]
-    return envs, rows, noise, {env: v.mean() if len(v) else math.nan
-                               for env, v in peer.items()}, choice, missing
-
-
 def defaults_block(runs, path=None):
+    # choose_defaults.py imports trpo_ou.py (torch): only here
+    from experiments.choose_defaults import defaults_rule
     envs, rows, noise, peer, choice, missing = defaults_rule(runs, path)
     short = [env.split("-")[0] for env in envs]
 

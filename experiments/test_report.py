@@ -22,7 +22,7 @@ import torch
 
 import plot
 import trpo_ou
-from experiments import choose_confirmation, report, reproduce
+from experiments import choose_confirmation, choose_defaults, report, reproduce
 from experiments import figures as figures_py
 from experiments.conftest import finished_run
 from test_trpo_ou import fake_study_run as fake_run  # a run of the study's layout
@@ -345,7 +345,7 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
             for env, v in (("A-v5", a), ("B-v5", b)) for k in range(3)]
     # The noise is over every v1 run (here also seed 9, of no group), the means over 0-2.
     runs += [run("A-v5", "trpo", 9, 1010), run("B-v5", "trpo", 9, 110)]
-    envs, rows, noise, peer, choice, missing = report.defaults_rule(runs, tmp_path / "decl.json",
+    envs, rows, noise, peer, choice, missing = choose_defaults.defaults_rule(runs, tmp_path / "decl.json",
                                                                   recorded="")
     assert envs == ["A-v5", "B-v5"] and missing == 0 and peer["B-v5"] == 110
     assert noise == {"A-v5": np.std([1000, 1010, 1020, 1010], ddof=1)} | {
@@ -358,18 +358,18 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
     # Exactly one noise below v1 is still eligible; a recorded noise replaces the computed.
     (tmp_path / "rec.json").write_text(json.dumps({"noise": {"A-v5": {"sd": 10.0},
                                                              "B-v5": {"sd": 15.0}}}))
-    rows = report.defaults_rule(runs, tmp_path / "decl.json", recorded=tmp_path / "rec.json")[1]
+    rows = choose_defaults.defaults_rule(runs, tmp_path / "decl.json", recorded=tmp_path / "rec.json")[1]
     assert {s: ok for s, _, _, ok, _ in rows}["big"]
     # One run still training: the rule does not choose yet.
     runs[-3] = run("B-v5", "same", 2, 120, in_progress=True)  # the last of the grid
-    assert report.defaults_rule(runs, tmp_path / "decl.json", recorded="")[4:] == (None, 1)
+    assert choose_defaults.defaults_rule(runs, tmp_path / "decl.json", recorded="")[4:] == (None, 1)
 
 
 @pytest.mark.committed
 def test_the_defaults_are_the_committed_rules_choice():
     runs = [r for r in plot.load_runs(Path(HERE, "results"))
             if not r.in_progress]
-    choice = report.defaults_rule(runs)[4]
+    choice = choose_defaults.defaults_rule(runs)[4]
     record = Path(reproduce.DEFAULTS_CHOICE)
     if not record.exists():  # before the rule has chosen, only the study's set exists
         assert list(trpo_ou.DEFAULTS) == ["v1"] and trpo_ou.Config.defaults == "v1"
