@@ -35,6 +35,7 @@ from experiments.stats import (
     stratified_bootstrap,
     welch_holm,
 )
+from experiments.tables import fmt_ci, fmt_interval, fmt_p, progress_table, table
 
 DECLARATION = os.path.join(ROOT, "experiments", "colored_noise.json")
 SOURCE = ("trpo_v2", "trpo_ou_v2", "start_p0.25_v2")  # committed v2 runs of suite_ou, seeds 3-7
@@ -84,13 +85,6 @@ def family_tests(scores, decl):
 def block(runs, path=None):
     """docs/study.md's block: the runs finished per cell until all are in, then the primary
     endpoint per setting and the per-task table of the secondary tests."""
-    from experiments.report import (  # it imports this lazily
-        fmt_ci,
-        fmt_interval,
-        fmt_p,
-        progress_table,
-        table,
-    )
     decl = reproduce.read_json(path or DECLARATION)
     scores, complete = family_scores(runs, decl)
     base, n = decl["baseline"] + reproduce.V2, len(decl["seeds"])
@@ -209,7 +203,7 @@ def simulated_power(means, sds, n, gains, level, studies=1000, resamples=1000, s
 
 
 def power_section(decl, results):
-    from experiments.power import detectable  # scipy: only here
+    from experiments.power import detectable
     scores = committed_scores(results, decl["envs"], decl["last_evals"])
     n, family, alpha = len(decl["seeds"]), 2 * len(decl["envs"]), decl["alpha"]
     per_task, means, sds = {}, [], []
@@ -270,7 +264,7 @@ def main(argv=None):
             p.error(f"not every run of the family has finished under "
                     f"{reproduce.shown(args.results)}: {args.figure} not drawn")
         return
-    from experiments.power import state_power  # scipy: only here
+    from experiments.power import state_power
     state_power(p, DECLARATION, reproduce.read_json(DECLARATION),
                 lambda: power_section(reproduce.read_json(DECLARATION), args.results),
                 args.write, reproduce.shown(args.results))

@@ -74,7 +74,7 @@ def provenance_md(results):
     """results/PROVENANCE.md: the code commit of each cell's finished runs, from their
     config.json (a run still going is left out, as from every docs block);
     experiments/report.py --docs writes it."""
-    from experiments.report import table  # report imports this file
+    from experiments.tables import table
     cells = {}
     for path in sorted(Path(results).glob("**/seed*/config.json")):
         try:

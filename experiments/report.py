@@ -48,6 +48,16 @@ from experiments.figures import (
 )
 from experiments.provenance import provenance_md
 from experiments.stats import auc, holm, verdict, welch, welch_holm
+from experiments.tables import (
+    flags_of_any,
+    flags_text,
+    fmt_ci,
+    fmt_diff,
+    fmt_interval,
+    fmt_p,
+    progress_table,
+    table,
+)
 from ou_noise import OUNoise
 from plot import (
     LABELS,
@@ -63,7 +73,6 @@ from plot import (
     ordered,
     pick,
     seeds_text,
-    t_interval,
     warn,
     write_file,
 )
@@ -112,43 +121,6 @@ def sections():
 
 
 # --------------------------------------------------------------------------- tables
-def fmt_ci(values):
-    if len(values) == 0:
-        return "no runs"
-    mean, low, high = t_interval(values)
-    return f"{mean:.0f}" if math.isnan(low) else f"{mean:.0f} [{low:.0f}, {high:.0f}]"
-
-
-def fmt_p(p):
-    return "n/a" if math.isnan(p) else "< 0.001" if p < 0.001 else f"{p:.3f}"
-
-
-def fmt_interval(value, low, high):
-    """A difference and its interval, '+500 [+120, +880]' ('+500' where there is none): the
-    one format of every table's differences."""
-    return f"{value:+.0f}" + ("" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]")
-
-
-def fmt_diff(a, b):
-    diff, low, high, p = welch(a, b)
-    return fmt_interval(diff, low, high), fmt_p(p)
-
-
-def flags_of_any(setting):
-    """The setting's flags, None for one this checkout does not know."""
-    try:
-        return reproduce.flags_of(setting)
-    except (KeyError, ValueError):
-        return None
-
-
-def flags_text(setting):
-    if setting == reproduce.PEER:
-        return "benchmarks/sb3_trpo.py"
-    flags = flags_of_any(setting)
-    return "?" if flags is None else f"`{' '.join(flags)}`" if flags else ""
-
-
 def table_rows(runs, cells, refs, last):
     """One markdown row per (env, setting) with runs; the (env, setting)s without any."""
     envs = ordered({env for env, _ in cells}, PAPER_FIGURES)
@@ -282,19 +254,6 @@ DOC_FILES = ["README.md", "docs/*.md"]
 DRAWS_SETTINGS = ["trpo_ou", "trpo_ou_start", "trpo_ou_explore", "start_p0.25", "start_p0.5",
                   "rho0.5", "both_start_p0.25_explore"]  # Humanoid-v5, seeds 0-4 each
 MARKS = (300_000, 700_000, 1_000_000)
-def table(header, rows):
-    """A markdown table: header cells, then one list of cells per row."""
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
-            *("| " + " | ".join(str(c) for c in row) + " |" for row in rows)]
-
-
-def progress_table(envs, arms, finished, n, name=str):
-    """A declared family's runs finished so far: a row per env, a column per arm (its
-    ``name``), "k of n" in each cell, from {(env, arm): the finished runs' scores}."""
-    return table(["env", *(f"{name(a)}: runs finished" for a in arms)],
-                 [[env, *(f"{len(finished[env, a])} of {n}" for a in arms)] for env in envs])
-
-
 def progress_column(results, run, name):
     """One column of a run's progress.csv as floats (NaN where empty)."""
     path = Path(results) / run.env / run.setting / f"seed{run.seed}" / "progress.csv"

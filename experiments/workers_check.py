@@ -25,6 +25,7 @@ if __name__ == "__main__" and not __package__:  # run by path: import from the c
 import plot
 from experiments import reproduce
 from experiments.stats import welch_holm
+from experiments.tables import fmt_ci, fmt_interval, fmt_p, progress_table, table
 
 DECLARATION = os.path.join(ROOT, "experiments", "workers_check.json")
 
@@ -47,7 +48,7 @@ def power_section(decl, results):
     """Per env, from TRPO's committed runs on the declared seeds: their mean and std, and the
     smallest difference Welch's test detects with power 0.8 (noncentral t, df 2n - 2) at
     Holm's first step (alpha / 2) and at alpha."""
-    from experiments.power import detectable  # scipy: only here
+    from experiments.power import detectable
     base, n, alpha = arms(decl)[0], len(decl["seeds"]), decl["alpha"]
     scores, _ = check_scores(plot.load_runs(results), decl)
     section = {"method": (f"per env, the std of the committed {base} runs on seeds "
@@ -74,13 +75,6 @@ def power_section(decl, results):
 def block(runs, path=None):
     """docs/performance.md's block: the runs finished until all are in, then per env the
     declared test and its power."""
-    from experiments.report import (  # it imports this
-        fmt_ci,
-        fmt_interval,
-        fmt_p,
-        progress_table,
-        table,
-    )
     decl = reproduce.read_json(path or DECLARATION)
     scores, complete = check_scores(runs, decl)
     base, arm = arms(decl)
@@ -116,7 +110,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):
         p.error(f"--results {reproduce.shown(args.results)} is not a folder")
-    from experiments.power import state_power  # scipy: only here
+    from experiments.power import state_power
     state_power(p, DECLARATION, reproduce.read_json(DECLARATION),
                 lambda: power_section(reproduce.read_json(DECLARATION), args.results),
                 args.write, reproduce.shown(args.results))
