@@ -22,7 +22,16 @@ import torch
 
 import plot
 import trpo_ou
-from experiments import choose_confirmation, choose_defaults, report, reproduce
+from experiments import (
+    choose_confirmation,
+    choose_defaults,
+    declared,
+    report,
+    reproduce,
+    stats,
+    suite_blocks,
+    tables,
+)
 from experiments import figures as figures_py
 from experiments.conftest import finished_run
 from test_trpo_ou import fake_study_run as fake_run  # a run of the study's layout
@@ -54,7 +63,7 @@ def study_only(source):
 # --------------------------------------------------------------- the study's statistics, choice
 def test_welch_test_against_scipy():
     a, b = [4100, 4500, 3900, 4700, 4300], [60, 1300, 40, 90, 3800, 120]
-    diff, low, high, p = report.welch(a, b)
+    diff, low, high, p = stats.welch(a, b)
     # The sign is b - a (setting minus TRPO); p and interval are the Welch-Satterthwaite
     # formulas' values, computed once, so an argument swap or a pooled variance fails here.
     assert math.isclose(diff, np.mean(b) - np.mean(a))
@@ -100,11 +109,11 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
 
 def test_holm_step_down():
     # sorted 0.01, 0.03, 0.04 -> 3 x 0.01, 2 x 0.03, max(1 x 0.04, 0.06); NaN stays out
-    adjusted = report.holm([0.04, 0.01, math.nan, 0.03])
+    adjusted = stats.holm([0.04, 0.01, math.nan, 0.03])
     assert np.allclose(adjusted[[0, 1, 3]], [0.06, 0.03, 0.06]) and math.isnan(adjusted[2])
-    assert np.allclose(report.holm([0.01, 0.5]), [0.02, 0.5]) and report.holm([0.6, 0.7]).max() == 1
+    assert np.allclose(stats.holm([0.01, 0.5]), [0.02, 0.5]) and stats.holm([0.6, 0.7]).max() == 1
     # a planned family of 4 with 2 tests run: the missing ones count as p = 1
-    assert np.allclose(report.holm([0.02, math.nan, 0.01], family=4)[[0, 2]], [0.06, 0.04])
+    assert np.allclose(stats.holm([0.02, math.nan, 0.01], family=4)[[0, 2]], [0.06, 0.04])
 
 
 def test_confirmation_choice_follows_the_rule():
@@ -238,7 +247,7 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     partial = "\n".join(report.replication_block(base + going, tmp_path / "decl.json"))
     assert "| start_p0.25 | 2 of 3 |" in partial and "Welch 95% CI]" not in partial
     whole = "\n".join(report.replication_block(base + other, tmp_path / "decl.json"))
-    diff, low, high, p = report.welch([4000, 4200, 3800], [4500, 4700, 4300])
+    diff, low, high, p = stats.welch([4000, 4200, 3800], [4500, 4700, 4300])
     assert f"| +500 [{low:+.0f}, {high:+.0f}] | {p:.3f} |" in whole and diff == 500
     assert "| trpo | 3 | 4000 [" in whole and "| 4000 | 200 | 3/3 |  |  |" in whole  # std ddof 1
     figure = tmp_path / "f.png"
@@ -257,13 +266,13 @@ def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099(
     partial = report.swimmer_gamma_block(ours + gamma[1:] + peer, 3)
     assert "| TRPO, gamma 0.9999 (v2) | 4 of 5 |" in partial and "Welch" not in "".join(partial)
     whole = report.swimmer_gamma_block(ours + gamma + peer, 3)
-    diff, low, high, p = report.welch(low_g, high_g)
-    to_peer = report.welch([320, 321, 322], high_g)
+    diff, low, high, p = stats.welch(low_g, high_g)
+    to_peer = stats.welch([320, 321, 322], high_g)
     assert whole[3] == (f"| TRPO, gamma 0.9999 (v2) | `--gamma 0.9999` | 3-7 | "
                         f"{report.fmt_ci(high_g)} | 306, 308, 310, 312, 314 | "
-                        f"+{diff:.0f} [{low:+.0f}, {high:+.0f}] | {report.fmt_p(p)} | "
+                        f"+{diff:.0f} [{low:+.0f}, {high:+.0f}] | {tables.fmt_p(p)} | "
                         f"{to_peer[0]:+.0f} [{to_peer[1]:+.0f}, {to_peer[2]:+.0f}] | "
-                        f"{report.fmt_p(to_peer[3])} |")
+                        f"{tables.fmt_p(to_peer[3])} |")
     assert whole[2].startswith("| TRPO (v2) | (the v2 defaults) | 3-7 | 105 [")
     assert whole[4].startswith("| sb3-contrib TRPO (rl-zoo settings) | benchmarks/sb3_trpo.py | "
                                "0-2 |") and whole[4].endswith("|  |  |")
@@ -290,18 +299,18 @@ def test_tianshous_metric_is_the_max_of_the_mean_curve_not_the_mean_of_the_maxim
     def run(seed, evals):
         return plot.Run("Ant-v5", "trpo", seed, 75e3, False, steps, np.array(evals, float),
                         steps, np.ones(3))
-    assert report.best_mean_eval([run(0, [1, 3, 2]), run(1, [3, 1, 2])]) == "2"
-    assert report.best_mean_eval([]) == ""
+    assert suite_blocks.best_mean_eval([run(0, [1, 3, 2]), run(1, [3, 1, 2])]) == "2"
+    assert suite_blocks.best_mean_eval([]) == ""
 
 
 def test_the_aggregate_is_the_iqm_of_normalised_scores_with_a_stratified_bootstrap():
-    point, low, high = report.iqm_interval({"a": np.array([1.0, 2, 3, 4]),
+    point, low, high = suite_blocks.iqm_interval({"a": np.array([1.0, 2, 3, 4]),
                                           "b": np.array([10.0, 20, 30, 40])})
     assert point == np.mean([3, 4, 10, 20]) and low < point < high
     # Resampled within each env, two constant envs keep their share: no spread at all (a
     # bootstrap over the pooled runs would mix them and spread).
-    assert report.iqm_interval({"a": np.ones(3), "b": np.full(3, 2.0)}) == (1.5, 1.5, 1.5)
-    assert math.isnan(report.iqm_interval({"a": np.ones(1), "b": np.ones(3)})[1])
+    assert suite_blocks.iqm_interval({"a": np.ones(3), "b": np.full(3, 2.0)}) == (1.5, 1.5, 1.5)
+    assert math.isnan(suite_blocks.iqm_interval({"a": np.ones(1), "b": np.ones(3)})[1])
 
 
 def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(tmp_path):
@@ -392,14 +401,14 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     shift = {"trpo_v2": 0, "trpo_ou_v2": -2000, "start_p0.25_v2": 30}
     runs = [run(env, s, k, 3000 + 100 * k + d) for env in decl["envs"]
             for s, d in shift.items() for k in decl["seeds"]]
-    _, finals, tests = report.suite_ou_tests(runs[1:], tmp_path / "decl.json")
+    _, finals, tests = declared.suite_ou_tests(runs[1:], tmp_path / "decl.json")
     assert tests is None and len(finals[decl["envs"][0], "trpo"]) == 4
     assert "4 of 5" in "\n".join(report.suite_ou_block(runs[1:], tmp_path / "decl.json"))
-    _, _, tests = report.suite_ou_tests(runs, tmp_path / "decl.json")
+    _, _, tests = declared.suite_ou_tests(runs, tmp_path / "decl.json")
     assert len(tests) == 12 and [t[:2] for t in tests[:2]] == [("Hopper-v5", "trpo_ou"),
                                                               ("Hopper-v5", "start_p0.25")]
     p = [t[5] for t in tests]
-    assert np.allclose([t[6] for t in tests], report.holm(p)) and min(p) < 0.001
+    assert np.allclose([t[6] for t in tests], stats.holm(p)) and min(p) < 0.001
     assert {t[1]: t[7] for t in tests} == {"trpo_ou": "hurts", "start_p0.25": "level"}
     assert all(math.isclose(t[2], -2000 if t[1] == "trpo_ou" else 30) for t in tests)
     answer = report.ou_answer_block(runs, tmp_path / "decl.json")
@@ -432,11 +441,11 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     # 12 (the declared size), not 11.
     flat = [run(env, s, k, 3000) if env == "Ant-v5" and s != "trpo_ou_v2" else r
             for r, (env, s, k) in zip(runs, ((r.env, r.setting, r.seed) for r in runs))]
-    tests = report.suite_ou_tests(flat, tmp_path / "decl.json")[2]
+    tests = declared.suite_ou_tests(flat, tmp_path / "decl.json")[2]
     p = [t[5] for t in tests]
     assert sum(map(math.isnan, p)) == 1
-    assert np.allclose([t[6] for t in tests], report.holm(p, family=12), equal_nan=True)
-    assert not np.allclose([t[6] for t in tests], report.holm(p), equal_nan=True)
+    assert np.allclose([t[6] for t in tests], stats.holm(p, family=12), equal_nan=True)
+    assert not np.allclose([t[6] for t in tests], stats.holm(p), equal_nan=True)
 
 
 def test_the_suite_table_compares_v2_with_v1_and_the_peer():
@@ -444,16 +453,16 @@ def test_the_suite_table_compares_v2_with_v1_and_the_peer():
     runs = [run("Swimmer-v5", "trpo_v2", k, 97 + k) for k in range(3, 8)] + \
         [run("Swimmer-v5", reproduce.PEER, k, 50 + 2 * k) for k in range(3)]
     row = next(line for line in report.suite_block(runs, 3) if line.startswith("| Swimmer-v5"))
-    diff, low, high, p = report.welch([50, 52, 54], [100, 101, 102, 103, 104])
-    assert f"| +50 [{low:+.0f}, {high:+.0f}] | {report.fmt_p(p)} |" in row and diff == 50
+    diff, low, high, p = stats.welch([50, 52, 54], [100, 101, 102, 103, 104])
+    assert f"| +50 [{low:+.0f}, {high:+.0f}] | {tables.fmt_p(p)} |" in row and diff == 50
     assert "| 102 [100, 104] | 102 | 5 | not run yet | 0 |" in row
     assert "| 102 / - / 52 |" in row  # Tianshou's metric: v2 / v1 / peer
     # v2 against v1 on an env with both (v1's runs: seeds 0-2, the suite-v1 group's)
     hopper = [run("Hopper-v5", "trpo_v2", k, 3000 + 10 * k) for k in range(3, 8)] + \
         [run("Hopper-v5", "trpo", k, 2000 + 100 * k) for k in range(3)]
     row = next(line for line in report.suite_block(hopper, 3) if line.startswith("| Hopper-v5"))
-    diff, low, high, p = report.welch([2000, 2100, 2200], [3030, 3040, 3050, 3060, 3070])
-    assert (f"| 2100 [1852, 2348] | 3 | +950 [{low:+.0f}, {high:+.0f}] | {report.fmt_p(p)} "
+    diff, low, high, p = stats.welch([2000, 2100, 2200], [3030, 3040, 3050, 3060, 3070])
+    assert (f"| 2100 [1852, 2348] | 3 | +950 [{low:+.0f}, {high:+.0f}] | {tables.fmt_p(p)} "
             "| not run yet | 0 |  |  |") in row and diff == 950
     aggregate = "\n".join(report.aggregate_block(runs, 3))
     assert "| v2 | Swimmer-v5 | 5 |" in aggregate and "| v1 |" not in aggregate
