@@ -37,7 +37,7 @@ import numpy as np
 
 if not __package__:  # run by path (python experiments/report.py): import from the checkout
     sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-from experiments import reproduce
+from experiments import colored_noise, reproduce, workers_check
 from experiments.declared import (
     confirmation_tests,
     ou_answer_block,
@@ -159,14 +159,15 @@ HEADER = [("| env | setting | flags | seeds | final eval return: mean [95% t-CI]
            "- TRPO [Welch 95% CI] | p (Welch) |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
 
 
+OWN_BLOCKS = {"replication": replication_block, "suite-ou": suite_ou_block}  # by section
+
+
 def section_lines(runs, key, cells, refs, last):
     """The markdown of one group's section of the results table (without its heading)."""
     if key == "confirm" and reproduce.load_confirmation() is None:
         return ["experiments/confirmation.json is missing: no confirmation yet."]
-    if key == "replication":  # no estimate before all its runs are in: its own block
-        return replication_block(runs)
-    if key == "suite-ou":  # the same: the declared tests, once all are in
-        return suite_ou_block(runs)
+    if key in OWN_BLOCKS:  # a declared family: no estimate before all its runs are in
+        return OWN_BLOCKS[key](runs)
     lines, missing = table_rows(runs, cells, refs, last)
     if missing:
         warn(f"{key}: no runs yet for {', '.join(missing)}")
@@ -223,7 +224,6 @@ def docs_blocks(results, last, runs=None):
     reruns = [r for r in load_runs(Path(results) / "reruns") if not r.in_progress]
     blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
               for key, _, cells, refs in sections()}
-    from experiments import colored_noise, workers_check  # they import its formatters
     blocks.update({"suite": lambda: suite_block(runs, last),  # not the section's v1 table
                    "colored_noise": lambda: colored_noise.block(runs),
                    "colored_noise_answer": lambda: colored_noise.answer(runs),
