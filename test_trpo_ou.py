@@ -2406,6 +2406,33 @@ def test_after_a_dead_worker_this_process_goes_on_from_the_last_row(overlap, mon
     assert rows + trainer_rows(trainer) == alone
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads /proc (Linux)")
+def test_a_dead_critic_process_stops_the_run_in_one_line_and_the_run_resumes(tmp_path,
+                                                                              monkeypatch):
+    # It dies while it fits (during the TRPO step): the iteration cannot end, so the run
+    # stops with its last checkpoint, which a resume continues as if nothing had happened.
+    cfg = tiny_config(workers=2, total_steps=2400)
+    trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True, overlap=False)
+    update, calls = trpo_ou.trpo_update, []
+
+    def killing(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            pid = children_of(os.getpid())[-1]  # the last forked: the critic's
+            os.kill(pid, signal.SIGKILL)
+        return update(*args, **kwargs)
+    monkeypatch.setattr(trpo_ou, "trpo_update", killing)
+    with pytest.raises(trpo_ou.UserError, match=r"^the critic's process \(process \d+\) was "
+                       "killed by signal 9; checkpoint.pt holds its last whole iteration"):
+        trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True, overlap=True)
+    monkeypatch.setattr(trpo_ou, "trpo_update", update)
+    # (its last fit may have been sent already: then the next send meets the death)
+    assert trpo_ou.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")[0]["counters"][0] in (2, 3)
+    trpo_ou.train(None, str(tmp_path / "cut"), resume=True, quiet=True)
+    assert read_rows(tmp_path / "cut" / "progress.csv") == \
+        read_rows(tmp_path / "whole" / "progress.csv")
+
+
 def test_after_a_worker_error_this_process_goes_on_from_the_last_row(monkeypatch):
     cfg = hopper_config(workers=2, policy_noise_rho=0.5)
     alone = trainer_rows(trpo_ou.Trainer(cfg))
@@ -2428,22 +2455,22 @@ def test_after_a_worker_error_this_process_goes_on_from_the_last_row(monkeypatch
 
 def test_a_stop_while_the_workers_collect_keeps_the_last_whole_iteration(tmp_path,
                                                                         monkeypatch):
-    # SIGTERM while this process fits the critic and the workers already step the next
-    # batch: the checkpoint is the state after the last row, and the resumed run (workers
-    # again) gives every row of the run that was never stopped.
+    # SIGTERM during the TRPO step, while the critic's process fits and the workers already
+    # step the next batch: the checkpoint is the state after the last row, and the resumed
+    # run (workers again) gives every row of the run that was never stopped.
     cfg = tiny_config(workers=2, ou_explore=True, ou_start=True, total_steps=2400)
     trpo_ou.train(cfg, str(tmp_path / "whole"), quiet=True, overlap=False)
-    fit, calls = trpo_ou.fit_value, []
+    update, calls = trpo_ou.trpo_update, []
 
-    def signalled(*args):
+    def signalled(*args, **kwargs):  # in this process, while the critic's process fits
         calls.append(1)
         if len(calls) == 4:
             os.kill(os.getpid(), signal.SIGTERM)
-        return fit(*args)
-    monkeypatch.setattr(trpo_ou, "fit_value", signalled)
+        return update(*args, **kwargs)
+    monkeypatch.setattr(trpo_ou, "trpo_update", signalled)
     with pytest.raises(SystemExit) as stopped:
         trpo_ou.train(cfg, str(tmp_path / "cut"), quiet=True, overlap=True)
-    monkeypatch.setattr(trpo_ou, "fit_value", fit)
+    monkeypatch.setattr(trpo_ou, "trpo_update", update)
     assert stopped.value.code == 128 + signal.SIGTERM
     ckpt = trpo_ou.load_checkpoint(tmp_path / "cut" / "checkpoint.pt")[0]
     assert ckpt["counters"][0] == 3 and len(ckpt["sampler"]["workers"]) == 2
@@ -2476,7 +2503,7 @@ def started_with_workers(run, workers=2):
     while time.time() < deadline and not (run / "checkpoint.pt").exists():
         time.sleep(0.05)
     assert (run / "checkpoint.pt").exists(), proc.stderr and proc.kill()
-    assert len(children_of(proc.pid)) == workers
+    assert len(children_of(proc.pid)) == workers + 1  # and the critic's process
     return proc
 
 

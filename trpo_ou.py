@@ -9,7 +9,7 @@ The algorithm comes first, in reading order; nothing in it calls the PLUMBING be
   start states    [OU] part 1: the ``OUStartStates`` wrapper, and ``make_env``
   rollout         the noise sources and ``Sampler.collect``, where [OU] part 2 acts
   evaluation      deterministic returns from the task's own start states
-  training loop   ``Trainer.run``: collect, normalise, GAE, TRPO step, critic, evaluate
+  training loop   ``Trainer.run``: collect, normalise, GAE, critic, TRPO step, evaluate
 The PLUMBING: guards, exact resume, checkpoints, the run lock, run directories, the CLI.
 
 It implements "Better Sampling Strategy for Locomotion Control Tasks" on TRPO (Schulman
@@ -76,9 +76,8 @@ class Config:
     total_steps: int = arg(1_000_000, "training budget in simulator steps (agent + warm-up; "
                            "the last batch is collected whole, so a run may end past it)")
     batch_steps: int = arg(2048, "agent steps collected per TRPO update")
-    workers: int = arg(1, "processes collecting each batch, batch_steps / N steps each, each "
-                       "with its own env and noise (1: in this process, or one more where "
-                       "--overlap)")
+    workers: int = arg(1, "processes collecting each batch, batch_steps / N steps and an env "
+                       "and noises each (1: this one, or one more with --overlap)")
     hidden: str = arg("64,64", "hidden layer sizes of both MLPs (tanh)")
     log_std_init: float = arg(-1.0, "initial log-std of the Gaussian policy")
     gamma: float = arg(0.99, "discount factor")
@@ -642,9 +641,8 @@ class Sampler:
 
 
 class Segments:
-    """--workers N: a batch of N equal segments, one per Sampler (each its own env and noises;
-    the i.i.d. policy noise from the one rng, segment after segment), joined in order, each
-    ending bootstrapped. Collected here in turn; the PLUMBING's Workers does it at once."""
+    """--workers N: a batch of N equal segments, one per Sampler (its own env and noises, the
+    i.i.d. policy noise from the one rng), joined, each ending bootstrapped; in turn here."""
 
     def __init__(self, samplers):
         self.samplers = samplers
@@ -664,10 +662,10 @@ class Segments:
 
 def make_sampler(cfg, seed_seq):
     """The Sampler of ``cfg`` (Segments of --workers Samplers), each knob of the study settled
-    here, once, and its generator ``rng``, which draws the policy's i.i.d. noise and then the
-    critic's minibatches (one stream, as every committed run drew them). A Sampler's env,
-    [OU] warm-up, exploration and colored noise draw from children of ``seed_seq``: the first
-    five's at one worker, else worker i's from the (5 + i)-th's. Returns (sampler, rng)."""
+    here, once, and its ``rng``, which draws the policy's i.i.d. noise and then the critic's
+    minibatches (one stream, as every committed run drew them). A Sampler's env, [OU] warm-up,
+    exploration and colored noise draw from the first five children of ``seed_seq`` at one
+    worker, else worker i's from the (5 + i)-th's. Returns (sampler, rng)."""
     env_seed, start_seed, explore_seed, rng_seed, colored_seed = seed_seq.spawn(5)
     rng = np.random.default_rng(rng_seed)
     if cfg.workers == 1:
@@ -762,18 +760,17 @@ class Trainer:
             self.episodes += len(ep_returns)
             self.iteration += 1
             obs, advantages, returns, values = self.normalise_then_gae(batch)  # 2-3.
-            advantages_t = torch.as_tensor((advantages - advantages.mean())  # 4. the TRPO step
+            returns_t = torch.as_tensor(returns, dtype=torch.float32)
+            fit = bool(torch.isfinite(returns_t).all())  # 4. the critic, on the lambda-returns
+            orders = [self.rng.permutation(len(returns)) for _ in range(cfg.vf_epochs * fit)]
+            if fit:  # (step 5 needs the advantages only: the PLUMBING may fit it meanwhile)
+                self.fit_critic(obs, returns_t, orders)
+            advantages_t = torch.as_tensor((advantages - advantages.mean())  # 5. the TRPO step
                                            / (advantages.std() + 1e-8), dtype=torch.float32)
             actions_t = torch.as_tensor(batch.actions, dtype=torch.float32)
             stats = trpo_update(self.policy, obs, actions_t, advantages_t, **self.trpo_settings)
-            returns_t = torch.as_tensor(returns, dtype=torch.float32)
-            fit = bool(torch.isfinite(returns_t).all())  # 5. the critic: its minibatch orders,
-            orders = [self.rng.permutation(len(returns)) for _ in range(cfg.vf_epochs * fit)]
+            stats["nonfinite"] += not fit
             self.sampler.ready(self.policy, self.obs_norm)  # (the next batch may start now)
-            if fit:
-                fit_value(self.value, self.vf_optimizer, obs, returns_t, orders, cfg.vf_minibatch)
-            else:
-                stats["nonfinite"] += 1
             with torch.no_grad():
                 value_loss = ((self.value(obs).squeeze(-1) - returns_t) ** 2).mean().item()
             row = {"iteration": self.iteration, "env_steps": self.env_steps,
@@ -794,6 +791,9 @@ class Trainer:
             self.time_s += elapsed
             row["fps"], row["time_s"] = (self.env_steps - steps_before) / elapsed, self.time_s
             yield row
+
+    def fit_critic(self, obs, returns, orders):  # step 4 (Workers: in a process, meanwhile)
+        fit_value(self.value, self.vf_optimizer, obs, returns, orders, self.cfg.vf_minibatch)
 
     def normalise_then_gae(self, batch):
         """Normalise the observations with the statistics the policy acted on, then update
@@ -1050,20 +1050,26 @@ class Feed:
         return self.draws
 
 
-def collect_worker(conn, out, sampler, policy, obs_norm, parent):
-    """A worker's life, in a fork of the run's process: per job (the policy's weights,
-    obs_norm's state, the noise draws, n) one segment of n steps, its Batch copied into
-    ``out`` (arrays in memory shared with the parent: no pickling of the bulk), and (returns,
-    lengths, sampler_state) or an error's line sent back. It ends at None, when the parent's
-    end of the pipe closes, or (Linux) with the parent, even after a kill -9. Stop signals
-    arrive blocked (fork_worker) and are ignored: a stop is the parent's, which ends this."""
+def ignore_stops(parent):
+    """A worker's start: stop signals (blocked since the fork) ignored, as a stop is the
+    parent's, which then ends its workers; on Linux, death with the parent (even after its
+    kill -9). Returns False if the parent is gone already."""
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     with contextlib.suppress(OSError, AttributeError):
         import ctypes
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the parent
-    if os.getppid() != parent:  # it ended before that
+    return os.getppid() == parent
+
+
+def collect_worker(conn, out, sampler, policy, obs_norm, parent):
+    """A collection worker's life, in a fork of the run's process: per job (the policy's
+    weights, obs_norm's state, the noise draws, n) one segment of n steps, its Batch copied
+    into ``out`` (arrays in memory shared with the parent: no pickling of the bulk), and
+    (returns, lengths, sampler_state) or an error's line sent back. It ends at None or when
+    the parent's end of the pipe closes."""
+    if not ignore_stops(parent):
         return
     feed = sampler.policy_noise.rng = Feed()
     while (job := conn.recv()) is not None:
@@ -1078,6 +1084,35 @@ def collect_worker(conn, out, sampler, policy, obs_norm, parent):
         except Exception as e:  # noqa: BLE001 (the env's own error, say: the parent stops with it)
             reply = pickle.dumps(f"{type(e).__name__}: {first_line(e)}")
         conn.send_bytes(reply)
+
+
+def critic_worker(conn, obs, returns, trainer, parent):
+    """The critic's process, a fork of the run's: per job (the epochs' minibatch orders) the
+    critic's fit (Trainer.fit_critic) on the batch the parent wrote into ``obs`` and
+    ``returns`` (shared memory), then the value net's and its optimizer's state sent back,
+    as numpy arrays, for the parent to load: the two stay the same after every fit."""
+    if not ignore_stops(parent):
+        return
+    obs_t, returns_t = torch.from_numpy(obs), torch.from_numpy(returns)
+    while (orders := conn.recv()) is not None:
+        try:
+            Trainer.fit_critic(trainer, obs_t, returns_t, orders)
+            reply = pickle.dumps(tensors_as(np.asarray, {
+                "value": trainer.value.state_dict(),
+                "optimizer": trainer.vf_optimizer.state_dict()}))
+        except Exception as e:  # noqa: BLE001 (a fault of the fit: the parent stops with it)
+            reply = pickle.dumps(f"{type(e).__name__}: {first_line(e)}")
+        conn.send_bytes(reply)
+
+
+def tensors_as(convert, x):
+    """``x`` (dicts, lists, tuples) with each tensor, or numpy array, converted: a state_dict
+    sent between the processes as plain numpy (tensors_as(np.asarray, ...)), and back."""
+    if isinstance(x, dict):
+        return {k: tensors_as(convert, v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return type(x)(tensors_as(convert, v) for v in x)
+    return convert(x) if isinstance(x, (torch.Tensor, np.ndarray)) else x
 
 
 def close_inherited(keep):
@@ -1096,44 +1131,57 @@ def close_inherited(keep):
                 os.close(fd)
 
 
+def shared_arrays(shapes, dtype):
+    """Arrays of ``shapes`` in one anonymous mmap: shared with the processes forked after."""
+    sizes, item = [math.prod(shape) for shape in shapes], np.dtype(dtype).itemsize
+    memory, offsets = mmap.mmap(-1, max(1, item * sum(sizes))), np.cumsum([0, *sizes])
+    return [np.frombuffer(memory, dtype, size, item * offset).reshape(shape)
+            for shape, size, offset in zip(shapes, sizes, offsets)]
+
+
 class Workers:
     """The Trainer's sampler at --workers N or with --overlap: each of its Samplers in a
     forked process of its own, collecting what Segments (or the Sampler) would in this
     process, so the rows are the same; the i.i.d. policy noise is drawn here, from the one
-    rng, in the same order. With ``overlap``, ``ready`` sends the next batch's jobs at once,
-    so the envs step while this process fits the critic (the batch needs the policy and
-    obs_norm, not the critic); without, ``collect`` sends them. ``saved`` holds each
-    Sampler's state after the last batch handed out: a checkpoint's (the workers may be a
-    batch further). ``close`` ends the processes and puts that state back in this one's."""
+    rng, in the same order. One more process fits the critic (the Trainer's fit_critic is
+    this one's) while this one takes the TRPO step, which needs only the advantages; ready()
+    takes the fitted critic back. With ``overlap``, ready() first sends the next batch's
+    jobs, so the envs step while this process evaluates and saves (the batch needs the
+    policy and obs_norm, not the critic); without, ``collect`` sends them. ``saved`` holds
+    each Sampler's state after the last batch handed out: a checkpoint's (the workers may be
+    a batch further). ``close`` ends the processes and puts that state back in this one's."""
 
     def __init__(self, trainer, overlap):
         self.trainer, self.overlap, self.pending, self.rng_saved = trainer, overlap, None, None
-        self.died = None  # a WorkerDied that ready() met, raised at the next collect
+        self.died, self.fitting = None, False  # died: a WorkerDied for the next collect
         self.samplers = samplers_of(trainer.sampler)
         self.saved = [sampler_state(s) for s in self.samplers]
-        size = trainer.cfg.batch_steps // len(self.samplers)  # steps of a segment
+        n, size = trainer.cfg.batch_steps, trainer.cfg.batch_steps // len(self.samplers)
         obs_dim, act_dim = (trainer.eval_env.observation_space.shape[0],
                             trainer.policy.log_std.shape[0])
-        self.shapes = Batch((size, obs_dim), (size, act_dim), (size,), (size, obs_dim),
-                            (size,), (size,), (size,))
-        self.shared = []  # per worker, its segment's Batch in shared memory
+        shapes = Batch((size, obs_dim), (size, act_dim), (size,), (size, obs_dim),
+                       (size,), (size,), (size,))
         self.colored = trainer.cfg.policy_noise_beta > 0  # its own generators: no draws here
-        self.pids, self.conns = [], []
+        self.pids, self.conns, self.shared = [], [], []
+        parent = os.getpid()
         try:
             for sampler in self.samplers:
-                self.fork(sampler)
+                out = Batch(*shared_arrays(shapes, np.float64))
+                self.shared.append(out)
+                self.fork(lambda conn, s=sampler, out=out: collect_worker(
+                    conn, out, s, trainer.policy, trainer.obs_norm, parent))
+            self.batch_obs, self.batch_returns = shared_arrays([(n, obs_dim), (n,)], np.float32)
+            self.fork(lambda conn: critic_worker(conn, self.batch_obs, self.batch_returns,
+                                                 trainer, parent))
+            trainer.fit_critic = self.fit_critic  # this Trainer's, until close()
         except BaseException:
             self.close()
             raise
 
-    def fork(self, sampler):
+    def fork(self, work):
+        """A forked process that runs ``work(its end of a pipe)``, then exits."""
         ours, theirs = multiprocessing.Pipe()
-        sizes = [math.prod(shape) for shape in self.shapes]
-        memory = mmap.mmap(-1, 8 * sum(sizes))  # anonymous, shared with the fork
-        offsets = np.cumsum([0, *sizes])
-        out = Batch(*(np.frombuffer(memory, np.float64, size, 8 * offset).reshape(shape)
-                      for shape, size, offset in zip(self.shapes, sizes, offsets)))
-        parent, stops = os.getpid(), {signal.SIGINT, signal.SIGTERM}
+        stops = {signal.SIGINT, signal.SIGTERM}
         signal.pthread_sigmask(signal.SIG_BLOCK, stops)  # until the pid is ours to end
         try:
             pid = os.fork()
@@ -1141,8 +1189,7 @@ class Workers:
                 code = 0
                 try:
                     close_inherited(keep=theirs.fileno())  # the run lock's among them
-                    collect_worker(theirs, out, sampler, self.trainer.policy,
-                                   self.trainer.obs_norm, parent)
+                    work(theirs)
                 except EOFError:  # the parent's end closed: the run is over
                     pass
                 except BaseException as e:  # noqa: BLE001 (said, if the parent still listens)
@@ -1156,7 +1203,10 @@ class Workers:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, stops)
         theirs.close()
         self.conns.append(ours)
-        self.shared.append(out)
+
+    def name(self, i):
+        n = len(self.samplers)
+        return f"collection worker {i + 1} of {n}" if i < n else "the critic's process"
 
     @property
     def warmup_steps_taken(self):  # [OU] as of the batches handed out
@@ -1166,6 +1216,11 @@ class Workers:
         """The rng's state after the last batch handed out and its critic's orders."""
         return self.rng_saved if self.pending else self.trainer.rng.bit_generator.state
 
+    def fit_critic(self, obs, returns, orders):  # started; ready() takes it back
+        self.batch_obs[...], self.batch_returns[...] = obs.numpy(), returns.numpy()
+        self.fitting = True
+        self.talk(len(self.samplers), self.conns[-1].send, orders)
+
     def ready(self, policy, obs_norm):
         cfg = self.trainer.cfg
         if self.overlap and self.trainer.env_steps < cfg.total_steps:  # a next batch
@@ -1173,6 +1228,14 @@ class Workers:
                 self.send(policy, obs_norm, cfg.batch_steps)
             except WorkerDied as e:  # said at the next collect: this iteration's row first
                 self.died = e
+        if self.fitting:  # the critic this iteration's row and the next GAE need
+            reply = self.talk(len(self.samplers), self.conns[-1].recv)
+            self.fitting = False
+            if isinstance(reply, str):
+                raise WorkerDied(f"{self.name(len(self.samplers))} failed: {reply}")
+            state = tensors_as(torch.from_numpy, reply)
+            self.trainer.value.load_state_dict(state["value"])
+            self.trainer.vf_optimizer.load_state_dict(state["optimizer"])
 
     def send(self, policy, obs_norm, n):
         self.rng_saved = self.trainer.rng.bit_generator.state  # before the batch's draws,
@@ -1180,11 +1243,11 @@ class Workers:
         weights = {k: v.detach().numpy().copy() for k, v in policy.state_dict().items()}
         draws = (None if self.colored else
                  self.trainer.rng.standard_normal((n, policy.log_std.shape[0])))
-        size = n // len(self.conns)
-        for i, conn in enumerate(self.conns):
+        size = n // len(self.samplers)
+        for i in range(len(self.samplers)):
             job = (weights, obs_norm.state_dict(),
                    None if draws is None else draws[i * size:(i + 1) * size], size)
-            self.talk(i, conn.send, job)
+            self.talk(i, self.conns[i].send, job)
 
     def collect(self, policy, obs_norm, n):
         if n != self.trainer.cfg.batch_steps:  # the size of the shared memory
@@ -1194,11 +1257,10 @@ class Workers:
             raise self.died
         if not self.pending:
             self.send(policy, obs_norm, n)
-        replies = [self.talk(i, conn.recv) for i, conn in enumerate(self.conns)]
+        replies = [self.talk(i, self.conns[i].recv) for i in range(len(self.samplers))]
         for i, reply in enumerate(replies):
             if isinstance(reply, str):
-                raise WorkerDied(f"collection worker {i + 1} of {len(self.conns)} failed: "
-                                 f"{reply}")
+                raise WorkerDied(f"{self.name(i)} failed: {reply}")
         self.saved, self.pending = [reply[2] for reply in replies], None
         return Segments.join([(out, *reply[:2]) for out, reply in  # join copies them out
                               zip(self.shared, replies)])
@@ -1207,8 +1269,8 @@ class Workers:
         try:
             return call(*args)
         except (EOFError, OSError):
-            raise WorkerDied(f"collection worker {i + 1} of {len(self.conns)} (process "
-                             f"{self.pids[i]}) {self.end_of(i)}") from None
+            raise WorkerDied(f"{self.name(i)} (process {self.pids[i]}) "
+                             f"{self.end_of(i)}") from None
 
     def end_of(self, i):
         for _ in range(100):  # its pipe closes as it dies: it is reaped a moment later
@@ -1223,13 +1285,16 @@ class Workers:
         return "stopped answering"
 
     def close(self):
+        """End the processes; this one goes on from the last batch handed out (a critic fit
+        not taken back is dropped: the critic stays the last row's)."""
+        self.trainer.__dict__.pop("fit_critic", None)
         for conn in self.conns:
             conn.close()
         for pid in filter(None, self.pids):
             with contextlib.suppress(ProcessLookupError, ChildProcessError):
                 os.kill(pid, signal.SIGKILL)  # its state is ours already (saved)
                 os.waitpid(pid, 0)
-        self.pids = []
+        self.pids, self.fitting = [], False
         for sampler, saved in zip(self.samplers, self.saved):
             load_sampler(sampler, {**saved, "episode": (*saved["episode"], None)})
         if self.pending:  # the draws of a batch never handed out: undone
