@@ -2023,9 +2023,9 @@ def build_parser():
     run.add_argument("--overwrite", action="store_true", help="reuse a run directory with a run")
     run.add_argument("--resume", type=a_path, metavar="RUN_DIR", help="continue the run in "
                      "RUN_DIR to its budget, or with --total-steps to a new one")
-    run.add_argument("--overlap", action=argparse.BooleanOptionalAction, help="fit the critic "
-                     "while the next batch is collected, in another process (the same rows; "
-                     "default: on under Linux with two cores)")
+    run.add_argument("--overlap", action=argparse.BooleanOptionalAction, help="step the env "
+                     "and fit the critic in processes of their own, beside the TRPO step (the "
+                     "same rows; default: on under Linux with two cores)")
     run.add_argument("--quiet", action="store_true", help="no progress line per iteration")
     run.add_argument("--eval", type=a_path, metavar="PATH", help="score a run directory or "
                      "checkpoint file")
