@@ -77,7 +77,7 @@ class Config:
                            "the last batch is collected whole, so a run may end past it)")
     batch_steps: int = arg(2048, "agent steps collected per TRPO update")
     workers: int = arg(1, "processes collecting each batch, batch_steps / N steps and an env "
-                       "and noises each (1: this one, or one more with --overlap)")
+                       "and noises each (1: this one, or one beside it with --overlap)")
     hidden: str = arg("64,64", "hidden layer sizes of both MLPs (tanh)")
     log_std_init: float = arg(-1.0, "initial log-std of the Gaussian policy")
     gamma: float = arg(0.99, "discount factor")
