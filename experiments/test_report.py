@@ -234,7 +234,8 @@ def test_the_replications_stated_power_is_not_rewritten(tmp_path):
     assert Path(power.DECLARATION).read_text() == before
 
 
-def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_path):
+def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_path,
+                                                                          monkeypatch):
     decl = {**json.loads(Path(reproduce.REPLICATION).read_text()), "seeds": [0, 1, 2]}
     (tmp_path / "decl.json").write_text(json.dumps(decl))
 
@@ -253,8 +254,18 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     figure = tmp_path / "f.png"
     figures_py.plot_replication(base + going, figure, tmp_path / "decl.json")  # not before all
     assert not figure.exists()
+    drawn = []
+    monkeypatch.setattr(figures_py, "save", lambda fig, path: drawn.append(fig))
     figures_py.plot_replication(base + other, figure, tmp_path / "decl.json")
-    assert figure.stat().st_size > 10_000
+    final_ax = drawn[0].axes[0]  # what is drawn: a dot per seed, then each side's mean
+    dots = [c.get_offsets()[:, 1].tolist() for c in final_ax.collections
+            if type(c).__name__ == "PathCollection"]  # the scatters, not the error bars
+    assert dots == [[4000, 4200, 3800], [4500, 4700, 4300]]
+    means = [line.get_ydata()[0] for line in final_ax.lines if line.get_marker() == "D"]
+    assert means == [4000, 4500]
+    assert [t.get_text() for t in drawn[0].axes[1].get_xticklabels()] == [
+        "TRPO (n=3)", "start_p0.25 (n=3)"]
+    figures_py.plt.close(drawn[0])
 
 
 def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099():
