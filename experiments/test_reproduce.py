@@ -34,9 +34,11 @@ HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checko
 torch.set_num_threads(1)
 
 
-def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
-    from experiments import start_state_check as check
-    results = tmp_path / "results" / "Pendulum-v1"
+@pytest.fixture(scope="module")
+def checked_runs(tmp_path_factory):
+    """results/Pendulum-v1/: three finished tiny runs (two of trpo, one of trpo_ou_start), a
+    stray folder (not seed<k>/) and a run whose config.json asks for 1M steps: trained once."""
+    results = tmp_path_factory.mktemp("check") / "results" / "Pendulum-v1"
     for setting, seed, kw in [("trpo", 0, {}), ("trpo", 1, {}), ("trpo_ou_start", 0,
                                                                 {"ou_start": True})]:
         trpo_ou.train(tiny_config(seed=seed, **kw), str(results / setting / f"seed{seed}"),
@@ -48,112 +50,155 @@ def test_start_state_check_scores_each_finished_run_once(tmp_path, monkeypatch):
     trpo_ou.train(tiny_config(seed=2), str(unfinished), quiet=True)
     config = json.loads((unfinished / "config.json").read_text())
     (unfinished / "config.json").write_text(json.dumps({**config, "total_steps": 10**6}))
-    monkeypatch.setattr(check, "confirm", lambda: [("Pendulum-v1", "trpo", 1)])
+    return results.parent
+
+
+class Check:
+    """start_state_check.py on a copy of checked_runs in tmp_path, its tiny runs counted as
+    the study's (plot.STUDY_STEPS), run 1 of trpo in the confirmation group."""
+
+    def __init__(self, checked_runs, tmp_path, monkeypatch):
+        import plot  # the one rule of a finished run, and the study's budget in it
+        from experiments import start_state_check
+        self.check, self.tmp = start_state_check, tmp_path
+        shutil.copytree(checked_runs, tmp_path / "results")
+        self.results, self.out = tmp_path / "results" / "Pendulum-v1", tmp_path / "check.md"
+        monkeypatch.setattr(self.check, "confirm", lambda: [("Pendulum-v1", "trpo", 1)])
+        monkeypatch.setattr(plot, "STUDY_STEPS", tiny_config().total_steps)
+        self.scored, real_score = [], self.check.score
+        monkeypatch.setattr(self.check, "score",
+                            lambda *a: self.scored.append(a) or real_score(*a))
+
+    def rows(self, settings=None, episodes=1, envs=("Pendulum-v1",), out=None):
+        """Score (check.csv, check.md) and return the record's rows by (setting, seed, group)."""
+        self.check.score_runs(str(self.tmp / "results"), list(envs), settings, episodes,
+                              str(out or self.out))
+        with open(self.tmp / "check.csv", newline="") as f:
+            return {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
+
+
+@pytest.fixture
+def check(checked_runs, tmp_path, monkeypatch):
+    return Check(checked_runs, tmp_path, monkeypatch)
+
+
+def test_start_state_check_scores_no_run_short_of_the_studys_budget(checked_runs, tmp_path,
+                                                                    monkeypatch):
+    from experiments import start_state_check as check
+    shutil.copytree(checked_runs, tmp_path / "results")
     out = tmp_path / "check.md"
     check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
     assert not out.exists()  # tiny runs, short of the study's budget: not study policies
-    import plot  # the one rule of a finished run, and the study's budget in it
-    monkeypatch.setattr(plot, "STUDY_STEPS", tiny_config().total_steps)
-    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(out))
-    with open(tmp_path / "check.csv", newline="") as f:
-        rows = {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
+
+
+def test_start_state_check_scores_each_finished_run_once(check):
+    rows = check.rows()
     assert set(rows) == {("trpo", "0", "other"), ("trpo", "1", "confirmation"),
                          ("trpo_ou_start", "0", "other")}
-    table = out.read_text()
+    table = check.out.read_text()
     assert "| Pendulum-v1 | trpo | confirmation | 1 |" in table
     one_seed = next(line for line in table.splitlines() if "| trpo | confirmation |" in line)
     assert "+-" not in one_seed  # one seed has no spread: not "+- 0"
     assert "| Pendulum-v1 | trpo | other | 0 |" in table
     start = rows[("trpo_ou_start", "0", "other")]  # its own warm-up moves its starts
     assert start["plain_return"] != start["warmup_return"]
-    alone = tmp_path / "confirmation.md"
-    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(alone), True)
+    alone = check.tmp / "confirmation.md"
+    check.check.score_runs(str(check.tmp / "results"), ["Pendulum-v1"], None, 1, str(alone),
+                           True)
     assert "| other |" not in alone.read_text() and "| confirmation |" in alone.read_text()
-    record = (tmp_path / "check.csv").read_text(), table
-    scored, real_score = [], check.score
-    monkeypatch.setattr(check, "score", lambda *a: scored.append(a) or real_score(*a))
-
-    def check_again(settings=None, episodes=1):
-        check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], settings, episodes,
-                         str(out))
-        with open(tmp_path / "check.csv", newline="") as f:
-            return {(r["setting"], r["seed"], r["group"]): r for r in csv.DictReader(f)}
     # a pass over one setting: nothing rescored (every run's row holds), no row lost
-    check_again(["trpo_ou_start"])
-    assert not scored and ((tmp_path / "check.csv").read_text(), out.read_text()) == record
+    check.rows()
+    record, check.scored[:] = ((check.tmp / "check.csv").read_text(), table), []
+    check.rows(["trpo_ou_start"])
+    assert not check.scored
+    assert ((check.tmp / "check.csv").read_text(), check.out.read_text()) == record
     with pytest.raises(trpo_ou.UserError, match="holds runs scored with --episodes 1"):
-        check_again(episodes=2)  # one table, one number of episodes
+        check.rows(episodes=2)  # one table, one number of episodes
+    assert len(check.rows(envs=["Pendulum-v1"] * 2)) == 3  # an env given twice: once
+
+
+def test_start_state_check_on_a_fresh_clone_and_on_a_new_version_of_the_scoring(check,
+                                                                                monkeypatch):
+    rows, results = check.rows(), check.results
     # a fresh clone: no checkpoint.pt; seed 0 is scored from the policy_seed0.pt git keeps,
     # seed 1 keeps its row of the .csv
     os.replace(results / "trpo" / "seed0" / "checkpoint.pt", results / "trpo" / "policy_seed0.pt")
     os.remove(results / "trpo" / "seed1" / "checkpoint.pt")
-    again = check_again()
+    again = check.rows()
     assert set(again) == set(rows)
     assert again[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
     assert again[("trpo", "1", "confirmation")] == rows[("trpo", "1", "confirmation")]
     # a new version of the scoring: seed 0 is scored again (git keeps its policy); seed 1,
     # whose checkpoint is gone, keeps its row in the record but leaves the table
-    monkeypatch.setattr(check, "SCORING", "2")
-    scored.clear()
-    again = check_again()
-    assert sorted(a[0] for a in scored) == [str(results / "trpo" / "policy_seed0.pt"), str(
+    monkeypatch.setattr(check.check, "SCORING", "2")
+    check.scored.clear()
+    again = check.rows()
+    assert sorted(a[0] for a in check.scored) == [str(results / "trpo" / "policy_seed0.pt"), str(
         results / "trpo_ou_start" / "seed0" / "checkpoint.pt")]  # what has a policy still
     assert again[("trpo", "0", "other")]["scoring"] == "2"
     assert again[("trpo", "1", "confirmation")] == rows[("trpo", "1", "confirmation")]
-    assert "| trpo | confirmation |" not in out.read_text()
-    assert "| trpo | other | 0 |" in out.read_text()
-    monkeypatch.setattr(check, "SCORING", "1")
-    assert check_again() == rows  # back at version 1: every row as the first pass made it
+    assert "| trpo | confirmation |" not in check.out.read_text()
+    assert "| trpo | other | 0 |" in check.out.read_text()
+    monkeypatch.setattr(check.check, "SCORING", "1")
+    assert check.rows() == rows  # back at version 1: every row as the first pass made it
     # a record from before the scoring column: its rows are of version 0
-    lines = (tmp_path / "check.csv").read_text().splitlines()
-    (tmp_path / "check.csv").write_text("\n".join(line.rsplit(",", 1)[0] for line in lines))
-    again = check_again()
+    lines = (check.tmp / "check.csv").read_text().splitlines()
+    (check.tmp / "check.csv").write_text("\n".join(line.rsplit(",", 1)[0] for line in lines))
+    again = check.rows()
     assert again[("trpo", "1", "confirmation")]["scoring"] == "0"  # its checkpoint is gone
     assert again[("trpo", "0", "other")] == rows[("trpo", "0", "other")]  # scored again
-    assert "| trpo | confirmation |" not in out.read_text()
+    assert "| trpo | confirmation |" not in check.out.read_text()
     seed1 = results / "trpo" / "seed1" / "checkpoint.pt"
     os.replace(results / "trpo" / "policy_seed0.pt", seed1)  # its policy is back: scored again
-    assert check_again()[("trpo", "1", "confirmation")]["scoring"] == "1"
-    os.replace(seed1, results / "trpo" / "policy_seed0.pt")
-    assert "| trpo | confirmation | 1 |" in out.read_text()
+    assert check.rows()[("trpo", "1", "confirmation")]["scoring"] == "1"
+    assert "| trpo | confirmation | 1 |" in check.out.read_text()
+
+
+def test_start_state_check_drops_the_row_of_a_run_that_changed(check):
+    rows, results = check.rows(), check.results
     # another run in seed1/ (its progress.csv ends on another evaluation): its old row goes
     progress = results / "trpo" / "seed1" / "progress.csv"
     lines = progress.read_text().splitlines()
     last = dict(zip(lines[0].split(","), lines[-1].split(",")))
     last["eval_return"] = "-1.5"
     progress.write_text("\n".join([*lines[:-1], ",".join(last.values())]) + "\n")
-    assert set(check_again()) == {("trpo", "0", "other"), ("trpo_ou_start", "0", "other")}
-    for name in ("check.csv", "check.md"):  # afresh: seed 0 from policy_seed0.pt, seed 1 gone
-        (tmp_path / name).unlink()
-    assert check_again()[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
-    check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"] * 2, None, 1, str(out))
-    assert len((tmp_path / "check.csv").read_text().splitlines()) == 1 + 2  # an env given twice
-    record = (tmp_path / "check.csv").read_text()
-    (tmp_path / "check.csv").write_text(record.replace(",other,", ",other,x", 1))
-    with pytest.raises(trpo_ou.UserError, match="check.csv line 2 is not a row of this check"):
-        check_again()
+    os.remove(results / "trpo" / "seed1" / "checkpoint.pt")  # and no policy to score again
+    assert set(check.rows()) == {("trpo", "0", "other"), ("trpo_ou_start", "0", "other")}
+    for name in ("check.csv", "check.md"):  # afresh: seed 1 gone
+        (check.tmp / name).unlink()
+    assert check.rows()[("trpo", "0", "other")] == rows[("trpo", "0", "other")]
+
+
+def test_start_state_check_refuses_damaged_records_and_a_policy_of_another_env(check):
+    record = (check.rows(), (check.tmp / "check.csv").read_text())[1]
+    (check.tmp / "check.csv").write_text(record.replace(",other,", ",other,x", 1))
+    with pytest.raises(trpo_ou.UserError, match=r"check.csv line \d is not a row of this check"):
+        check.rows()
     legacy = "\n".join(",".join(r.split(",")[:8]) for r in record.splitlines()) + "\n"
-    (tmp_path / "check.csv").write_text(legacy)  # a table from before the record's columns
+    (check.tmp / "check.csv").write_text(legacy)  # a table from before the record's columns
     with pytest.raises(trpo_ou.UserError, match="lacks episodes, final_eval"):
-        check_again()
-    assert (tmp_path / "check.csv").read_text() == legacy  # refused, not overwritten
-    (tmp_path / "check.csv").unlink()
+        check.rows()
+    assert (check.tmp / "check.csv").read_text() == legacy  # refused, not overwritten
+    (check.tmp / "check.csv").unlink()
     with pytest.raises(trpo_ou.UserError, match="check.md has no record beside it"):
-        check_again()  # a table alone is not overwritten either
-    new = tmp_path / "new.md"
+        check.rows()  # a table alone is not overwritten either
+    new = check.tmp / "new.md"
     for damaged in (b"", b"\xff\xfe\x00 not a csv"):  # empty (it read a closed file), binary
-        (tmp_path / "new.csv").write_bytes(damaged)
+        (check.tmp / "new.csv").write_bytes(damaged)
         with pytest.raises(trpo_ou.UserError, match="new.csv is not a record of this check"):
-            check.score_runs(str(tmp_path / "results"), ["Pendulum-v1"], None, 1, str(new))
-    (tmp_path / "new.csv").unlink()
-    other = tmp_path / "results" / "InvertedPendulum-v5" / "trpo"  # a Pendulum-v1 policy there
+            check.rows(out=new)
+    (check.tmp / "new.csv").unlink()
+    results = check.results
+    other = check.tmp / "results" / "InvertedPendulum-v5" / "trpo"  # a Pendulum-v1 policy there
     shutil.copytree(results / "trpo" / "seed0", other / "seed0")
-    shutil.copy(results / "trpo" / "policy_seed0.pt", other / "policy_seed0.pt")
+    shutil.copy(results / "trpo" / "seed0" / "checkpoint.pt", other / "policy_seed0.pt")
+    os.remove(other / "seed0" / "checkpoint.pt")
     with pytest.raises(trpo_ou.UserError, match="policy_seed0.pt holds a policy for "
                        "Pendulum-v1, not for InvertedPendulum-v5"):
-        check.score_runs(str(tmp_path / "results"), ["InvertedPendulum-v5"], None, 1, str(new))
+        check.rows(envs=["InvertedPendulum-v5"], out=new)
     (other / "seed0" / "config.json").write_text("{")  # damaged: skipped with a note
-    check.score_runs(str(tmp_path / "results"), ["InvertedPendulum-v5"], None, 1, str(new))
+    check.check.score_runs(str(check.tmp / "results"), ["InvertedPendulum-v5"], None, 1,
+                           str(new))
     assert not new.exists()
 
 
