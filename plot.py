@@ -345,12 +345,14 @@ def smooth_window(n, window=5):
 
 
 def smooth(steps, values):
-    """Trailing moving average over smooth_window iterations: training returns are noisy."""
+    """Trailing mean over the last smooth_window iterations, over fewer at the start, so
+    that a curve begins at the first iteration: training returns are noisy."""
     if not len(values):  # e.g. the peer, whose progress.csv may hold no training return
         return steps, values
-    window = smooth_window(len(values))
-    kernel = np.ones(window) / window
-    return steps[window - 1:], np.convolve(values, kernel, mode="valid")
+    sums = np.concatenate([[0.0], np.cumsum(values, dtype=float)])
+    end = np.arange(1, len(values) + 1)
+    start = np.maximum(0, end - smooth_window(len(values)))
+    return steps, (sums[end] - sums[start]) / (end - start)
 
 
 def band(curves):

@@ -2100,6 +2100,9 @@ def test_the_training_panel_says_how_many_iterations_it_averages(user_runs, monk
                                       "training return",
                                       "training return (smoothed, 1-2 iterations)"]
     assert plot.smooth_window(100) == 5 and plot.smooth_window(9) == 4  # the study's runs: 5
+    steps, smoothed = plot.smooth(np.arange(6.0), np.array([1.0, 2, 3, 4, 5, 12]))
+    assert steps.tolist() == list(range(6))  # from the first iteration on, window 3
+    assert np.allclose(smoothed, [1, 1.5, 2, 3, 4, 7])
     plot.draw_runs([user_runs / "trpo0"], tmp_path)
     plot.draw_runs([user_runs], tmp_path)
     assert [t.split("\n")[0] for t in suptitles[-2:]] == ["Pendulum-v1: 1 run of 1 setting",
