@@ -75,13 +75,23 @@ def test_welch_test_against_scipy():
 
 
 @pytest.mark.slow
-def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
+def test_plot_builds_the_confirmation_table_and_figures(tmp_path, monkeypatch):
     results, figures = tmp_path / "results", tmp_path / "figures"
     trpo = [3600, 4200, 3900, 4600, 4200]  # mean 4,100, std 370: p about 0.02
     for k, final in zip(range(10, 15), trpo):  # the confirmation seeds of Walker2d-v5
         fake_run(results, "Walker2d-v5", "trpo", k, final)
         fake_run(results, "Walker2d-v5", "start_p0.25", k, trpo[(k + 2) % 5] + 700)
     fake_run(results, "Walker2d-v5", "rho0.5", 10, 900, total=2_000_000)  # still running
+    drawn, save = {}, figures_py.save
+
+    def kept(fig, path):  # what each figure draws, then the file as usual
+        drawn[Path(path).name] = [(ax.get_title(), [line.get_label() for line in ax.lines],
+                                   [c.get_offsets()[:, 1].tolist() for c in ax.collections
+                                    if type(c).__name__ == "PathCollection"])
+                                  for ax in fig.axes]
+        save(fig, path)
+    monkeypatch.setattr(figures_py, "save", kept)  # its strips
+    monkeypatch.setattr(plot, "save", kept)  # its curves, plot.py's plot_curves
     figures_py.main(["--results", str(results), "--figures", str(figures)])
     report.main(["--results", str(results), "--out", str(figures / "results_table.md")])
     table = (figures / "results_table.md").read_text()
@@ -98,7 +108,12 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path):
     assert "over the 10 pre-declared comparisons" in confirm and "1 can be tested" in confirm
     assert "| Walker2d-v5 | rho0.5 |" in confirm and "| 900 | 900 | 0/1 |" in confirm
     for name in ("confirmation_Walker2d-v5.png", "confirmation_final_Walker2d-v5.png"):
-        assert (figures / name).stat().st_size > 10_000
+        assert (figures / name).exists()
+    curves = drawn["confirmation_Walker2d-v5.png"][0]  # the eval panel: a line per setting
+    assert [label for label in curves[1] if not label.startswith("_")] == [
+        "TRPO (n=5)", "rho0.5 (n=1)", "start_p0.25 (n=5)"]
+    strips = drawn["confirmation_final_Walker2d-v5.png"][0]  # a dot per seed's final eval
+    assert strips[2][:2] == [trpo, [trpo[(k + 2) % 5] + 700 for k in range(10, 15)]]
     # a family whose every comparison has finished runs: no interim mark, no "so far"
     # (confirmation_tests keeps the finished runs itself)
     family = {"envs": ["Walker2d-v5"], "comparisons": [["start_p0.25", "trpo"]]}
