@@ -605,8 +605,8 @@ class Sampler:
     def warmup_steps_taken(self):
         return self.warmup.steps_taken if self.warmup else 0  # [OU]
 
-    def ready(self, policy, obs_norm):  # the next batch's policy is final: Workers starts it
-        pass
+    def ready(self, policy, obs_norm):  # the next batch's policy is final (Workers: start it,
+        pass  # and take back the critic they fitted)
 
     def collect(self, policy, obs_norm, n):
         """n agent steps with the current policy: a Batch, and the returns and lengths of
@@ -770,7 +770,7 @@ class Trainer:
             actions_t = torch.as_tensor(batch.actions, dtype=torch.float32)
             stats = trpo_update(self.policy, obs, actions_t, advantages_t, **self.trpo_settings)
             stats["nonfinite"] += not fit
-            self.sampler.ready(self.policy, self.obs_norm)  # (the next batch may start now)
+            self.sampler.ready(self.policy, self.obs_norm)  # (parallel: next batch, critic back)
             with torch.no_grad():
                 value_loss = ((self.value(obs).squeeze(-1) - returns_t) ** 2).mean().item()
             row = {"iteration": self.iteration, "env_steps": self.env_steps,
