@@ -547,6 +547,14 @@ def main(argv=None):
         p.error("RUN_DIR and --results do not go together: --results is the study's folder")
     if args.figures is not None and not args.figures.strip():
         p.error("--figures: an empty path")
+    drawing("plot.py", args.figures, lambda: draw_runs(args.runs, args.figures) if args.runs
+            else draw_paper(Path(args.results or "results"), Path(args.figures or "figures")))
+
+
+def drawing(script, figures, draw):
+    """Run ``draw()`` as a command's whole work: a bad input or an OS error (a full disk) is
+    one line and exit 1, a stop signal one line and 128 + its number; every file written is
+    whole (write_file), the others as they were."""
     stop = []
 
     def on_signal(signum, frame):  # SIGINT or SIGTERM: one line, exit 128 + its number
@@ -554,16 +562,13 @@ def main(argv=None):
         raise KeyboardInterrupt
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        if args.runs:
-            draw_runs(args.runs, args.figures)
-        else:
-            draw_paper(Path(args.results or "results"), Path(args.figures or "figures"))
+        draw()
     except OSError as e:  # a folder that cannot be written, a full disk: the old files stay
-        sys.exit(f"plot.py: error: {e.strerror or e}: {e.filename or args.figures}")
+        sys.exit(f"{script}: error: {e.strerror or e}: {e.filename or figures}")
     except BadInput as e:
-        sys.exit(f"plot.py: error: {e}")
+        sys.exit(f"{script}: error: {e}")
     except KeyboardInterrupt:
-        print("plot.py: interrupted; every file it wrote is whole, the others as they were",
+        print(f"{script}: interrupted; every file it wrote is whole, the others as they were",
               file=sys.stderr)
         raise SystemExit(128 + (stop[0] if stop else signal.SIGINT)) from None
     finally:

@@ -1819,7 +1819,7 @@ def test_the_algorithm_half_calls_nothing_below_the_plumbing_banner():
         source = f.read()
     banner = source.index("\n# PLUMBING")
     first = source[:banner].rsplit("\n", 1)[0]  # up to the ==== line above the banner
-    assert first.count("\n") <= 820  # 780 before --workers (Segments, ready, the orders)
+    assert first.count("\n") <= 815  # 780 before --workers (Segments, ready, fit_critic)
     below = {node.name for node in ast.parse(source).body[0:]
              if isinstance(node, (ast.FunctionDef, ast.ClassDef))
              and node.lineno > first.count("\n") + 1}

@@ -21,12 +21,7 @@ x an OU process, and begin the episode there. 2. Exploration (eq. 5): the env re
 a_t + x_t, not the policy's a_t; the batch stores a_t, so TRPO's ratios are exact for the
 policy's own density (but the OU state x_t is hidden from V(s): with part 2 GAE runs on a
 non-Markov env, and its advantages are not unbiased). The OU process (eq. 6-7, and the typo
-in eq. 4 and 7) is ``ou_noise.py``.
-
-    python trpo_ou.py --env Walker2d-v5 --ou          # TRPO + OU strategy, 1M steps
-    python trpo_ou.py --env Walker2d-v5               # plain TRPO
-    python trpo_ou.py --resume runs/RUN_DIR           # continue a stopped run
-    python trpo_ou.py --eval runs/RUN_DIR --video walker.gif
+in eq. 4 and 7) is ``ou_noise.py``. Usage: ``python trpo_ou.py --help`` (its examples).
 """
 
 import os

@@ -41,6 +41,7 @@ from plot import (
     BadInput,
     band,
     draw_paper,
+    drawing,
     final_eval,
     final_train,
     label,
@@ -397,25 +398,8 @@ def main(argv=None):
         p.error("--last must be at least 1")
     if not args.figures.strip():
         p.error("--figures: an empty path")
-    stop = []
-
-    def on_signal(signum, frame):  # SIGINT or SIGTERM: one line, exit 128 + its number
-        stop.append(signum)
-        raise KeyboardInterrupt
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        draw_study(Path(args.results), Path(args.figures), args.last)
-    except OSError as e:  # a folder that cannot be written, a full disk: the old files stay
-        sys.exit(f"figures.py: error: {e.strerror or e}: {e.filename or args.figures}")
-    except BadInput as e:
-        sys.exit(f"figures.py: error: {e}")
-    except KeyboardInterrupt:
-        print("figures.py: interrupted; every file it wrote is whole, the others as they were",
-              file=sys.stderr)
-        raise SystemExit(128 + (stop[0] if stop else signal.SIGINT)) from None
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+    drawing("figures.py", args.figures,
+            lambda: draw_study(Path(args.results), Path(args.figures), args.last))
 
 
 if __name__ == "__main__":
