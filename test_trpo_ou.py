@@ -1660,6 +1660,20 @@ def test_a_zero_action_warm_up_is_not_refused():  # --ou-start --ou-sigma 0: the
     trpo_ou.check_bounds(trpo_ou.Config(ou_start=True, ou_sigma=0.0))
 
 
+def test_a_run_checks_its_settings_once_and_makes_two_envs(tmp_path, monkeypatch):
+    made, checked = [], []
+    make_env, check_bounds = trpo_ou.make_env, trpo_ou.check_bounds
+    monkeypatch.setattr(trpo_ou, "make_env", lambda *a, **k: made.append(a) or make_env(*a, **k))
+    monkeypatch.setattr(trpo_ou, "check_bounds", lambda cfg: checked.append(1) or check_bounds(cfg))
+    out = run_main("--env", "Pendulum-v1", "--logdir", tmp_path / "run", "--quiet",
+                   *TINY_FLAGS.split(), "--total-steps", "100", "--no-overlap")
+    assert out.returncode == 0, out.stderr
+    assert len(made) == 2 and len(checked) == 1  # the training env and the evaluation env
+    with pytest.raises(trpo_ou.UserError, match="at most 1,000"):  # a script's run: checked too
+        trpo_ou.train(tiny_config(cg_iters=10 ** 5), str(tmp_path / "script"))
+    assert not (tmp_path / "script").exists()
+
+
 def test_trainer_from_a_script_runs_on_one_thread():
     torch.set_num_threads(2)
     try:

@@ -713,16 +713,16 @@ COLUMNS = ["iteration", "env_steps", "warmup_steps", "episodes", "train_return",
 
 
 class Trainer:
-    """All training state; ``run()`` is the training loop. It sets torch to one thread (small
-    nets: more are slower) and seeds torch with cfg.seed. It checks only cfg.validate()."""
+    """All training state; ``run()`` is the training loop (``eval_env``: make_env(cfg.env) if
+    made). It sets torch to one thread (small nets: faster), seeds it, checks cfg.validate()."""
 
-    def __init__(self, cfg):
+    def __init__(self, cfg, eval_env=None):
         cfg.validate()
         self.cfg = cfg
         torch.set_num_threads(1)
         torch.manual_seed(cfg.seed)
         self.sampler, self.rng = make_sampler(cfg, np.random.SeedSequence(cfg.seed))
-        self.eval_env = make_env(cfg.env)
+        self.eval_env = eval_env or make_env(cfg.env)
         obs_dim = self.eval_env.observation_space.shape[0]
         act_dim = self.eval_env.action_space.shape[0]
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes, cfg.log_std_init)
@@ -899,14 +899,22 @@ def check_memory(cfg, obs_dim, act_dim):
                         f"than half of this machine's {total / 2 ** 30:.1f} GiB")
 
 
-def guarded_trainer(cfg):
-    """The Trainer of ``cfg``, once the guards above pass (before its first batch)."""
+def check_config(cfg):
+    """The guards of a run's settings, in the order a user reads their refusals: the env id
+    (a typo first), then each setting (validate), then the budget and the parts (bounds)."""
+    check_env_id(cfg.env)
     cfg.validate()
     check_bounds(cfg)
+
+
+def guarded_trainer(cfg, checked=False):
+    """The Trainer of ``cfg``, once the guards above pass (before its first batch);
+    ``checked``: check_config has passed already (config_of, load_checkpoint)."""
+    if not checked:
+        check_config(cfg)
     env = make_env(cfg.env)  # its spaces size the networks: checked before they are made
     check_memory(cfg, env.observation_space.shape[0], env.action_space.shape[0])
-    env.close()
-    return Trainer(cfg)
+    return Trainer(cfg, eval_env=env)  # the env made once: it evaluates
 
 
 # ------------------------------------------ the training state, for a bit-for-bit resume
@@ -1444,8 +1452,7 @@ def load_checkpoint(path):
     try:
         cfg = saved_config(ckpt["config"])
         ckpt["policy"], ckpt["obs_norm"], ckpt["counters"]  # present?
-        cfg.validate()  # the settings it would run with
-        check_bounds(cfg)
+        check_config(cfg)  # the settings it would run with
     except UserError as e:
         raise UserError(f"checkpoint {path} holds a bad setting: {e}") from None
     except CHECKPOINT_ERRORS as e:
@@ -1497,7 +1504,7 @@ def resume_trainer(run_dir, total_steps=None):
                             f"{said[name]!r}, its checkpoint {saved[name]!r}: the run trains "
                             f"with the checkpoint's; set config.json back to it")
     cfg.total_steps = max(cfg.total_steps, said["total_steps"])
-    trainer = guarded_trainer(cfg)
+    trainer = guarded_trainer(cfg, checked=True)  # by load_checkpoint
     try:
         load_state(trainer, ckpt)
     except (*CHECKPOINT_ERRORS, ImportError) as e:
@@ -2067,8 +2074,9 @@ PART_OF = {**dict.fromkeys(("warmup_steps", "warmup_prob", "warmup_retries", "wa
            **dict.fromkeys(("ou_theta", "ou_sigma", "ou_dt", "ou_x0"), ("ou_start", "ou_explore"))}
 
 
-def config_of(given):
-    """The validated Config of the training flags in ``given`` (build_parser's namespace)."""
+def config_of(given, check=True):
+    """The Config of the training flags in ``given`` (build_parser's namespace), checked
+    (check_config) unless ``check`` is false: main() leaves that to train()."""
     base = DEFAULTS.get(given.get("defaults", Config.defaults), {})  # validate() names a bad one
     cfg = Config(**{**base, **{f.name: given[f.name] for f in dataclasses.fields(Config)
                                if f.name in given}})
@@ -2078,9 +2086,8 @@ def config_of(given):
         if name in given and not any(getattr(cfg, part) for part in parts):
             needs = " or ".join("--" + p.replace("_", "-") for p in (*parts, "ou"))
             raise UserError(f"--{name.replace('_', '-')} does nothing without {needs}")
-    check_env_id(cfg.env)  # a typo first: before the budget's checks
-    cfg.validate()
-    check_bounds(cfg)
+    if check:
+        check_config(cfg)
     return cfg
 
 
@@ -2113,7 +2120,6 @@ def main(argv=None):
     try:
         given = vars(build_parser().parse_args(negative_values(sys.argv[1:] if argv is None
                                                                else argv)))
-        torch.set_num_threads(1)  # small nets: threads only add overhead and non-determinism
         check_flags(given)
         check_gl()
         if PENDING:  # swallowed inside an import (mujoco's, say): stop all the same
@@ -2124,7 +2130,7 @@ def main(argv=None):
             train(None, given["resume"], resume=True, quiet="quiet" in given,
                   total_steps=given.get("total_steps"), overlap=given.get("overlap"))
         else:
-            cfg = config_of(given)
+            cfg = config_of(given, check=False)  # train() checks it, before writing anything
             run_dir = given.get("logdir") or os.path.join(
                 "runs", f"{cfg.env}_{cfg.variant}_seed{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
             train(cfg, run_dir, overwrite="overwrite" in given, quiet="quiet" in given,
