@@ -43,9 +43,8 @@ matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend
 
 # --------------------------------------------------------------------------- settings, labels
 ROOT = Path(__file__).resolve().parent
-STUDY = ROOT / "experiments"  # read as data only: the declarations of its groups (JSON)
+STUDY = ROOT / "experiments"  # read as data only: its groups.json
 STUDY_STEPS = 1_000_000  # the budget of every run of the study (experiments/reproduce.py's)
-ENVS = ("Walker2d-v5", "Humanoid-v5")
 PEER = "sb3_trpo"  # benchmarks/sb3_trpo.py, sb3-contrib's TRPO
 V2 = "_v2"  # suffix of a setting at the v2 defaults
 LABELS = {"trpo": "TRPO", "trpo_ou": "TRPO + OU", "trpo_ou_start": "TRPO + OU start states only",
@@ -138,12 +137,18 @@ def ordered(keys, first):
     return [k for k in first if k in keys] + sorted(set(keys) - set(first))
 
 
+def shown(path):
+    """A path as messages give it: relative to the working folder where it lies inside."""
+    rel = os.path.relpath(os.path.abspath(path))
+    return str(path) if rel.startswith("..") else rel
+
+
 def read_json(path):
     """The JSON of ``path``; one that does not parse is a BadInput that names it."""
     try:
         return json.loads(Path(path).read_text())
     except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
-        raise BadInput(f"{path} is damaged: {e}") from None
+        raise BadInput(f"{shown(path)} is damaged: {e}") from None
 
 
 # --------------------------------------------------------------------------- loading runs
@@ -159,17 +164,18 @@ class Run:
     train_steps: np.ndarray  # rows where a training episode finished
     train_return: np.ndarray
     where: str = ""          # its run directory, for a run outside the study's layout
+    budget: float = None     # config.json's total_steps (None: unreadable)
 
     @property
     def name(self):
         return self.where or f"{self.env}/{self.setting}/seed{self.seed}"
 
 
-def read_progress(path, strict=False):
-    """(env_steps, train_return, eval_return) of each row of a progress.csv, NaN for empty
-    cells or a missing column (the peer's has fewer columns than ours; older ones lack some).
-    A row that does not parse (cut short, or not a number) is dropped (the study's runs may be
-    being written), or with ``strict`` is a BadInput that names its line."""
+def read_progress(path, strict=False, columns=("train_return", "eval_return")):
+    """(env_steps, *columns) of each row of a progress.csv, the one reader of a run's rows:
+    NaN for empty cells or a missing column (the peer's has fewer columns than ours; older
+    ones lack some). A row that does not parse (cut short, or not a number) is dropped (the
+    study's runs may be being written), or with ``strict`` is a BadInput naming its line."""
     def num(row, col, name):
         text = row[col[name]].strip() if name in col else ""
         return float(text) if text else math.nan
@@ -186,14 +192,32 @@ def read_progress(path, strict=False):
                 if len(row) != len(header):  # a line cut short by a run still writing
                     raise ValueError(f"{len(row)} cells, the header has {len(header)}")
                 step = float(row[col["env_steps"]])
-                values = (step, num(row, col, "train_return"), num(row, col, "eval_return"))
+                values = (step, *(num(row, col, name) for name in columns))
             except (ValueError, KeyError) as e:
                 if strict:
                     raise BadInput(f"{path}, line {reader.line_num} is damaged ({e})") from None
                 continue
             if not rows or step > rows[-1][0]:  # keep env_steps strictly increasing
                 rows.append(values)
-    return np.array(rows, dtype=float).reshape(-1, 3)
+    return np.array(rows, dtype=float).reshape(-1, 1 + len(columns))
+
+
+def last_step(run_dir):
+    """env_steps of the last complete row of run_dir/progress.csv; 0 if none (or no file)."""
+    try:
+        rows = read_progress(Path(run_dir) / "progress.csv", columns=())
+    except OSError:
+        return 0
+    return int(rows[-1, 0]) if len(rows) else 0
+
+
+def read_budget(run_dir):
+    """config.json's total_steps of a run, or None where it cannot be read."""
+    try:
+        total = read_json(Path(run_dir) / "config.json")["total_steps"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return None if isinstance(total, bool) or not isinstance(total, (int, float)) else total
 
 
 def finished(last_step, budget, study=False):
@@ -203,11 +227,11 @@ def finished(last_step, budget, study=False):
     return last_step >= (max(budget or 0, STUDY_STEPS) if study else budget)
 
 
-def make_run(env, setting, seed, rows, total, where=""):
+def make_run(env, setting, seed, rows, total, where="", study=False):
     has_eval, has_train = ~np.isnan(rows[:, 2]), ~np.isnan(rows[:, 1])
-    return Run(env, setting, seed, rows[-1, 0], not finished(rows[-1, 0], total),
-               rows[has_eval, 0],
-               rows[has_eval, 2], rows[has_train, 0], rows[has_train, 1], where)
+    return Run(env, setting, seed, rows[-1, 0], not finished(rows[-1, 0], total, study),
+               rows[has_eval, 0], rows[has_eval, 2], rows[has_train, 0], rows[has_train, 1],
+               where, total)
 
 
 def load_runs(results):
@@ -224,18 +248,14 @@ def load_runs(results):
         if np.isnan(rows[:, 2]).all():
             no_eval.append(name)
             continue
-        try:  # the budget tells a finished run from one still training
-            total = json.loads((run_dir / "config.json").read_text())["total_steps"]
-            if isinstance(total, bool) or not isinstance(total, (int, float)):
-                raise TypeError(f"total_steps {total!r}")
-        except (OSError, ValueError, KeyError, TypeError):
-            total = None
+        total = read_budget(run_dir)  # the budget tells a finished run from one training
+        if total is None:
             warn(f"run {name} has no readable config.json: finished once it reaches the "
                  f"study's {STUDY_STEPS:,} steps")
         if total is not None and total < STUDY_STEPS:  # a quick check, say
             short.append(name)
-        runs.append(make_run(run_dir.parts[-3], run_dir.parts[-2], seed, rows,
-                             max(total or 0, STUDY_STEPS)))  # finished(..., study=True)
+        runs.append(make_run(run_dir.parts[-3], run_dir.parts[-2], seed, rows, total,
+                             study=True))
     running = [r.name for r in runs if r.in_progress and r.name not in short]  # said once
     for names, what in ((no_eval, "have no evaluation yet, skipped"),
                         (short, (f"have a budget below the study's {STUDY_STEPS:,} steps, "
@@ -373,16 +393,22 @@ def band(curves):
 
 
 # --------------------------------------------------------------------------- the study's groups
-# experiments/reproduce.py's groups that the figures draw, as (env, setting) -> seeds, written
-# out so that this file runs no code of experiments/ (experiments/test_report.py checks that
-# they are reproduce.py's); the pre-declared groups come from their declarations.
-def cells(envs, settings, seeds):
-    return {(env, s): list(seeds) for env in envs for s in settings}
+def group_runs(study, name):
+    """The (env, setting, seed) runs, in order, of a group that experiments/groups.json
+    (``study``, read) spells out: envs x settings x seeds per entry, where a name in envs or
+    settings is one of its lists. experiments/reproduce.py runs these; the figures draw them."""
+    def named(value, kind):
+        return study[kind][value] if isinstance(value, str) else value
+    return [(env, s, k) for c in study["groups"][name]["cells"] for env in named(c["envs"], "envs")
+            for s in named(c["settings"], "settings") for k in c["seeds"]]
 
 
-PAPER = {**cells(["Walker2d-v5"], ["trpo", "trpo_ou"], range(10)),
-         **cells(["Humanoid-v5"], ["trpo", "trpo_ou"], range(5))}
-PEER_CELLS = cells(ENVS, [PEER], range(3))
+def cells_of(runs):
+    """(env, setting) -> seeds, in the runs' order, of (env, setting, seed) triples."""
+    out = {}
+    for env, setting, seed in runs:
+        out.setdefault((env, setting), []).append(seed)
+    return out
 
 
 def pick(runs, cells):
@@ -617,8 +643,10 @@ def draw_paper(results, figures, runs=None):
                            "plot.py RUN_DIR ...)")
     figures = out_folder(figures)
     plot_noise_figures(figures)  # needs no results
+    study = read_json(STUDY / "groups.json")  # the paper's groups and the peer's, as data
+    cells = cells_of(group_runs(study, "paper") + group_runs(study, "peer"))
     for env, name in PAPER_FIGURES.items():
-        paper = pick([r for r in runs if r.env == env], {**PAPER, **PEER_CELLS})
+        paper = pick([r for r in runs if r.env == env], cells)
         if paper:
             plot_curves(env, paper, figures / name, f"{env}: TRPO with and without the OU "
                         f"strategy (the paper's Figure {6 if env == 'Walker2d-v5' else 7})")

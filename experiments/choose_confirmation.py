@@ -45,18 +45,14 @@ PARTS = {  # part -> candidates, the committed setting first
 SHARED = ("sigma", "dt", "x0")  # --ou-X: both parts' OU settings; --warmup-X: part 1's own
 
 
-def finished(run, results):
-    """At the budget, not extended past it, and ending with an evaluation that is a number."""
-    path = os.path.join(results, run.env, run.setting, f"seed{run.seed}", "config.json")
-    try:
-        with open(path) as f:
-            total = json.load(f)["total_steps"]
-    except (OSError, ValueError, KeyError):
-        return False
-    return total == BUDGET and run.last_step >= BUDGET and run.eval_steps[-1] == run.last_step
+def counts(run):
+    """A run the choice counts: finished (plot.finished) at its budget, BUDGET and not
+    extended past it, and ending with an evaluation."""
+    return (not run.in_progress and run.budget == BUDGET
+            and run.eval_steps[-1] == run.last_step)
 
 
-def scores(runs, results):
+def scores(runs):
     """setting -> (mean final eval, mean final training return, runs finished at BUDGET)."""
     out = {}
     for setting in (s for candidates in PARTS.values() for s in candidates):
@@ -65,7 +61,7 @@ def scores(runs, results):
         trains = [plot.final_train(r) for r in rs]
         out[setting] = (sum(evals) / len(rs) if rs else math.nan,
                         sum(trains) / len(rs) if rs else math.nan,
-                        sum(finished(r, results) for r in rs))
+                        sum(counts(r) for r in rs))
     return out
 
 
@@ -134,7 +130,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):
         sys.exit(f"choose_confirmation.py: error: --results {args.results} is not a folder")
-    score = scores(plot.load_runs(args.results), args.results)
+    score = scores(plot.load_runs(args.results))
     for part, candidates in PARTS.items():
         print(f"{part}:")
         for s in ranked(candidates, score):

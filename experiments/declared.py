@@ -9,7 +9,6 @@ import numpy as np
 
 from experiments import reproduce
 from experiments.figures import (
-    cells_of,
     replication_runs,
     suite_ou_finals,
 )
@@ -24,8 +23,8 @@ from experiments.tables import (
     table,
 )
 from plot import (
-    PAPER,
     WALKS,
+    cells_of,
     final_eval,
     label,
     pick,
@@ -151,7 +150,8 @@ def v1_answers(runs, last):
     """{(env, setting): (verdict, its text)} of the study at the v1 defaults, for the settings
     of experiments/suite_ou.json: the paper's strategy from the paper group (its one test per
     env, Welch), the repair from the confirmation (Holm over its family), on finished runs."""
-    finished, paper, answers = [r for r in runs if not r.in_progress], PAPER, {}
+    finished, answers = [r for r in runs if not r.in_progress], {}
+    paper = cells_of(reproduce.group("paper"))
     for env in reproduce.ENVS:
         base, ou = (pick(finished, {(env, s): paper.get((env, s), [])}) for s in ("trpo",
                                                                                   "trpo_ou"))

@@ -32,7 +32,6 @@ if __name__ == "__main__" and not __package__:  # run by path: import from the c
 from experiments import reproduce
 from plot import (
     COLORS,
-    PAPER,
     PAPER_FIGURES,
     PEER,
     STUDY,
@@ -40,6 +39,7 @@ from plot import (
     WALKS,
     BadInput,
     band,
+    cells_of,
     draw_paper,
     drawing,
     final_eval,
@@ -58,22 +58,13 @@ from plot import (
     warn,
 )
 
-
-def cells_of(triples):
-    """(env, setting) -> seeds, in the group's order, from reproduce's (env, setting, seed)."""
-    out = {}
-    for env, setting, seed in triples:
-        out.setdefault((env, setting), []).append(seed)
-    return out
-
-
 # The study's groups that the figures draw, from experiments/reproduce.py itself.
 SUITE, SCREEN = reproduce.SUITE, reproduce.SCREEN
-ABLATION = cells_of(reproduce.ablation())
-SCREEN_CELLS = cells_of(reproduce.screen())
-SUITE_CELLS = {**cells_of(reproduce.paper()), **cells_of(reproduce.suite_v1()),
-               **cells_of(reproduce.peer()), **cells_of(reproduce.suite_peer()),
-               **cells_of(reproduce.suite())}
+PAPER = cells_of(reproduce.group("paper"))
+ABLATION = cells_of(reproduce.group("ablation"))
+SCREEN_CELLS = cells_of(reproduce.group("screen"))
+SUITE_CELLS = {c: k for name in ("paper", "suite-v1", "peer", "suite-peer", "suite")
+               for c, k in cells_of(reproduce.group(name)).items()}
 SUITE_SIDES = (("trpo_v2", "ours (v2)"), ("trpo", "ours (v1)"), (PEER, "peer"))
 
 
@@ -83,21 +74,6 @@ AGGREGATE_SEEDS = {"trpo": range(3), "trpo_v2": range(3, 8), PEER: range(3)}
 
 
 RANDOM_SCORES = ROOT / "results" / "random_scores.json"
-
-
-def confirm_cells(conf):
-    """The confirmation settings and every setting they are compared with, on its seeds."""
-    if conf is None:
-        return {}
-    names = dict.fromkeys([*conf["settings"], *(s for pair in conf.get("comparisons", [])
-                                                 for s in pair)])  # no repeats, in order
-    return {(env, s): list(conf["seeds"][env]) for env in conf["envs"] for s in names}
-
-
-def load_confirmation(path=None):
-    """experiments/confirmation.json (or path), None while it does not exist."""
-    path = Path(path or STUDY / "confirmation.json")
-    return read_json(path) if path.exists() else None
 
 
 def replication_runs(runs, path=None):
@@ -349,8 +325,8 @@ def draw_study(results, figures, last):
     if not runs:  # before any figure is written: figures/ keeps what it has
         raise BadInput(f"no run with evaluations under {results}/<env>/<setting>/seed<k>/"
                        "progress.csv; train some first (python experiments/reproduce.py)")
-    conf = load_confirmation()
-    conf_cells, chosen = confirm_cells(conf), list((conf or {}).get("settings", {}))
+    conf = reproduce.load_confirmation()
+    conf_cells, chosen = cells_of(reproduce.confirm()), list((conf or {}).get("settings", {}))
     figures = out_folder(figures)
     draw_paper(results, figures, runs)
     for env in ordered({r.env for r in runs}, PAPER_FIGURES):

@@ -15,7 +15,6 @@ the replication (``SUITE_START``) came from a clean checkout made for them.
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
@@ -27,8 +26,7 @@ if __name__ == "__main__" and not __package__:  # run by path: import from the c
 import plot  # write_file, seeds_text, finished
 from experiments import reproduce  # the groups: which cells and seeds a statement names
 
-CONFIRMED = list(json.loads((ROOT / "experiments" / "confirmation.json").read_text())
-                 ["settings"])
+CONFIRMED = list(plot.read_json(ROOT / "experiments" / "confirmation.json")["settings"])
 SCREEN_LATE = ("start_p0.5", "start_T1")  # the two screening cells run with seeds 7-9
 # (env, settings, seeds, commit), in the words of the README that the study sessions kept:
 # "Seeds 0-4 were run by commit 74e6c08, seeds 5-6 of Walker2d-v5 by commit 9fc5cfb; seeds
@@ -77,15 +75,14 @@ def provenance_md(results):
     from experiments.tables import table
     cells = {}
     for path in sorted(Path(results).glob("**/seed*/config.json")):
+        if not plot.finished(plot.last_step(path.parent), plot.read_budget(path.parent),
+                             study=True):  # as every block counts it
+            continue
         try:
             config = reproduce.read_json(path)
-            config.get("total_steps")
+            code = config.get("code") or {}
         except (ValueError, AttributeError):  # load_runs has said so
-            continue
-        if not plot.finished(reproduce.last_env_steps(str(path.parent)),
-                        config.get("total_steps", math.inf), study=True):  # as every block
-            continue
-        code = config.get("code") or {}
+            code = {}
         commit, clean = code.get("commit"), code.get("clean")
         state = ("unknown" if commit is None else
                  f"{commit}" + {True: "", False: ", tree not clean", None: ", clean: unknown"}[clean])
@@ -110,7 +107,10 @@ def main(argv=None):
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
     for path in sorted(Path(args.results).glob("**/seed*/config.json")):
-        config = json.loads(path.read_text())
+        try:
+            config = plot.read_json(path)
+        except plot.BadInput as e:  # nothing is written for it
+            sys.exit(f"provenance.py: error: {e}")
         if "code" in config:  # recorded by the run itself, or already backfilled
             continue
         rel = Path(os.path.relpath(path.parent, args.results))

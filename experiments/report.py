@@ -44,7 +44,6 @@ from experiments.declared import (
     replication_block,
     suite_ou_block,
 )
-from experiments.figures import cells_of
 from experiments.provenance import provenance_md
 from experiments.stats import auc
 from experiments.study_blocks import (
@@ -73,6 +72,7 @@ from plot import (
     PAPER_FIGURES,
     WALKS,
     BadInput,
+    cells_of,
     final_eval,
     final_train,
     label,
@@ -92,34 +92,22 @@ def mean_eval_return(run):
 
 # --------------------------------------------------------------------------- groups of runs
 def sections():
-    """(key, title, cells, reference cells) of each group, as the table and figures use them.
+    """(key, title, cells, reference cells) of each section of experiments/groups.json, as the
+    table and figures use them: cells are (env, setting) -> seeds, in the groups' order.
 
-    References are cells of another group shown beside a group's own (TRPO for the p-values,
-    each part alone for the screen), on the envs the group covers."""
-    paper = cells_of(reproduce.paper())
-    trpo = {cell: seeds for cell, seeds in paper.items() if cell[1] == "trpo"}
-    ablation = cells_of(reproduce.ablation())
-    screen = cells_of(reproduce.screen())
-    return [("paper", "Paper comparison (Figures 6-7): TRPO with and without the OU strategy",
-             paper, {}),
-            ("ablation", "Ablation: each part of the OU strategy alone", ablation, trpo),
-            ("screen", "Screening: one change at a time, 3 seeds", screen, {**trpo, **ablation}),
-            ("confirm", "Confirmation: the settings chosen after screening, on fresh seeds",
-             cells_of(reproduce.confirm()), {}),
-            ("peer", "Peer implementation: sb3-contrib TRPO", cells_of(reproduce.peer()), trpo),
-            ("suite", "The other MuJoCo tasks at the v1 defaults: TRPO and the peer",
-             cells_of(reproduce.suite_v1() + reproduce.suite_peer()), {}),
-            ("defaults", "Screening of candidate defaults (experiments/defaults.json), 3 seeds",
-             cells_of(reproduce.defaults()),
-             {(env, "trpo"): range(3) for env, _, _ in reproduce.defaults()}),
-            ("replication", "Replication (pre-declared, experiments/replication.json)",
-             cells_of(reproduce.replication()), {}),
-            ("suite-v2", "TRPO at the v2 defaults on the MuJoCo suite",
-             cells_of(reproduce.suite()), {}),
-            ("suite-ou", ("The OU strategy at the v2 defaults (pre-declared, "
-             "experiments/suite_ou.json)"), cells_of(reproduce.suite_ou()), {}),
-            ("swimmer-gamma", "Swimmer-v5 at the peer's gamma 0.9999 (a diagnostic)",
-             cells_of(reproduce.swimmer_gamma()), {})]
+    References are cells of another group shown beside a section's own (TRPO for the
+    p-values, each part alone for the screen), on the envs the section covers."""
+    out = []
+    for section in reproduce.STUDY["sections"]:
+        cells = cells_of([r for name in section["groups"] for r in reproduce.group(name)])
+        envs = list(dict.fromkeys(env for env, _ in cells))
+        refs = {}
+        for ref in section.get("refs", []):
+            source = (cells_of(reproduce.group(ref["group"])) if "group" in ref else
+                      {(env, s): ref["seeds"] for env in envs for s in ref["settings"]})
+            refs.update({c: k for c, k in source.items() if c[1] in ref.get("settings", [c[1]])})
+        out.append((section["key"], section["title"], cells, refs))
+    return out
 
 
 # --------------------------------------------------------------------------- tables

@@ -2,30 +2,9 @@
 
 A run is one (env, setting, seed); it trains into results/<env>/<setting>/seed<k>/ with
 ``python trpo_ou.py`` and the setting's flags (``SETTINGS``), or, for the peer
-``sb3_trpo``, with ``benchmarks/sb3_trpo.py``. Runs come in groups (``GROUPS``):
-
-* ``paper``: Figures 6-7, TRPO and TRPO + OU; Walker2d-v5 seeds 0-9, Humanoid-v5 seeds 0-4;
-* ``ablation``: each part of the strategy alone, both envs, seeds 0-4;
-* ``screen``: the sensitivity screen (start_*, explore_*, rho*), Walker2d-v5, seeds 0-2;
-* ``confirm``: the settings chosen after screening, on fresh seeds, from
-  experiments/confirmation.json (skipped with a note while that file is missing);
-* ``peer``: sb3-contrib TRPO, both envs, seeds 0-2;
-* ``suite-v1``: TRPO at the v1 defaults on the other 7 MuJoCo tasks (``SUITE``), seeds 0-2;
-* ``suite-peer``: sb3-contrib TRPO (rl-zoo settings) on those 7 tasks, seeds 0-2;
-* ``replication``: the pre-declared 30-seed replication, experiments/replication.json;
-* ``defaults``: the screening of candidate defaults, experiments/defaults.json (its rule
-  chooses the v2 defaults);
-* ``suite``: TRPO at the v2 defaults on all 9 tasks, seeds 3-7 (seeds 0-2 of v2 on the five
-  screened tasks are the screening's own runs of the winning candidate);
-* ``suite-ou``: the pre-declared comparisons of experiments/suite_ou.json, the OU strategy
-  against TRPO at v2 on six locomotion tasks, seeds 3-7.
-* ``swimmer-gamma``: a diagnostic, TRPO at v2 on Swimmer-v5 with the peer's gamma 0.9999,
-  seeds 3-7.
-* ``colored-noise``: the pre-declared test of experiments/colored_noise.json, colored policy
-  noise (beta 0.5 and 1) against TRPO at v2 on the six tasks of suite-ou, seeds 3-12.
-* ``workers-check``: the pre-declared learning check of experiments/workers_check.json,
-  ``--workers 2`` against TRPO at v2 on Walker2d-v5 and Hopper-v5, seeds 3-7 (two cores a
-  run: ``--jobs 1`` here).
+``sb3_trpo``, with ``benchmarks/sb3_trpo.py``. Runs come in groups, which
+experiments/groups.json holds as data (each with what it is: ``--help`` lists them); a
+pre-declared group takes its cells from its declaration (experiments/<name>.json).
 
 Every trpo_ou.py run of these groups passes ``--defaults v1``, the study's defaults, pinned;
 a setting named ``<setting>_v2`` is that setting at ``--defaults v2`` (trpo_v2: TRPO at v2).
@@ -59,10 +38,8 @@ if __name__ == "__main__":  # Ctrl-C while this file imports ends it (130), no t
 
 import argparse
 import contextlib
-import csv
 import ctypes
 import dataclasses
-import json
 import os
 import shlex
 import shutil
@@ -70,6 +47,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 import uuid
 from concurrent.futures import CancelledError, ThreadPoolExecutor
@@ -80,6 +58,10 @@ except ImportError:  # Windows: one writer per run directory is then the user's 
     fcntl = None
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:  # run by path: import from the checkout
+    sys.path.insert(0, ROOT)
+import plot  # the one reader of a run, and the one rule of a finished one
+
 CONFIRMATION = os.path.join(ROOT, "experiments", "confirmation.json")
 REPLICATION = os.path.join(ROOT, "experiments", "replication.json")
 DEFAULTS = os.path.join(ROOT, "experiments", "defaults.json")
@@ -87,10 +69,10 @@ DEFAULTS_CHOICE = os.path.join(ROOT, "experiments", "defaults_choice.json")  # t
 SUITE_OU = os.path.join(ROOT, "experiments", "suite_ou.json")
 COLORED_NOISE = os.path.join(ROOT, "experiments", "colored_noise.json")
 WORKERS_CHECK = os.path.join(ROOT, "experiments", "workers_check.json")
-ENVS = ("Walker2d-v5", "Humanoid-v5")
+STUDY = plot.read_json(os.path.join(ROOT, "experiments", "groups.json"))  # the groups, as data
+ENVS = tuple(STUDY["envs"]["paper"])  # the paper's two tasks
 TOTAL_STEPS = 1_000_000  # every run of the study: agent and warm-up simulator steps
-SUITE = (*ENVS, "Hopper-v5", "HalfCheetah-v5", "Ant-v5", "Swimmer-v5", "InvertedPendulum-v5",
-         "InvertedDoublePendulum-v5", "Reacher-v5")  # the 9 tasks TRPO benchmarks report
+SUITE = tuple(STUDY["envs"]["suite"])  # the 9 tasks TRPO benchmarks report
 PEER = "sb3_trpo"  # not trpo_ou.py: benchmarks/sb3_trpo.py, sb3-contrib's TRPO
 
 # Setting name -> the trpo_ou.py flags that make it (the defaults are documented there).
@@ -128,12 +110,12 @@ SETTINGS = {
     "gamma0.9999": ["--gamma", "0.9999"],
     PEER: None,
 }
-SCREEN = [s for s in SETTINGS if s.startswith(("start_", "explore_", "rho"))]
+SCREEN = STUDY["settings"]["screen"]  # start_*, explore_*, rho*
 V2 = "_v2"  # suffix of a setting at the v2 defaults, such as trpo_v2
 
 
-class DamagedFile(ValueError):
-    """A declaration (or another JSON file of the project) that does not parse; one line."""
+DamagedFile = plot.BadInput  # a file of the project that does not parse; one line
+read_json = plot.read_json
 
 
 def step_count(text):
@@ -143,15 +125,6 @@ def step_count(text):
     sys.path.insert(0, ROOT)
     import trpo_ou  # only here: it brings torch
     return trpo_ou.count(text)
-
-
-def read_json(path):
-    """The JSON of ``path``; one that does not parse is a DamagedFile that names it."""
-    with open(path) as f:
-        try:
-            return json.load(f)
-        except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
-            raise DamagedFile(f"{shown(os.path.abspath(path))} is damaged: {e}") from None
 
 
 def load_candidates():
@@ -192,21 +165,7 @@ def flags_of(setting):
 
 
 # --------------------------------------------------------------------------- groups
-# Each group is a function returning its runs as (env, setting, seed) triples.
-def paper():
-    return [(env, s, k) for env, seeds in (("Walker2d-v5", range(10)), ("Humanoid-v5", range(5)))
-            for s in ("trpo", "trpo_ou") for k in seeds]
-
-
-def ablation():
-    return [(env, s, k) for env in ENVS for s in ("trpo_ou_start", "trpo_ou_explore")
-            for k in range(5)]
-
-
-def screen():
-    return [("Walker2d-v5", s, k) for s in SCREEN for k in range(3)]
-
-
+# A group's runs are (env, setting, seed) triples, in order: a mean's terms come in that order.
 def confirm():
     """The confirmation settings and every setting they are compared with, on its seeds."""
     conf = load_confirmation()
@@ -215,18 +174,6 @@ def confirm():
     names = dict.fromkeys([*conf["settings"], *(s for pair in conf.get("comparisons", [])
                                                  for s in pair)])  # no repeats, in order
     return [(env, s, k) for env in conf["envs"] for s in names for k in conf["seeds"][env]]
-
-
-def peer():
-    return [(env, PEER, k) for env in ENVS for k in range(3)]
-
-
-def suite_v1():
-    return [(env, "trpo", k) for env in SUITE[2:] for k in range(3)]
-
-
-def suite_peer():
-    return [(env, PEER, k) for env in SUITE[2:] for k in range(3)]
 
 
 def check_declared(path, decl, field, v2=False):
@@ -253,12 +200,6 @@ def defaults():
     decl = read_json(DEFAULTS)
     return [(env, s, k) for env in decl["envs"] for s in decl["candidates"]
             for k in decl["seeds"]]
-
-
-def suite():
-    """TRPO at v2 on fresh seeds: seeds 0-2 on the screened tasks would repeat, bit for bit,
-    the winning candidate's screening runs, the very runs that chose it."""
-    return [(env, "trpo" + V2, k) for env in SUITE for k in range(3, 8)]
 
 
 def suite_ou():
@@ -291,30 +232,20 @@ def workers_check():
             for k in decl["seeds"]]
 
 
-def swimmer_gamma():
-    """A diagnostic, not pre-declared: TRPO at v2 on Swimmer-v5 with the peer's gamma 0.9999,
-    on the seeds of the suite's TRPO at v2 (gamma 0.99)."""
-    return [("Swimmer-v5", "gamma0.9999" + V2, k) for k in range(3, 8)]
+# The groups whose runs a declaration holds, each read by its function above.
+DECLARED = {"confirm": confirm, "replication": replication, "defaults": defaults,
+            "suite-ou": suite_ou, "colored-noise": colored_noise, "workers-check": workers_check}
 
 
-GROUPS = {"paper": paper, "ablation": ablation, "screen": screen, "confirm": confirm,
-          "peer": peer, "suite-v1": suite_v1, "suite-peer": suite_peer,
-          "replication": replication, "defaults": defaults, "suite": suite,
-          "suite-ou": suite_ou, "swimmer-gamma": swimmer_gamma, "colored-noise": colored_noise,
-          "workers-check": workers_check}
+def group(name):
+    """The runs of the group ``name`` of groups.json, in order."""
+    return DECLARED[name]() if name in DECLARED else plot.group_runs(STUDY, name)
+
+
+GROUPS = list(STUDY["groups"])
 
 
 # --------------------------------------------------------------------------- one run
-def last_env_steps(run_dir):
-    """env_steps of the last complete row of run_dir/progress.csv, 0 if none."""
-    try:
-        with open(os.path.join(run_dir, "progress.csv"), newline="", errors="replace") as f:
-            rows = [r for r in csv.DictReader(f) if (r.get("env_steps") or "").isdigit()]
-        return int(rows[-1]["env_steps"]) if rows else 0
-    except OSError:
-        return 0
-
-
 def shown(path):
     """A path as the printed commands give it: relative to the repository root if inside."""
     rel = os.path.relpath(path, ROOT)
@@ -325,11 +256,11 @@ def run_dir_of(results, env, setting, seed):
     return os.path.join(results, env, setting, f"seed{seed}")
 
 
-def is_finished(run_dir, total_steps):
-    """progress.csv reaches the budget. A trpo_ou.py run normally has its final checkpoint.pt
-    too; one at its budget without it (a fresh clone: checkpoints are not in git) still
-    counts as finished, so that committed results are never overwritten."""
-    return last_env_steps(run_dir) >= total_steps
+def is_done(run_dir, total_steps):
+    """plot.finished at the grid's budget. A trpo_ou.py run normally has its final
+    checkpoint.pt too; one at its budget without it (a fresh clone: checkpoints are not in
+    git) is done all the same, so that committed results are never overwritten."""
+    return plot.finished(plot.last_step(run_dir), total_steps)
 
 
 def command_of(env, setting, seed, total_steps, run_dir, trpo_flags=()):
@@ -365,7 +296,7 @@ def defaults_missing(settings):
 
 def starts_afresh(run_dir, total_steps):
     """Whether run() would start this run afresh (not skip it, not resume it)."""
-    return not is_finished(run_dir, total_steps) and not os.path.exists(
+    return not is_done(run_dir, total_steps) and not os.path.exists(
         os.path.join(run_dir, "checkpoint.pt"))
 
 
@@ -484,7 +415,7 @@ def run(env, setting, seed, total_steps, results, trpo_flags=(), progress=None):
 
     Returns (exit code, a line saying what happened)."""
     run_dir = run_dir_of(results, env, setting, seed)
-    if is_finished(run_dir, total_steps):
+    if is_done(run_dir, total_steps):
         return 0, f"{run_dir}: done, skipped"
     try:
         os.makedirs(run_dir, exist_ok=True)
@@ -495,7 +426,7 @@ def run(env, setting, seed, total_steps, results, trpo_flags=(), progress=None):
     except OSError as e:
         return 1, f"{run_dir}: cannot take its run.lock: {e.strerror or e}"
     with lock:
-        if is_finished(run_dir, total_steps):  # by the process that held it a moment ago
+        if is_done(run_dir, total_steps):  # by the process that held it a moment ago
             return 0, f"{run_dir}: done, skipped"
         if STOPPING:
             return 130, f"{run_dir}: not started, the grid is stopping"
@@ -536,19 +467,19 @@ class Progress:
 
     def __init__(self, todo, results, total_steps, every=60.0):
         self.budget, self.every = total_steps, every
-        self.left = {run_dir_of(results, *r): total_steps - min(last_env_steps(
+        self.left = {run_dir_of(results, *r): total_steps - min(plot.last_step(
             run_dir_of(results, *r)), total_steps) for r in todo}  # steps still to train
         self.speed, self.seen = {}, {}  # run_dir -> steps/s, (time, steps) last seen
 
     def started(self, run_dir, log_path, resumed):
-        steps = last_env_steps(run_dir)
+        steps = plot.last_step(run_dir)
         self.seen[run_dir] = (time.monotonic(), steps)
         print(f"{shown(run_dir)}: " + (f"resumes at {steps:,} of {self.budget:,} steps"
                                         if resumed else "starts")
               + f"; its log: {shown(log_path)}", flush=True)
 
     def training(self, run_dir):
-        now, steps = time.monotonic(), last_env_steps(run_dir)
+        now, steps = time.monotonic(), plot.last_step(run_dir)
         then, before = self.seen.get(run_dir, (now, steps))
         self.seen[run_dir] = (now, steps)
         if now > then and steps > before:
@@ -682,11 +613,11 @@ def select(groups, settings=None, envs=None, seeds=None):
         if name == "confirm" and load_confirmation() is None:
             print(f"group confirm: {shown(CONFIRMATION)} is missing, skipped",
                   file=sys.stderr)
-        group = GROUPS[name]()
-        named = list(dict.fromkeys(r[0] for r in group))  # in the group's order
+        runs_of_group = group(name)
+        named = list(dict.fromkeys(r[0] for r in runs_of_group))  # in the group's order
         for env in named if envs is None else envs:
             like = env if env in named else "Walker2d-v5"
-            cells = [(s, k) for e, s, k in group if e == like
+            cells = [(s, k) for e, s, k in runs_of_group if e == like
                      and (settings is None or s in settings)]
             if seeds is not None:
                 cells = [(s, k) for s in dict.fromkeys(s for s, _ in cells) for k in seeds]
@@ -726,10 +657,14 @@ def main(argv=None):
 
 
 def grid(argv):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=EXAMPLES,
+    groups = "groups:\n" + "".join(textwrap.fill(f"{name}: {g['about']}", 88, initial_indent="  ",
+                                                 subsequent_indent="      ") + "\n"
+                                   for name, g in STUDY["groups"].items())
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                epilog=f"{groups}\n{EXAMPLES}",
                                 formatter_class=HelpFormatter)
-    p.add_argument("--groups", nargs="+", default=["paper", "ablation"], choices=list(GROUPS),
-                   metavar="GROUP", help=f"groups of runs: {', '.join(GROUPS)}")
+    p.add_argument("--groups", nargs="+", default=["paper", "ablation"], choices=GROUPS,
+                   metavar="GROUP", help="groups of runs (below, from experiments/groups.json)")
     p.add_argument("--settings", "--variants", nargs="+", metavar="SETTING",
                    help="only these settings (default: every setting of the groups)")
     p.add_argument("--envs", nargs="+", help="only these envs (another env takes the "
@@ -791,7 +726,7 @@ def grid(argv):
         print(message, file=sys.stderr if code else sys.stdout, flush=True)
         sys.exit(code)
     if args.settings:
-        known = {s for name in args.groups for _, s, _ in GROUPS[name]()}
+        known = {s for name in args.groups for _, s, _ in group(name)}
         if set(args.settings) - known:
             p.error(f"--settings {' '.join(sorted(set(args.settings) - known))}: no such "
                     f"setting in --groups {' '.join(args.groups)}; they have "
@@ -799,7 +734,7 @@ def grid(argv):
     if unknown_env(args.envs or ()):
         p.error(unknown_env(args.envs))
     runs = select(args.groups, args.settings, args.envs, args.seeds)
-    todo = [r for r in runs if not is_finished(run_dir_of(results, *r), args.total_steps)]
+    todo = [r for r in runs if not is_done(run_dir_of(results, *r), args.total_steps)]
     bare = [r for r in runs if r not in todo and r[1] != PEER and not os.path.exists(
         os.path.join(run_dir_of(results, *r), "checkpoint.pt"))]
     if bare:

@@ -40,7 +40,6 @@ reset fallback after all retries.
 import argparse
 import csv
 import glob
-import json
 import os
 import shlex
 import signal
@@ -52,6 +51,7 @@ import torch
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
     sys.path[0] = ROOT
+import plot
 import trpo_ou
 from experiments.reproduce import (
     SETTINGS,
@@ -59,11 +59,9 @@ from experiments.reproduce import (
     cannot_write,
     confirm,
     flags_of,
-    last_env_steps,
     load_confirmation,
     unknown_env,
 )
-from plot import finished as study_finished
 from plot import seeds_text
 
 ENVS = ["Walker2d-v5", "Humanoid-v5"]
@@ -173,19 +171,6 @@ def start_states(envs, settings, starts, seed, out_dir, command):
 
 
 # ------------------------------------------------------------------ scoring mode
-def finished(run_dir):
-    """At its own budget and the study's, as plot.py counts a run (a quick check at a
-    smaller budget under results/ is not a study policy)."""
-    try:
-        with open(os.path.join(run_dir, "config.json")) as f:
-            total = json.load(f)["total_steps"]
-        return study_finished(last_env_steps(run_dir), total, study=True)
-    except (OSError, ValueError, KeyError, TypeError) as e:  # damaged: not a policy to score
-        print(f"note: {run_dir} has no readable config.json ({type(e).__name__}): skipped",
-              file=sys.stderr)
-        return False
-
-
 def score(path, episodes, env):
     """(mean return, mean length) of a run's final deterministic policy (its checkpoint
     file) from plain resets and from the run's own warm-up start states, on the same env
@@ -211,11 +196,11 @@ SCORING = "1"
 
 
 def final_eval_text(run_dir):
-    """The last evaluation return in run_dir/progress.csv, as written: what tells a run
-    from a later run in the same directory."""
-    with open(os.path.join(run_dir, "progress.csv"), newline="", errors="replace") as f:
-        evals = [r["eval_return"] for r in csv.DictReader(f) if r.get("eval_return")]
-    return evals[-1] if evals else ""
+    """The last evaluation return in run_dir/progress.csv, as written (the shortest repr
+    of the float): what tells a run from a later run in the same directory."""
+    evals = plot.read_progress(os.path.join(run_dir, "progress.csv"), columns=("eval_return",))
+    evals = evals[~np.isnan(evals[:, 1]), 1]
+    return repr(float(evals[-1])) if len(evals) else ""
 
 
 def earlier_scores(csv_path):
@@ -296,8 +281,13 @@ def score_runs(results, envs, settings, episodes, out, only_confirmation=False):
                     if os.path.exists(ckpt):
                         print(f"note: {run_dir} is not seed<k>/: skipped", file=sys.stderr)
                     continue
-                if not os.path.exists(os.path.join(run_dir, "config.json")) \
-                        or not finished(run_dir):
+                if not os.path.exists(os.path.join(run_dir, "config.json")):
+                    continue
+                if (budget := plot.read_budget(run_dir)) is None:  # damaged: no policy to score
+                    print(f"note: {run_dir} has no readable config.json: skipped",
+                          file=sys.stderr)
+                    continue
+                if not plot.finished(plot.last_step(run_dir), budget, study=True):  # as plot.py
                     continue
                 group = group_of(env, setting, name)
                 final, row = final_eval_text(run_dir), kept.get((env, setting, name))

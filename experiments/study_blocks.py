@@ -108,7 +108,7 @@ def pooled_block(runs, last):
     pre-declared). The replication's seeds join only once all its runs are in: before, the
     pooled estimate would show a piece of its result ahead of its one test."""
     env, rows = "Walker2d-v5", []
-    replication = set(reproduce.replication())
+    replication = set(reproduce.group("replication"))
     finished = {(r.env, r.setting, r.seed) for r in runs if not r.in_progress}
     held = set() if replication <= finished else {k for _, _, k in replication}
     runs = [r for r in runs if r.env == env and r.seed not in held]

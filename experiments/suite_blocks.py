@@ -2,9 +2,7 @@
 (experiments/published.json), the aggregate, the Swimmer-v5 diagnostic, the defaults' rule
 and table, and the runtimes. experiments/report.py --docs writes them (its docs_blocks)."""
 
-import csv
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -15,7 +13,6 @@ from experiments import reproduce
 from experiments.figures import (
     SUITE_CELLS,
     SUITE_SIDES,
-    cells_of,
     normalised_scores,
 )
 from experiments.tables import (
@@ -27,14 +24,17 @@ from experiments.tables import (
 from plot import (
     PAPER_FIGURES,
     band,
+    cells_of,
     final_eval,
     label,
     ordered,
     pick,
+    read_json,
+    read_progress,
     seeds_text,
 )
 
-PUBLISHED = json.loads((Path(__file__).resolve().parent / "published.json").read_text())
+PUBLISHED = read_json(Path(__file__).resolve().parent / "published.json")
 
 
 def finals_text(rs, last):
@@ -95,9 +95,9 @@ def swimmer_gamma_block(runs, last):
     peer's gamma 0.9999 beside TRPO at v2 (0.99) on the same seeds, and the peer; each against
     ours at 0.99 (Welch, unadjusted), once every run of the diagnostic has finished."""
     env, ours = "Swimmer-v5", "trpo" + reproduce.V2
-    cells = {**{c: k for c, k in cells_of(reproduce.suite()).items() if c == (env, ours)},
-             **cells_of(reproduce.swimmer_gamma()),
-             **{c: k for c, k in cells_of(reproduce.suite_peer()).items() if c[0] == env}}
+    cells = {**{c: k for c, k in cells_of(reproduce.group("suite")).items() if c == (env, ours)},
+             **cells_of(reproduce.group("swimmer-gamma")),
+             **{c: k for c, k in cells_of(reproduce.group("suite-peer")).items() if c[0] == env}}
     finals = {s: [final_eval(r, last) for r in pick(runs, {(e, s): k})]
               for (e, s), k in cells.items()}
     wanted = {s: len(k) for (_, s), k in cells.items()}
@@ -218,14 +218,7 @@ def defaults_table(newest=None, v1=None, name=None):
 def progress_column(results, run, name):
     """One column of a run's progress.csv as floats (NaN where empty)."""
     path = Path(results) / run.env / run.setting / f"seed{run.seed}" / "progress.csv"
-    def value(text):
-        try:
-            return float(text)
-        except ValueError:  # empty, or a damaged cell
-            return math.nan
-    with open(path, newline="", errors="replace") as f:
-        return np.array([value(row[name]) for row in csv.DictReader(f)
-                         if row.get(name) is not None])
+    return read_progress(path, columns=(name,))[:, 1]
 
 
 def span(values, spec):

@@ -442,7 +442,7 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     assert hopper.startswith("| Hopper-v5 | **hurts**: -2000, Holm p < 0.001 | **level**: +30,")
     assert hopper.endswith("| - | - |")  # no v1 runs: no answer at v1, and no comparison
     # The study's answer at v1 beside it: on Walker2d-v5 the paper group (here: level)
-    paper = report.cells_of(reproduce.paper())
+    paper = report.cells_of(reproduce.group("paper"))
     v1 = [run("Walker2d-v5", s, k, 4000 + 100 * (k % 3)) for s in ("trpo", "trpo_ou")
           for k in paper["Walker2d-v5", s]]
     answer = report.ou_answer_block(runs + v1, tmp_path / "decl.json")
@@ -510,7 +510,7 @@ def test_the_report_and_plot_refuse_empty_or_damaged_inputs_before_they_write(tm
     damaged = tmp_path / "replication.json"
     damaged.write_text('{"env": "Walker2d-v5", ')
     monkeypatch.setattr(reproduce, "REPLICATION", str(damaged))
-    with pytest.raises(SystemExit, match=f"^report.py: error: {damaged} is damaged: "):
+    with pytest.raises(SystemExit, match="^report.py: error: replication.json is damaged: "):
         report.main(["--docs", "--results", "results"])
     assert (root / "README.md").read_text() == readme and os.listdir(results) == ["Walker2d-v5"]
     monkeypatch.undo()  # the committed replication.json, and back where the tests run
@@ -614,22 +614,26 @@ def test_the_defaults_choice_is_recorded_once_and_only_when_complete(tmp_path, m
         choose_defaults.main(["--results", str(tmp_path), "--write"])
 
 
-# ---- plot.py's copy of the paper's groups, and its t quantiles
-def test_plot_draws_from_a_copy_of_reproduces_groups_that_is_exact():
-    # plot.py runs no code of experiments/: its plain data must be what reproduce.py runs
-    # (experiments/figures.py takes the rest of the study's groups from reproduce.py itself).
-    assert (plot.ENVS, plot.PEER, plot.V2, plot.STUDY_STEPS) == (
-        reproduce.ENVS, reproduce.PEER, reproduce.V2, reproduce.TOTAL_STEPS)
-
-    def items(cells):  # in order: the order of the runs is the order of a mean's terms
-        return [(cell, list(seeds)) for cell, seeds in cells.items()]
-    cells = report.cells_of
-    assert items(plot.PAPER) == items(cells(reproduce.paper()))
-    assert items(plot.PEER_CELLS) == items(cells(reproduce.peer()))
-    assert items(figures_py.confirm_cells(figures_py.load_confirmation())) == items(
-        cells(reproduce.confirm()))
-    assert [str(plot.STUDY / f"{n}.json") for n in ("confirmation", "replication", "suite_ou")] \
-        == [reproduce.CONFIRMATION, reproduce.REPLICATION, reproduce.SUITE_OU]
+# ---- the groups as data (experiments/groups.json), and plot.py's t quantiles
+def test_the_groups_are_data_in_one_place_and_each_declared_one_names_its_file():
+    study = reproduce.STUDY
+    assert reproduce.GROUPS == list(study["groups"]) and set(reproduce.DECLARED) == {
+        name for name, g in study["groups"].items() if "declared" in g}
+    files = {"confirm": reproduce.CONFIRMATION, "replication": reproduce.REPLICATION,
+             "defaults": reproduce.DEFAULTS, "suite-ou": reproduce.SUITE_OU,
+             "colored-noise": reproduce.COLORED_NOISE, "workers-check": reproduce.WORKERS_CHECK}
+    assert {n: study["groups"][n]["declared"] for n in files} == {
+        n: os.path.basename(f) for n, f in files.items()}
+    assert all(s in reproduce.SETTINGS for s in reproduce.SCREEN)  # every name runs
+    assert all(g in study["groups"] for sec in study["sections"]  # sections name groups
+               for g in sec["groups"] + [r["group"] for r in sec.get("refs", []) if "group" in r])
+    # the cells of a plain group: envs x settings x seeds, a name standing for a list
+    assert reproduce.group("ablation")[:6] == [("Walker2d-v5", "trpo_ou_start", k)
+                                               for k in range(5)] + [("Walker2d-v5",
+                                                                      "trpo_ou_explore", 0)]
+    assert len(reproduce.group("paper")) == 30 and len(reproduce.group("suite")) == 45
+    assert (plot.PEER, plot.V2, plot.STUDY_STEPS) == (reproduce.PEER, reproduce.V2,
+                                                      reproduce.TOTAL_STEPS)
 
 
 def test_plots_t_quantiles_are_scipys():

@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import plot
 import trpo_ou
 from experiments import reproduce
 from test_trpo_ou import (  # the shared helpers
@@ -340,7 +341,7 @@ def test_a_run_that_fails_without_a_word_still_gets_a_reason(tmp_path, monkeypat
 
 def test_a_run_finished_while_its_lock_was_awaited_is_skipped(tmp_path, monkeypatch):
     answers = iter([False, True])  # not finished when asked first, finished under the lock
-    monkeypatch.setattr(reproduce, "is_finished", lambda *args: next(answers))
+    monkeypatch.setattr(reproduce, "is_done", lambda *args: next(answers))
     monkeypatch.setattr(reproduce, "command_of", lambda *args: pytest.fail("started again"))
     assert reproduce.run("Pendulum-v1", "trpo", 0, 400, str(tmp_path))[0] == 0
 
@@ -413,7 +414,7 @@ def test_dask_grid_resumes_the_run_of_a_killed_worker(tmp_path):
         while killed is None and time.monotonic() < deadline and grid.poll() is None:
             time.sleep(0.05)
             ready = [d for d in run_dirs if os.path.exists(os.path.join(d, "checkpoint.pt"))
-                     and reproduce.last_env_steps(d) <= total // 2]  # far from its last row
+                     and plot.last_step(d) <= total // 2]  # far from its last row
             tree = children_of() if ready else {}  # a few hundred files: only when needed
             for w in workers:
                 below = descendants(w.pid, tree)  # its worker process, the task, trpo_ou.py
@@ -561,7 +562,7 @@ def test_reproduce_extends_a_run_made_with_a_smaller_budget(tmp_path):
     trpo_ou.train(tiny_config(seed=1, total_steps=800), str(run_dir), quiet=True)
     code, said = reproduce.run("Pendulum-v1", "trpo", 1, 1600, str(tmp_path))
     assert code == 0, said  # resumed to the grid's budget, not left at 800 as "finished"
-    assert reproduce.last_env_steps(str(run_dir)) >= 1600
+    assert plot.last_step(str(run_dir)) >= 1600
     assert json.loads((run_dir / "config.json").read_text())["total_steps"] == 1600
 
 
@@ -597,7 +598,7 @@ def test_a_v2_setting_runs_its_flags_at_the_v2_defaults_once_they_exist(tmp_path
     cmd = reproduce.command_of("Ant-v5", "start_p0.25", 3, 1000, str(tmp_path))
     assert cmd[cmd.index("--defaults") + 1] == "v1"
     assert {s for _, s, _ in reproduce.suite_ou()} == {"trpo_v2", "trpo_ou_v2", "start_p0.25_v2"}
-    assert len(reproduce.suite_ou()) == 90 and len(reproduce.suite()) == 45
+    assert len(reproduce.suite_ou()) == 90 and len(reproduce.group("suite")) == 45
     cells = reproduce.colored_noise()  # 6 tasks x 3 arms x seeds 3-12
     assert {s for _, s, _ in cells} == {"trpo_v2", "cn0.5_v2", "cn1_v2"} and len(cells) == 180
     cmd = reproduce.command_of("Ant-v5", "cn0.5_v2", 3, 1000, str(tmp_path))
@@ -710,6 +711,8 @@ def test_a_declaration_that_disagrees_is_one_line_also_under_python_O(tmp_path, 
     (tmp_path / "experiments").mkdir()
     shutil.copytree(Path(HERE) / "experiments", tmp_path / "experiments", dirs_exist_ok=True,
                     ignore=shutil.ignore_patterns("__pycache__"))
+    for module in ("plot.py", "ou_noise.py"):  # what reproduce.py imports of the checkout
+        shutil.copy(Path(HERE) / module, tmp_path / module)
     (tmp_path / "experiments" / name).write_text(json.dumps({**decl, **edit}))
     group = {"suite_ou.json": "suite-ou", "colored_noise.json": "colored-noise",
              "replication.json": "replication"}[name]
