@@ -45,6 +45,7 @@ matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend
 ROOT = Path(__file__).resolve().parent
 STUDY = ROOT / "experiments"  # read as data only: its groups.json
 STUDY_STEPS = 1_000_000  # the budget of every run of the study (experiments/reproduce.py's)
+LAST_EVALS = 3  # a run's final score: the mean of its last 3 evaluations (every declaration's)
 PEER = "sb3_trpo"  # benchmarks/sb3_trpo.py, sb3-contrib's TRPO
 V2 = "_v2"  # suffix of a setting at the v2 defaults
 LABELS = {"trpo": "TRPO", "trpo_ou": "TRPO + OU", "trpo_ou_start": "TRPO + OU start states only",
@@ -165,6 +166,12 @@ class Run:
     train_return: np.ndarray
     where: str = ""          # its run directory, for a run outside the study's layout
     budget: float = None     # config.json's total_steps (None: unreadable)
+    final: float = None      # its final score, computed once: final_eval(run, LAST_EVALS)
+    last_evals: int = LAST_EVALS  # the evaluations ``final`` averages
+
+    def __post_init__(self):
+        if self.final is None:
+            self.final = final_eval(self, self.last_evals)
 
     @property
     def name(self):
@@ -227,15 +234,16 @@ def finished(last_step, budget, study=False):
     return last_step >= (max(budget or 0, STUDY_STEPS) if study else budget)
 
 
-def make_run(env, setting, seed, rows, total, where="", study=False):
+def make_run(env, setting, seed, rows, total, where="", study=False, last=LAST_EVALS):
     has_eval, has_train = ~np.isnan(rows[:, 2]), ~np.isnan(rows[:, 1])
     return Run(env, setting, seed, rows[-1, 0], not finished(rows[-1, 0], total, study),
                rows[has_eval, 0], rows[has_eval, 2], rows[has_train, 0], rows[has_train, 1],
-               where, total)
+               where, total, last_evals=last)
 
 
-def load_runs(results):
-    """Every run under results/<env>/<setting>/seed<k>/ that has at least one evaluation."""
+def load_runs(results, last=LAST_EVALS):
+    """Every run under results/<env>/<setting>/seed<k>/ that has at least one evaluation;
+    each one's final score (``final``) is the mean of its ``last`` evaluations."""
     runs, no_eval, short = [], [], []
     for path in sorted(Path(results).glob("*/*/seed*/progress.csv")):
         run_dir, name = path.parent, "/".join(path.parent.parts[-3:])
@@ -255,7 +263,7 @@ def load_runs(results):
         if total is not None and total < STUDY_STEPS:  # a quick check, say
             short.append(name)
         runs.append(make_run(run_dir.parts[-3], run_dir.parts[-2], seed, rows, total,
-                             study=True))
+                             study=True, last=last))
     running = [r.name for r in runs if r.in_progress and r.name not in short]  # said once
     for names, what in ((no_eval, "have no evaluation yet, skipped"),
                         (short, (f"have a budget below the study's {STUDY_STEPS:,} steps, "
@@ -349,8 +357,9 @@ def t_interval(values, axis=0):
 
 
 def final_eval(run, last):
-    """Mean of the run's last `last` evaluations (deterministic policy, plain resets)."""
-    return run.eval_return[-last:].mean()
+    """Mean of the run's last `last` evaluations (deterministic policy, plain resets); NaN
+    for a run without one. A loaded Run holds it as ``run.final``."""
+    return run.eval_return[-last:].mean() if len(run.eval_return) else math.nan
 
 
 def final_train(run, last_train=10):

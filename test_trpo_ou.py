@@ -2068,7 +2068,9 @@ def test_plot_draws_a_users_runs_a_figure_per_env_seeds_pooled(user_runs, tmp_pa
     assert sorted(pooled.values()) == ["trpo", "trpo", "trpo_ou"]  # the seed is no setting
     code, out, err = plot_main(runs / "trpo0", runs / "ou0")  # two run directories
     figure = runs / "figures" / "curves_Pendulum-v1.png"  # beside them
-    assert code == 0 and out == f"wrote {figure}\n" and figure.stat().st_size > 10_000, err
+    assert code == 0 and out == f"wrote {figure}\n", err
+    pixels = plot.plt.imread(figure)  # a PNG that decodes, with curves on it, not a blank
+    assert pixels.ndim == 3 and len(np.unique(pixels.reshape(-1, pixels.shape[2]), axis=0)) > 20
     # A run of another setting (max_kl), one of another env, one from before the accepted
     # and improvement columns: each its own line or figure.
     for name, change in [("kl", {"max_kl": 0.02}), ("other", {"env": "Other-v0"})]:

@@ -57,7 +57,7 @@ def scores(runs):
     out = {}
     for setting in (s for candidates in PARTS.values() for s in candidates):
         rs = [r for r in runs if r.env == ENV and r.setting == setting and r.seed in SEEDS]
-        evals = [plot.final_eval(r, LAST) for r in rs]
+        evals = [r.final for r in rs]
         trains = [plot.final_train(r) for r in rs]
         out[setting] = (sum(evals) / len(rs) if rs else math.nan,
                         sum(trains) / len(rs) if rs else math.nan,

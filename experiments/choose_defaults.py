@@ -31,7 +31,7 @@ if __name__ == "__main__" and not __package__:  # run by path: import from the c
 import plot
 import trpo_ou  # atomic_write
 from experiments import reproduce
-from plot import final_eval, pick
+from plot import pick
 
 
 def noise_runs(runs, env, ref):
@@ -52,17 +52,17 @@ def defaults_rule(runs, path=None, recorded=None):
     settings changed go in the file's order."""
     decl = reproduce.read_json(path or reproduce.DEFAULTS)
     recorded = recorded if recorded is not None else Path(reproduce.DEFAULTS_CHOICE)
-    envs, seeds, last = decl["envs"], decl["seeds"], 3
+    envs, seeds = decl["envs"], decl["seeds"]
     finished = [r for r in runs if not r.in_progress]
 
     def finals(env, setting, seeds):
-        return np.array([final_eval(r, last) for r in pick(finished, {(env, setting): seeds})])
+        return np.array([r.final for r in pick(finished, {(env, setting): seeds})])
     ref = decl["reference"]["setting"]
     candidates = {ref: [], **decl["candidates"]}
     by = {s: {env: finals(env, s, seeds) for env in envs} for s in candidates}
     peer = {env: finals(env, decl["peer"]["setting"], decl["peer"]["seeds"]) for env in envs}
     noise = {env: np.std(v, ddof=1) if len(v) > 1 else math.nan for env in envs
-             for v in [np.array([final_eval(r, last) for r in noise_runs(runs, env, ref)])]}
+             for v in [np.array([r.final for r in noise_runs(runs, env, ref)])]}
     if Path(recorded).is_file():  # "" for none
         record = reproduce.read_json(recorded)
         noise = {env: record["noise"][env]["sd"] for env in envs}

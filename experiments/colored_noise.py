@@ -62,7 +62,7 @@ def family_scores(runs, decl):
         for arm in arms:
             rs = sorted(plot.pick(finished, {(env, arm): decl["seeds"]}), key=lambda r: r.seed)
             scores[env, arm] = {
-                "final": np.array([plot.final_eval(r, decl["last_evals"]) for r in rs]),
+                "final": np.array([r.final for r in rs]),
                 "auc": np.array([auc(r.eval_steps, r.eval_return) for r in rs])}
     return scores, all(len(v["final"]) == len(decl["seeds"]) for v in scores.values())
 
@@ -85,7 +85,7 @@ def family_tests(scores, decl):
 def block(runs, path=None):
     """docs/study.md's block: the runs finished per cell until all are in, then the primary
     endpoint per setting and the per-task table of the secondary tests."""
-    decl = reproduce.read_json(path or DECLARATION)
+    decl = reproduce.read_declaration(path or DECLARATION)
     scores, complete = family_scores(runs, decl)
     base, n = decl["baseline"] + reproduce.V2, len(decl["seeds"])
     arms = [s + reproduce.V2 for s in decl["settings"]]
@@ -110,7 +110,7 @@ def block(runs, path=None):
     primaries, secondary = family_tests(scores, decl)
     lines += table(["setting", "mean relative difference in final eval return [97.5% CI]",
                     "verdict"],
-                   [[f"`{arm}`", f"{est:+.1%} [{low:+.1%}, {high:+.1%}]", f"**{verdict}**"]
+                   [[f"`{arm}`", fmt_interval(est, low, high, "+.1%"), f"**{verdict}**"]
                     for arm, (est, low, high, verdict) in primaries.items()]) + [""]
     rows = []
     for (env, arm, diff, low, high, p, p_holm, verdict), auc_row in zip(
@@ -128,7 +128,7 @@ def block(runs, path=None):
 
 def answer(runs, path=None):
     """The README's sentence: not yet (runs finished), or each setting's primary verdict."""
-    decl = reproduce.read_json(path or DECLARATION)
+    decl = reproduce.read_declaration(path or DECLARATION)
     scores, complete = family_scores(runs, decl)
     if not complete:
         done = sum(len(v["final"]) for v in scores.values())
@@ -136,7 +136,7 @@ def answer(runs, path=None):
                  "have finished (the committed TRPO seeds 3-7 among them); the test waits "
                  "for all of them.")]
     primaries, _ = family_tests(scores, decl)
-    verdicts = "; ".join(f"`{arm}` is **{verdict}**, {est:+.1%} [{low:+.1%}, {high:+.1%}]"
+    verdicts = "; ".join(f"`{arm}` is **{verdict}**, {fmt_interval(est, low, high, '+.1%')}"
                          for arm, (est, low, high, verdict) in primaries.items())
     return [verdicts + (" (the mean over the six tasks of the relative difference in final "
                         "eval return, with its 97.5% stratified bootstrap interval).")]
@@ -146,36 +146,28 @@ def draw_figure(runs, path, decl_path=None):
     """The per-seed strip of final eval returns, once every run has finished: a panel per
     task, TRPO and each beta side by side, a dot per seed (a line joins a seed's three) and
     the mean with its 95% t-interval. Returns whether it was drawn."""
-    decl = reproduce.read_json(decl_path or DECLARATION)
+    decl = reproduce.read_declaration(decl_path or DECLARATION)
     scores, complete = family_scores(runs, decl)
     if not complete:
         return False
+    from experiments.figures import seed_strip
     plt = plot.plt
     arms = [decl["baseline"] + reproduce.V2, *(s + reproduce.V2 for s in decl["settings"])]
     colours = dict(zip(arms, ("tab:blue", "tab:green", "tab:pink")))
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
     for ax, env in zip(axes.flat, decl["envs"]):
-        for seed_index in range(len(decl["seeds"])):  # scores are in seed order
-            ax.plot(range(len(arms)), [scores[env, a]["final"][seed_index] for a in arms],
-                    color="0.6", linewidth=0.7, marker="o", ms=4, zorder=3)
-        for x, arm in enumerate(arms):
-            mean, low, high = plot.t_interval(scores[env, arm]["final"])
-            ax.errorbar(x + 0.18, mean, yerr=[[mean - low], [high - mean]], fmt="D", ms=5,
-                        capsize=3, zorder=4, color=colours[arm])
-        ax.set_xticks(range(len(arms)), [f"{a}\n(n={len(scores[env, a]['final'])})"
-                                         for a in arms], fontsize="small")
-        ax.set(title=env, ylabel="final eval return")
-        ax.grid(axis="y", alpha=0.3)
+        columns = [list(zip(decl["seeds"], scores[env, arm]["final"])) for arm in arms]
+        seed_strip(ax, env, columns, arms, [colours[a] for a in arms])
     fig.suptitle("Colored policy noise at the v2 defaults: final eval return per seed (a line "
                  "per seed), mean and 95% t-interval")
     plot.save(fig, path)
     return True
 
 
-def committed_scores(results, envs, last):
+def committed_scores(results, envs):
     """{env: {setting: final eval scores}} of the finished committed runs of SOURCE."""
     runs = [r for r in plot.load_runs(results) if not r.in_progress]
-    return {env: {s: np.array([plot.final_eval(r, last) for r in runs
+    return {env: {s: np.array([r.final for r in runs
                                if r.env == env and r.setting == s]) for s in SOURCE}
             for env in envs}
 
@@ -204,7 +196,7 @@ def simulated_power(means, sds, n, gains, level, studies=1000, resamples=1000, s
 
 def power_section(decl, results):
     from experiments.power import detectable
-    scores = committed_scores(results, decl["envs"], decl["last_evals"])
+    scores = committed_scores(results, decl["envs"])
     n, family, alpha = len(decl["seeds"]), 2 * len(decl["envs"]), decl["alpha"]
     per_task, means, sds = {}, [], []
     for env in decl["envs"]:
@@ -265,8 +257,8 @@ def main(argv=None):
                     f"{reproduce.shown(args.results)}: {args.figure} not drawn")
         return
     from experiments.power import state_power
-    state_power(p, DECLARATION, reproduce.read_json(DECLARATION),
-                lambda: power_section(reproduce.read_json(DECLARATION), args.results),
+    state_power(p, DECLARATION, reproduce.read_declaration(DECLARATION),
+                lambda: power_section(reproduce.read_declaration(DECLARATION), args.results),
                 args.write, reproduce.shown(args.results))
 
 if __name__ == "__main__":

@@ -1,8 +1,12 @@
-"""Shared by the tests of experiments/: one finished run in memory. (The helpers of trpo_ou.py
+"""Shared by the tests of experiments/: one finished run in memory, and the committed runs,
+loaded once. (The helpers of trpo_ou.py
 runs, tiny_config, run_main, read_rows, TINY_FLAGS and fake_study_run, are test_trpo_ou.py's,
 which these tests import.)"""
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 import plot
 
@@ -13,3 +17,10 @@ def finished_run(env, setting, seed, final, in_progress=False, curve=1.0):
     steps = np.array([1e6 - 5e4, 1e6 - 2.5e4, 1e6])
     return plot.Run(env, setting, seed, 1e6, in_progress, np.array([0.0, *steps]),
                     np.array([final * (2 * curve - 1), final, final, final]), steps, np.ones(3))
+
+
+@pytest.fixture(scope="session")
+def committed_runs():
+    """Every committed run of results/ (about 460), loaded once for the tests that read them
+    all; a test must not change them."""
+    return plot.load_runs(Path(__file__).resolve().parent.parent / "results")

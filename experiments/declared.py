@@ -12,7 +12,7 @@ from experiments.figures import (
     replication_runs,
     suite_ou_finals,
 )
-from experiments.stats import holm, verdict, welch, welch_holm
+from experiments.stats import verdict, welch, welch_holm
 from experiments.tables import (
     flags_text,
     fmt_ci,
@@ -25,14 +25,13 @@ from experiments.tables import (
 from plot import (
     WALKS,
     cells_of,
-    final_eval,
     label,
     pick,
     seeds_text,
 )
 
 
-def confirmation_results(runs, conf, last):
+def confirmation_results(runs, conf):
     """(planned comparisons, tests, Holm p-values, complete) of the confirmation file: a test
     (env, a, b, seeds of a, seeds of b, a - b, low, high, p) per comparison with finished
     runs on both sides, Welch's, then Holm over the whole planned family; complete once every
@@ -40,22 +39,24 @@ def confirmation_results(runs, conf, last):
     cells = cells_of(reproduce.confirm())
     finished = [r for r in runs if not r.in_progress]  # a test is on finished runs only
     planned = [(env, a, b) for env in conf["envs"] for a, b in conf.get("comparisons", [])]
-    tests = []
+    done = []  # the comparisons with finished runs on both sides
     for env, a, b in planned:
-        xa = [final_eval(r, last) for r in pick(finished, {(env, a): cells[(env, a)]})]
-        xb = [final_eval(r, last) for r in pick(finished, {(env, b): cells[(env, b)]})]
+        xa = [r.final for r in pick(finished, {(env, a): cells[(env, a)]})]
+        xb = [r.final for r in pick(finished, {(env, b): cells[(env, b)]})]
         if xa and xb:
-            tests.append((env, a, b, len(xa), len(xb), *welch(xb, xa)))
+            done.append((env, a, b, xa, xb))
+    results = welch_holm([(xb, xa) for *_, xa, xb in done], family=len(planned))  # a - b
+    tests = [(env, a, b, len(xa), len(xb), *r[:4]) for (env, a, b, xa, xb), r in zip(done, results)]
     complete = len(tests) == len(planned) and all(
         na == len(cells[env, a]) and nb == len(cells[env, b]) and not math.isnan(p)
         for env, a, b, na, nb, *_, p in tests)
-    return planned, tests, holm([t[-1] for t in tests], family=len(planned)), complete
+    return planned, tests, [r[4] for r in results], complete
 
 
-def confirmation_tests(runs, conf, last):
+def confirmation_tests(runs, conf):
     """Each comparison of the confirmation file on each env: Welch, then Holm over them all."""
     cells = cells_of(reproduce.confirm())
-    planned, tests, adjusted, complete = confirmation_results(runs, conf, last)
+    planned, tests, adjusted, complete = confirmation_results(runs, conf)
     if not tests:
         return [f"No confirmation comparison has finished runs yet (of {len(planned)})."]
     lines = [("| env | comparison | finished seeds | final eval difference [Welch 95% CI] "
@@ -96,7 +97,7 @@ def replication_block(runs, path=None):
         return lines + table(["setting", "runs finished"],
                              [[s, f"{len(finished[s])} of {len(seeds)}"] for s in sides]) + [
             "", "The test is reported once all runs have finished."]
-    finals = {s: [final_eval(r, decl["last_evals"]) for r in finished[s]] for s in sides}
+    finals = {s: [r.final for r in finished[s]] for s in sides}
     diff, p = fmt_diff(finals[decl["baseline"]], finals[decl["setting"]])
     return lines + table(["setting", "seeds", "final eval [95% t-CI]", "median",
                           "seed-to-seed std", f"seeds > {WALKS:.0f}",
@@ -111,7 +112,7 @@ def suite_ou_tests(runs, path=None):
     """The pre-declared comparisons of experiments/suite_ou.json on the finished runs:
     (declaration, {(env, setting): finals}, tests), tests None until every run has finished,
     else one (env, setting, diff, low, high, p, Holm p, verdict) per comparison."""
-    decl = reproduce.read_json(path or reproduce.SUITE_OU)
+    decl = reproduce.read_declaration(path or reproduce.SUITE_OU)
     finals, complete = suite_ou_finals(runs, decl)
     if not complete:
         return decl, finals, None
@@ -146,7 +147,7 @@ def suite_ou_block(runs, path=None):
                           "verdict"], rows)
 
 
-def v1_answers(runs, last):
+def v1_answers(runs):
     """{(env, setting): (verdict, its text)} of the study at the v1 defaults, for the settings
     of experiments/suite_ou.json: the paper's strategy from the paper group (its one test per
     env, Welch), the repair from the confirmation (Holm over its family), on finished runs."""
@@ -157,13 +158,13 @@ def v1_answers(runs, last):
                                                                                   "trpo_ou"))
         if base and ou and len(base) == len(paper[env, "trpo"]) \
                 and len(ou) == len(paper[env, "trpo_ou"]):
-            diff, _, _, p = welch([final_eval(r, last) for r in base],
-                                  [final_eval(r, last) for r in ou])
+            diff, _, _, p = welch([r.final for r in base],
+                                  [r.final for r in ou])
             answers[env, "trpo_ou"] = (verdict(diff, p), (f"{diff:+.0f}, p {fmt_p(p)} "
                                                              f"(paper group, {len(ou)} seeds)"))
     conf = reproduce.load_confirmation()
     if conf:
-        _, tests, adjusted, complete = confirmation_results(runs, conf, last)
+        _, tests, adjusted, complete = confirmation_results(runs, conf)
         for (env, a, b, na, _, diff, _, _, _), p_holm in zip(tests, adjusted):
             if complete and b == "trpo":
                 answers[env, a] = (verdict(diff, p_holm), (f"{diff:+.0f}, Holm p "
@@ -171,12 +172,12 @@ def v1_answers(runs, last):
     return answers
 
 
-def ou_answer_block(runs, path=None, last=3):
+def ou_answer_block(runs, path=None):
     """The README's answer per env: each declared setting's verdict with its Holm p and the
     difference, once every run of experiments/suite_ou.json has finished; beside it the
     study's answer at v1 where it has one, and where the two differ."""
     decl, finals, tests = suite_ou_tests(runs, path)
-    v1 = v1_answers(runs, last)
+    v1 = v1_answers(runs)
     if tests is None:
         done, planned = sum(map(len, finals.values())), len(finals) * len(decl["seeds"])
         return [f"Not yet: {done} of its {planned} runs have finished (it waits for all)."]

@@ -32,9 +32,9 @@ if __name__ == "__main__" and not __package__:  # run by path: import from the c
 from experiments import reproduce
 from plot import (
     COLORS,
+    LAST_EVALS,
     PAPER_FIGURES,
     PEER,
-    STUDY,
     V2,
     WALKS,
     BadInput,
@@ -42,7 +42,6 @@ from plot import (
     cells_of,
     draw_paper,
     drawing,
-    final_eval,
     final_train,
     label,
     load_runs,
@@ -79,7 +78,7 @@ RANDOM_SCORES = ROOT / "results" / "random_scores.json"
 def replication_runs(runs, path=None):
     """(the declaration of experiments/replication.json, (baseline, setting), side -> its
     finished runs, complete: whether every declared run of both sides has finished)."""
-    decl = read_json(path or STUDY / "replication.json")
+    decl = reproduce.read_declaration(path or reproduce.REPLICATION)
     sides = (decl["baseline"], decl["setting"])
     runs = [r for r in runs if not r.in_progress]  # a run still going has no final score
     finished = {s: pick(runs, {(decl["env"], s): decl["seeds"]}) for s in sides}
@@ -90,13 +89,13 @@ def suite_ou_finals(runs, decl):
     """{(env, setting): final evals of the finished runs} of experiments/suite_ou.json's
     cells, and whether every declared run has finished."""
     finished = [r for r in runs if not r.in_progress]
-    finals = {(env, s): [final_eval(r, decl["last_evals"])
+    finals = {(env, s): [r.final
                          for r in pick(finished, {(env, s + V2): decl["seeds"]})]
               for env in decl["envs"] for s in [decl["baseline"], *decl["settings"]]}
     return finals, all(len(v) == len(decl["seeds"]) for v in finals.values())
 
 
-def normalised_scores(runs, settings, last, random_path=None):
+def normalised_scores(runs, settings, random_path=None):
     """{setting: {env: (final eval - random) / (the peer's mean final eval there - random)}}
     over the suite's envs where the peer and every one of ``settings`` have finished runs
     (AGGREGATE_SEEDS): a uniform-random policy scores 0 and the peer 1, whatever the sign of
@@ -105,7 +104,7 @@ def normalised_scores(runs, settings, last, random_path=None):
     random = read_json(random_path or RANDOM_SCORES)["scores"]
     chosen = {cell: [k for k in seeds if k in AGGREGATE_SEEDS.get(cell[1], seeds)]
               for cell, seeds in SUITE_CELLS.items()}
-    by = {(env, s): [final_eval(r, last) for r in pick(runs, {(env, s): chosen.get((env, s), [])})]
+    by = {(env, s): [r.final for r in pick(runs, {(env, s): chosen.get((env, s), [])})]
           for env in SUITE for s in (*settings, PEER)}
     envs = [env for env in SUITE if all(by[env, s] for s in (*settings, PEER))]
     for env in [env for env in envs if np.mean(by[env, PEER]) <= random[env]]:
@@ -122,7 +121,7 @@ SCREEN_PARTS = [("references", ["trpo", "trpo_ou_start", "trpo_ou_explore"]),
                 ("policy noise rho", [s for s in SCREEN if s.startswith("rho")])]
 
 
-def plot_strips(runs, path, last, parts, title):
+def plot_strips(runs, path, parts, title):
     """A dot per seed and the mean with its t-interval, per setting, grouped in parts
     [(part name, [setting, ...]), ...]; settings without runs are left out."""
     by_setting = {}
@@ -133,8 +132,9 @@ def plot_strips(runs, path, last, parts, title):
     columns = [(part, s) for part, names in parts for s in names if s in by_setting]
     starts = [x for x, (part, _) in enumerate(columns) if x == 0 or columns[x - 1][0] != part]
     fig, axes = plt.subplots(2, 1, figsize=(max(7.0, 0.7 * len(columns) + 2), 8.5), sharex=True)
+    last = runs[0].last_evals if runs else LAST_EVALS  # what each run's final averages
     metrics = [(f"final evaluation return\n(last {last} evals, plain resets)",
-                lambda r: final_eval(r, last)),
+                lambda r: r.final),
                ("final training return\n(last 10 iterations)", final_train)]
     cut = False
     for ax, (ylabel, metric) in zip(axes, metrics):
@@ -178,7 +178,7 @@ def plot_strips(runs, path, last, parts, title):
     save(fig, path)
 
 
-def plot_suite(runs, figures, last):
+def plot_suite(runs, figures):
     """The suite's figures: learning curves, one panel per env (ours at v2 and v1, and the
     peer), and the performance profile of peer-normalised final scores (Agarwal et al.)."""
     fig, axes = plt.subplots(3, 3, figsize=(14, 11))
@@ -201,7 +201,7 @@ def plot_suite(runs, figures, last):
     fig.suptitle("TRPO on the MuJoCo suite: mean eval return over seeds, shaded from the "
                  "lowest to the highest seed")
     save(fig, figures / "suite_curves.png")
-    scores = {s: normalised_scores(runs, [s], last)[s] for s, _ in SUITE_SIDES[:2]}
+    scores = {s: normalised_scores(runs, [s])[s] for s, _ in SUITE_SIDES[:2]}
     if not any(scores.values()):
         warn("no env has finished runs of ours and the peer: suite_profile.png not drawn")
         return
@@ -220,37 +220,45 @@ def plot_suite(runs, figures, last):
     save(fig, figures / "suite_profile.png")
 
 
+def seed_strip(ax, title, columns, names, colours):
+    """One panel of a declared family's per-seed strip: a column per arm, each [(seed, final
+    eval), ...], drawn as its mean with its 95% t-interval (in its colour) and a grey dot
+    per seed, a line joining a seed's dots across the columns."""
+    by_seed = {}
+    for x, (column, colour) in enumerate(zip(columns, colours)):
+        for seed, value in column:
+            by_seed.setdefault(seed, {})[x] = value
+        if column:
+            mean, low, high = t_interval([value for _, value in column])
+            err = None if math.isnan(low) else [[mean - low], [high - mean]]
+            ax.errorbar(x + 0.18, mean, yerr=err, fmt="D", ms=5, capsize=3, zorder=4,
+                        color=colour)
+    for points in by_seed.values():
+        xs = sorted(points)
+        ax.plot(xs, [points[x] for x in xs], color="0.6", linewidth=0.7, marker="o", ms=4,
+                zorder=3)
+    ax.set_xticks(range(len(columns)), [f"{name}\n(n={len(column)})"
+                                        for name, column in zip(names, columns)],
+                  fontsize="small")
+    ax.set(title=title, ylabel="final eval return")
+    ax.grid(axis="y", alpha=0.3)
+
+
 def plot_suite_ou(runs, path, decl_path=None):
     """The declared comparisons' final eval per seed, once all have finished: a panel per
     env, TRPO, --ou and the repair at v2 side by side, a dot per seed (a line joins a seed's
     three) and the mean with its 95% t-interval."""
-    decl = read_json(decl_path or STUDY / "suite_ou.json")
-    finals, complete = suite_ou_finals(runs, decl)
-    if not complete:  # as the report: nothing shown before every declared run is in
+    decl = reproduce.read_declaration(decl_path or reproduce.SUITE_OU)
+    if not suite_ou_finals(runs, decl)[1]:  # as the report: nothing before every run is in
         warn(f"not every run of experiments/suite_ou.json has finished: {path.name} not drawn")
         return
     sides = [decl["baseline"], *decl["settings"]]
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
     finished = [r for r in runs if not r.in_progress]
     for ax, env in zip(axes.flat, decl["envs"]):
-        by_seed = {}
-        for x, side in enumerate(sides):
-            for r in pick(finished, {(env, side + V2): decl["seeds"]}):
-                by_seed.setdefault(r.seed, {})[x] = final_eval(r, decl["last_evals"])
-            v = finals[env, side]
-            if v:
-                mean, low, high = t_interval(v)
-                err = None if math.isnan(low) else [[mean - low], [high - mean]]
-                ax.errorbar(x + 0.18, mean, yerr=err, fmt="D", ms=5, capsize=3, zorder=4,
-                            color=COLORS[side + V2])
-        for points in by_seed.values():
-            xs = sorted(points)
-            ax.plot(xs, [points[x] for x in xs], color="0.6", linewidth=0.7, marker="o", ms=4,
-                    zorder=3)
-        ax.set_xticks(range(len(sides)), [f"{label(s)}\n(n={len(finals[env, s])})"
-                                          for s in sides], fontsize="small")
-        ax.set(title=env, ylabel="final eval return")
-        ax.grid(axis="y", alpha=0.3)
+        columns = [[(r.seed, r.final) for r in pick(finished, {(env, side + V2): decl["seeds"]})]
+                   for side in sides]
+        seed_strip(ax, env, columns, [label(s) for s in sides], [COLORS[s + V2] for s in sides])
     fig.suptitle("The OU strategy at the v2 defaults: final eval return per seed (a line per "
                  "seed), mean and 95% t-interval")
     save(fig, path)
@@ -263,7 +271,7 @@ def plot_replication(runs, path, decl_path=None):
     if not complete:
         warn(f"not every run of experiments/replication.json has finished: {path.name} not drawn")
         return
-    plot_strips(finished[sides[0]] + finished[sides[1]], path, decl["last_evals"],
+    plot_strips(finished[sides[0]] + finished[sides[1]], path,
                 [("baseline", [sides[0]]), ("declared setting", [sides[1]])],
                 f"{decl['env']}: the pre-declared replication, seeds "
                 f"{seeds_text(decl['seeds'])}")
@@ -319,7 +327,7 @@ def draw_study(results, figures, last):
     if not results.is_dir():
         raise BadInput(f"--results {results} is not a folder")
     out_folder(figures, make=False)  # checked before the runs are read: a typo is quick
-    runs = load_runs(results)
+    runs = load_runs(results, last)  # each run's final score: its last `last` evaluations
     starts = results / "start_states.csv"
     start_rows = read_start_states(starts) if starts.exists() else None
     if not runs:  # before any figure is written: figures/ keeps what it has
@@ -338,23 +346,27 @@ def draw_study(results, figures, last):
         if pick(env_runs, SCREEN_CELLS):
             plot_strips(pick(env_runs, {**{c: k for c, k in PAPER.items() if c[1] == "trpo"},
                                         **ABLATION, **SCREEN_CELLS}),
-                        figures / f"sensitivity_{env}.png", last, SCREEN_PARTS,
+                        figures / f"sensitivity_{env}.png", SCREEN_PARTS,
                         f"{env}: sensitivity of each part of the OU strategy")
         conf_runs = pick(env_runs, conf_cells)
         if any(r.setting in chosen for r in conf_runs):  # not TRPO alone
             plot_curves(env, conf_runs, figures / f"confirmation_{env}.png",
                         f"{env}: confirmation settings against TRPO, fresh seeds")
             seeds = seeds_text({k for (e, _), ks in conf_cells.items() if e == env for k in ks})
-            plot_strips(conf_runs, figures / f"confirmation_final_{env}.png", last,
+            plot_strips(conf_runs, figures / f"confirmation_final_{env}.png",
                         [("reference", ["trpo"]), ("chosen by the screening", chosen)],
                         f"{env}: confirmation, final returns (seeds {seeds})")
         if env not in PAPER_FIGURES:  # the suite's tasks, and any other env trained
             plot_curves(env, env_runs, figures / f"curves_{env}.png", env)
     if not any(pick(runs, SCREEN_CELLS)):
         warn("no screening runs yet: sensitivity_<env>.png not drawn")
-    plot_suite([r for r in runs if not r.in_progress], figures, last)
-    plot_suite_ou(runs, figures / "suite_ou_final.png")
-    plot_replication(runs, figures / "replication_Walker2d-v5.png")
+    plot_suite([r for r in runs if not r.in_progress], figures)
+    if last == LAST_EVALS:  # a declared family's figures score as its declaration says
+        plot_suite_ou(runs, figures / "suite_ou_final.png")
+        plot_replication(runs, figures / "replication_Walker2d-v5.png")
+    else:
+        warn(f"--last {last}: the declared families' figures (suite_ou_final.png, "
+             f"replication_Walker2d-v5.png) score the last {LAST_EVALS}, as declared: not drawn")
     if start_rows:
         plot_start_states(start_rows, figures / "start_states.png")
     else:

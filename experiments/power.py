@@ -42,7 +42,7 @@ def detectable(sd, n, alpha=0.05, target=0.8):
 def section(decl, results):
     runs = [r for r in plot.load_runs(results) if r.env == decl["env"] and not r.in_progress
             and r.seed not in decl["seeds"]]  # never the replication's own seeds
-    groups = {s: np.array([plot.final_eval(r, decl["last_evals"]) for r in runs
+    groups = {s: np.array([r.final for r in runs
                            if r.setting == s]) for s in (decl["baseline"], decl["setting"])}
     few = {s: len(v) for s, v in groups.items() if len(v) < 2}
     if few:  # no std without two runs a side
@@ -70,7 +70,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not os.path.isdir(args.results):
         p.error(f"--results {args.results} is not a folder")
-    decl = reproduce.read_json(DECLARATION)
+    decl = reproduce.read_declaration(DECLARATION)
     state_power(p, DECLARATION, decl, lambda: section(decl, args.results), args.write,
                 args.results)
 

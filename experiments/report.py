@@ -73,7 +73,6 @@ from plot import (
     WALKS,
     BadInput,
     cells_of,
-    final_eval,
     final_train,
     label,
     load_runs,
@@ -111,7 +110,7 @@ def sections():
 
 
 # --------------------------------------------------------------------------- tables
-def table_rows(runs, cells, refs, last):
+def table_rows(runs, cells, refs):
     """One markdown row per (env, setting) with runs; the (env, setting)s without any."""
     envs = ordered({env for env, _ in cells}, PAPER_FIGURES)
     lines, missing = [], []
@@ -119,13 +118,13 @@ def table_rows(runs, cells, refs, last):
         env_cells = {**{c: k for c, k in refs.items() if c[0] == env},
                      **{c: k for c, k in cells.items() if c[0] == env}}
         group = {c: pick(runs, {c: k}) for c, k in env_cells.items()}
-        base = [final_eval(r, last) for r in group.get((env, "trpo"), []) if not r.in_progress]
+        base = [r.final for r in group.get((env, "trpo"), []) if not r.in_progress]
         for (_, setting), seeds in env_cells.items():
             rs = group[(env, setting)]
             if not rs:
                 missing.append(f"{env}/{setting}")
                 continue
-            final = np.array([final_eval(r, last) for r in rs])
+            final = np.array([r.final for r in rs])
             train = np.array([final_train(r) for r in rs])
             train = train[~np.isnan(train)]
             running = sum(r.in_progress for r in rs)
@@ -147,16 +146,10 @@ HEADER = [("| env | setting | flags | seeds | final eval return: mean [95% t-CI]
            "- TRPO [Welch 95% CI] | p (Welch) |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
 
 
-OWN_BLOCKS = {"replication": replication_block, "suite-ou": suite_ou_block}  # by section
-
-
-def section_lines(runs, key, cells, refs, last):
-    """The markdown of one group's section of the results table (without its heading)."""
-    if key == "confirm" and reproduce.load_confirmation() is None:
-        return ["experiments/confirmation.json is missing: no confirmation yet."]
-    if key in OWN_BLOCKS:  # a declared family: no estimate before all its runs are in
-        return OWN_BLOCKS[key](runs)
-    lines, missing = table_rows(runs, cells, refs, last)
+def plain_section(runs, key, cells, refs):
+    """The markdown of a group's section of the results table (without its heading): a row
+    per cell with runs, and its reference rows."""
+    lines, missing = table_rows(runs, cells, refs)
     if missing:
         warn(f"{key}: no runs yet for {', '.join(missing)}")
     if not pick(runs, cells):  # only reference rows: nothing of the group to show
@@ -164,9 +157,28 @@ def section_lines(runs, key, cells, refs, last):
     out = HEADER + lines
     if any(c not in cells for c in refs):
         out += ["", "\\* reference rows, from the runs of another group."]
-    if key == "confirm":
-        out += ["", *confirmation_tests(runs, reproduce.load_confirmation(), last)]
     return out
+
+
+def confirm_section(runs, key, cells, refs):
+    """The confirmation's section: its rows, then its pre-declared tests."""
+    conf = reproduce.load_confirmation()
+    if conf is None:
+        return ["experiments/confirmation.json is missing: no confirmation yet."]
+    out = plain_section(runs, key, cells, refs)
+    return [*out, "", *confirmation_tests(runs, conf)] if pick(runs, cells) else out
+
+
+# A section's renderer, by its key; a declared family's shows no estimate before all its
+# runs are in.
+SECTION_RENDERERS = {"confirm": confirm_section,
+                     "replication": lambda runs, *_: replication_block(runs),
+                     "suite-ou": lambda runs, *_: suite_ou_block(runs)}
+
+
+def section_lines(runs, key, cells, refs):
+    """The markdown of one group's section of the results table (without its heading)."""
+    return SECTION_RENDERERS.get(key, plain_section)(runs, key, cells, refs)
 
 
 def results_tables(runs, last):
@@ -174,12 +186,12 @@ def results_tables(runs, last):
     claimed = set()
     for key, title, cells, refs in sections():
         claimed |= {(env, s, k) for (env, s), seeds in cells.items() for k in seeds}
-        out += ["", f"## {title}", "", *section_lines(runs, key, cells, refs, last)]
+        out += ["", f"## {title}", "", *section_lines(runs, key, cells, refs)]
     other = [r for r in runs if (r.env, r.setting, r.seed) not in claimed]
     if other:
         cells = cells_of(sorted((r.env, r.setting, r.seed) for r in other))
         out += ["", "## Other runs (in no group of experiments/reproduce.py)", "", *HEADER,
-                *table_rows(other, cells, {}, last)[0]]
+                *table_rows(other, cells, {})[0]]
     note = (f"Final eval return: mean of each run's last {last} evaluations (deterministic "
             "policy, plain resets), then mean over seeds [95% Student-t interval], median, "
             f"and how many seeds end above {WALKS:.0f} (on Walker2d-v5: learned to walk). "
@@ -205,39 +217,39 @@ def file_block(path):
     return rows or ["```text", *text.rstrip("\n").splitlines(), "```"]
 
 
-def docs_blocks(results, last, runs=None):
+def docs_blocks(results, runs=None):
     """name -> a function giving the block's lines; each reads only committed files.
     ``runs``: load_runs(results), where the caller has it."""
     runs = [r for r in (load_runs(results) if runs is None else runs) if not r.in_progress]
     reruns = [r for r in load_runs(Path(results) / "reruns") if not r.in_progress]
-    blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf, last))
+    blocks = {key: (lambda c=cells, rf=refs, k=key: section_lines(runs, k, c, rf))
               for key, _, cells, refs in sections()}
-    blocks.update({"suite": lambda: suite_block(runs, last),  # not the section's v1 table
+    blocks.update({"suite": lambda: suite_block(runs),  # not the section's v1 table
                    "colored_noise": lambda: colored_noise.block(runs),
                    "colored_noise_answer": lambda: colored_noise.answer(runs),
                    "workers_check": lambda: workers_check.block(runs),
-                   "suite_short": lambda: suite_short_block(runs, last),
-                   "aggregate": lambda: aggregate_block(runs, last),
+                   "suite_short": lambda: suite_short_block(runs),
+                   "aggregate": lambda: aggregate_block(runs),
                    "defaults_rule": lambda: defaults_block(runs),
                    "suite_ou": lambda: suite_ou_block(runs),
                    "ou_answer": lambda: ou_answer_block(runs),
                    "defaults_table": defaults_table,
-                   "draws": lambda: draws_block(runs, reruns, last),
+                   "draws": lambda: draws_block(runs, reruns),
                    "marks": lambda: marks_block(runs, reruns),
                    "warmup": lambda: warmup_block(runs, results),
-                   "seeds": lambda: seeds_block(runs, last),
-                   "pooled": lambda: pooled_block(runs, last),
-                   "swimmer_gamma": lambda: swimmer_gamma_block(runs, last),
+                   "seeds": lambda: seeds_block(runs),
+                   "pooled": lambda: pooled_block(runs),
+                   "swimmer_gamma": lambda: swimmer_gamma_block(runs),
                    "runtime": lambda: runtime_block(runs, results),
                    "ou_std": ou_std_block})
     return blocks
 
 
-def refresh_docs(root=".", results="results", last=3, write=True, runs=None):
+def refresh_docs(root=".", results="results", write=True, runs=None):
     """Rewrite every block of README.md and docs/*.md, and results/PROVENANCE.md; return the
     files whose text changed (all of them are left as they were when write is False)."""
     root = Path(root)
-    blocks = docs_blocks(root / results, last, runs)
+    blocks = docs_blocks(root / results, runs)
     changed = []
 
     def fill(match):
@@ -304,13 +316,13 @@ def main(argv=None):
 
 
 def report(args):
-    runs = load_runs(args.results)
+    runs = load_runs(args.results, args.last)  # each run's final: its last --last evaluations
     if args.docs:
         root = Path(__file__).resolve().parent.parent
         if not any(not r.in_progress for r in runs):  # before any write
             raise BadInput(f"no finished run under {args.results}: --docs would empty every "
                            "table of README.md and docs/")
-        for path in refresh_docs(root, args.results, args.last, runs=runs):
+        for path in refresh_docs(root, args.results, runs=runs):
             print(f"wrote {os.path.relpath(path, root)}")
         return
     if not runs:

@@ -127,6 +127,17 @@ def step_count(text):
     return trpo_ou.count(text)
 
 
+def read_declaration(path):
+    """A pre-declared family's JSON (read_json), whose final score must be the study's: the
+    mean of each run's last plot.LAST_EVALS evaluations, which a loaded Run holds as
+    ``final``; else a DamagedFile naming the file and the field."""
+    decl = read_json(path)
+    if decl.get("last_evals", plot.LAST_EVALS) != plot.LAST_EVALS:
+        raise DamagedFile(f"{shown(path)}: last_evals must be {plot.LAST_EVALS} (a run's "
+                          f"final score, plot.LAST_EVALS), got {decl['last_evals']!r}")
+    return decl
+
+
 def load_candidates():
     """The candidate defaults of experiments/defaults.json: setting name -> flags."""
     return read_json(DEFAULTS)["candidates"]
@@ -190,7 +201,7 @@ def check_declared(path, decl, field, v2=False):
 
 
 def replication():
-    decl = read_json(REPLICATION)
+    decl = read_declaration(REPLICATION)
     check_declared(REPLICATION, decl, "flags")
     return [(decl["env"], s, k) for s in (decl["baseline"], decl["setting"])
             for k in decl["seeds"]]
@@ -204,7 +215,7 @@ def defaults():
 
 def suite_ou():
     """The declared comparisons (experiments/suite_ou.json) and their TRPO baseline at v2."""
-    decl = read_json(SUITE_OU)
+    decl = read_declaration(SUITE_OU)
     check_declared(SUITE_OU, decl, "settings", v2=True)
     return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
                                                                *decl["settings"])
@@ -214,7 +225,7 @@ def suite_ou():
 def colored_noise():
     """The declared colored-noise family (experiments/colored_noise.json): each setting and
     the TRPO baseline at v2 on its seeds (TRPO's seeds 3-7 are the suite's runs)."""
-    decl = read_json(COLORED_NOISE)
+    decl = read_declaration(COLORED_NOISE)
     check_declared(COLORED_NOISE, decl, "settings", v2=True)
     return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
                                                                *decl["settings"])
@@ -225,7 +236,7 @@ def workers_check():
     """The declared learning check of --workers 2 (experiments/workers_check.json) and its
     baseline, the committed TRPO at v2 on the same seeds. Each run uses two cores: --jobs 1
     on a 2-core machine."""
-    decl = read_json(WORKERS_CHECK)
+    decl = read_declaration(WORKERS_CHECK)
     check_declared(WORKERS_CHECK, decl, "settings", v2=True)
     return [(env, s + V2, k) for env in decl["envs"] for s in (decl["baseline"],
                                                                *decl["settings"])

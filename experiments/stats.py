@@ -92,10 +92,11 @@ def verdict(diff, p, alpha=0.05):
     return "level" if not p < alpha else "helps" if diff > 0 else "hurts"
 
 
-def welch_holm(pairs, alpha=0.05):
-    """A declared family's tests: for each (baseline scores, setting scores) of ``pairs``,
-    Welch's (diff, low, high, p), then Holm over the whole family (a test not run counts as
+def welch_holm(pairs, alpha=0.05, family=None):
+    """A declared family's tests, the one helper of every family: for each (baseline scores,
+    setting scores) of ``pairs``, Welch's (diff, low, high, p), then Holm over the whole
+    family (``family``: its size where some of its tests cannot run yet, each counting as
     p = 1): a list of (diff, low, high, p, Holm p, verdict at alpha on the Holm p)."""
     tests = [welch(base, arm) for base, arm in pairs]
-    adjusted = holm([t[3] for t in tests], family=len(tests))
+    adjusted = holm([t[3] for t in tests], family=len(tests) if family is None else family)
     return [(*t, p_holm, verdict(t[0], p_holm, alpha)) for t, p_holm in zip(tests, adjusted)]

@@ -18,7 +18,6 @@ from ou_noise import OUNoise
 from plot import (
     LABELS,
     PAPER_FIGURES,
-    final_eval,
     final_train,
     label,
     ordered,
@@ -33,11 +32,11 @@ DRAWS_SETTINGS = ["trpo_ou", "trpo_ou_start", "trpo_ou_explore", "start_p0.25", 
 MARKS = (300_000, 700_000, 1_000_000)
 
 
-def draws_block(runs, reruns, last):
+def draws_block(runs, reruns):
     """Humanoid-v5 TRPO drawn twice on seeds 0-4 (and 4 more seeds of the second draw),
     and each setting of seeds 0-4 against each draw (Welch, unadjusted)."""
     def finals(rs):
-        return [final_eval(r, last) for r in rs]
+        return [r.final for r in rs]
     env = "Humanoid-v5"
     draws = [("committed runs, seeds 0-4 (the reference)",
               pick(runs, {(env, "trpo"): range(5)})),
@@ -94,16 +93,16 @@ def warmup_block(runs, results):
                   "in the first 10 iterations"], rows)
 
 
-def seeds_block(runs, last):
+def seeds_block(runs):
     """Walker2d-v5 seeds 0-9: final and best evaluation return of TRPO and TRPO + OU."""
     def of(setting, k):
         r = pick(runs, {("Walker2d-v5", setting): [k]})
-        return [f"{final_eval(r[0], last):.0f}", f"{r[0].eval_return.max():.0f}"] if r else ["", ""]
+        return [f"{r[0].final:.0f}", f"{r[0].eval_return.max():.0f}"] if r else ["", ""]
     return table(["seed", "TRPO final", "TRPO best", "TRPO + OU final", "TRPO + OU best"],
                  [[k, *of("trpo", k), *of("trpo_ou", k)] for k in range(10)])
 
 
-def pooled_block(runs, last):
+def pooled_block(runs):
     """Walker2d-v5, every finished seed of start_p0.25 against every one of TRPO (not
     pre-declared). The replication's seeds join only once all its runs are in: before, the
     pooled estimate would show a piece of its result ahead of its one test."""
@@ -112,10 +111,10 @@ def pooled_block(runs, last):
     finished = {(r.env, r.setting, r.seed) for r in runs if not r.in_progress}
     held = set() if replication <= finished else {k for _, _, k in replication}
     runs = [r for r in runs if r.env == env and r.seed not in held]
-    base = [final_eval(r, last) for r in runs if r.setting == "trpo"]
+    base = [r.final for r in runs if r.setting == "trpo"]
     for setting in ("trpo", "start_p0.25"):
         rs = [r for r in runs if r.setting == setting]
-        xs = [final_eval(r, last) for r in rs]
+        xs = [r.final for r in rs]
         diff = fmt_diff(base, xs) if setting != "trpo" else ("", "")
         rows.append([label(setting), seeds_text(r.seed for r in rs), fmt_ci(xs),
                      *diff])

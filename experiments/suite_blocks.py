@@ -19,13 +19,13 @@ from experiments.tables import (
     flags_text,
     fmt_ci,
     fmt_diff,
+    fmt_interval,
     table,
 )
 from plot import (
     PAPER_FIGURES,
     band,
     cells_of,
-    final_eval,
     label,
     ordered,
     pick,
@@ -37,11 +37,11 @@ from plot import (
 PUBLISHED = read_json(Path(__file__).resolve().parent / "published.json")
 
 
-def finals_text(rs, last):
+def finals_text(rs):
     """Final eval: 'mean [95% t-CI]', median and n of the runs, or 'not run yet'."""
     if not rs:
         return ["not run yet", "", "0"]
-    final = [final_eval(r, last) for r in rs]
+    final = [r.final for r in rs]
     return [fmt_ci(final), f"{np.median(final):.0f}", str(len(rs))]
 
 
@@ -53,17 +53,17 @@ def best_mean_eval(rs):
     return f"{mean.max():.0f}"
 
 
-def suite_block(runs, last):
+def suite_block(runs):
     cells, rows = SUITE_CELLS, []
     for env in reproduce.SUITE:
         side = {s: pick(runs, {(env, s): cells.get((env, s), [])}) for s, _ in SUITE_SIDES}
         v2, v1, peer = (side[s] for s, _ in SUITE_SIDES)
-        finals = {s: [final_eval(r, last) for r in rs] for s, rs in side.items()}
+        finals = {s: [r.final for r in rs] for s, rs in side.items()}
         minus = {s: fmt_diff(finals[s], finals["trpo_v2"]) if finals[s] and v2 else ("", "")
                  for s in side if s != "trpo_v2"}  # v2 minus each other side, once both ran
         ci_and_n = [0, 2]  # v1 and the peer: no median column
-        rows.append([env, *finals_text(v2, last), *(finals_text(v1, last)[i] for i in ci_and_n),
-                     *minus["trpo"], *(finals_text(peer, last)[i] for i in ci_and_n),
+        rows.append([env, *finals_text(v2), *(finals_text(v1)[i] for i in ci_and_n),
+                     *minus["trpo"], *(finals_text(peer)[i] for i in ci_and_n),
                      *minus[reproduce.PEER],
                      " / ".join(best_mean_eval(rs) or "-" for rs in side.values()),
                      PUBLISHED["tianshou"]["scores"][env], PUBLISHED["baselines"]["scores"].get(env, "")])
@@ -78,19 +78,19 @@ def suite_block(runs, last):
                   "its plots at 1M steps")], rows)
 
 
-def suite_short_block(runs, last):
+def suite_short_block(runs):
     """The README's short suite table: ours at v2 and the peer, final eval [95% t-CI] (the
     max of the seed-mean eval curve), and Tianshou's published TRPO."""
     rows = []
     for env in reproduce.SUITE:
         sides = [pick(runs, {(env, s): SUITE_CELLS.get((env, s), [])})
                  for s in ("trpo_v2", reproduce.PEER)]
-        rows.append([env, *(f"{finals_text(rs, last)[0]} ({best_mean_eval(rs) or '-'})"
+        rows.append([env, *(f"{finals_text(rs)[0]} ({best_mean_eval(rs) or '-'})"
                             for rs in sides), PUBLISHED["tianshou"]["scores"][env]])
     return table(["env", "ours (v2)", "the peer", "Tianshou TRPO (max, +- std over seeds)"], rows)
 
 
-def swimmer_gamma_block(runs, last):
+def swimmer_gamma_block(runs):
     """The diagnostic of the peer's Swimmer-v5 lead (group swimmer-gamma): TRPO at v2 with the
     peer's gamma 0.9999 beside TRPO at v2 (0.99) on the same seeds, and the peer; each against
     ours at 0.99 (Welch, unadjusted), once every run of the diagnostic has finished."""
@@ -98,7 +98,7 @@ def swimmer_gamma_block(runs, last):
     cells = {**{c: k for c, k in cells_of(reproduce.group("suite")).items() if c == (env, ours)},
              **cells_of(reproduce.group("swimmer-gamma")),
              **{c: k for c, k in cells_of(reproduce.group("suite-peer")).items() if c[0] == env}}
-    finals = {s: [final_eval(r, last) for r in pick(runs, {(e, s): k})]
+    finals = {s: [r.final for r in pick(runs, {(e, s): k})]
               for (e, s), k in cells.items()}
     wanted = {s: len(k) for (_, s), k in cells.items()}
     if any(len(finals[s]) < n for s, n in wanted.items()):
@@ -132,17 +132,17 @@ def iqm_interval(scores_by_env, resamples=2000, seed=0):
     return point, float(boot.confidence_interval.low), float(boot.confidence_interval.high)
 
 
-def aggregate_block(runs, last):
+def aggregate_block(runs):
     """The IQM of peer-normalised final scores, v2 and v1, each over the envs where it and
     the peer have finished runs, with its stratified-bootstrap interval."""
     rows = []
     for setting, name in SUITE_SIDES[:2]:
-        scores = normalised_scores(runs, [setting], last)[setting]
+        scores = normalised_scores(runs, [setting])[setting]
         if scores:
             point, low, high = iqm_interval(scores)
-            interval = "" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
             rows.append([name.split()[1].strip("()"), ", ".join(scores),
-                         sum(len(v) for v in scores.values()), f"{point:.2f}{interval}"])
+                         sum(len(v) for v in scores.values()),
+                         fmt_interval(point, low, high, ".2f")])
     if not rows:
         return ["No env has finished runs of both ours and the peer yet."]
     return table(["defaults", "envs", "runs",

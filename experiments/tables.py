@@ -10,20 +10,21 @@ from plot import t_interval
 
 
 def fmt_ci(values):
+    """A mean and its 95% t-interval, '3000 [2500, 3500]'."""
     if len(values) == 0:
         return "no runs"
-    mean, low, high = t_interval(values)
-    return f"{mean:.0f}" if math.isnan(low) else f"{mean:.0f} [{low:.0f}, {high:.0f}]"
+    return fmt_interval(*t_interval(values), spec=".0f")
 
 
 def fmt_p(p):
     return "n/a" if math.isnan(p) else "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
-def fmt_interval(value, low, high):
-    """A difference and its interval, '+500 [+120, +880]' ('+500' where there is none): the
-    one format of every table's differences."""
-    return f"{value:+.0f}" + ("" if math.isnan(low) else f" [{low:+.0f}, {high:+.0f}]")
+def fmt_interval(value, low, high, spec="+.0f"):
+    """A value and its interval, '+500 [+120, +880]' ('+500' where there is none): the one
+    format of every table's intervals (``spec``: a difference's by default)."""
+    return format(value, spec) + ("" if math.isnan(low) else
+                                  f" [{format(low, spec)}, {format(high, spec)}]")
 
 
 def fmt_diff(a, b):

@@ -70,8 +70,6 @@ def test_welch_test_against_scipy():
     assert math.isclose(p, 0.0021576277174248544, rel_tol=1e-6)
     assert math.isclose(low, -4970.667888748443, rel_tol=1e-6)
     assert math.isclose(high, -1825.9987779182243, rel_tol=1e-6)
-    mean, low, high = plot.t_interval(a)
-    assert math.isclose(high - mean, 2.7764451051977934 * np.std(a, ddof=1) / math.sqrt(5))
 
 
 @pytest.mark.slow
@@ -117,7 +115,7 @@ def test_plot_builds_the_confirmation_table_and_figures(tmp_path, monkeypatch):
     # a family whose every comparison has finished runs: no interim mark, no "so far"
     # (confirmation_tests keeps the finished runs itself)
     family = {"envs": ["Walker2d-v5"], "comparisons": [["start_p0.25", "trpo"]]}
-    done = report.confirmation_tests(plot.load_runs(results), family, 3)
+    done = report.confirmation_tests(plot.load_runs(results), family)
     assert "over the 1 pre-declared comparisons" in done[-1] and "all are tested" in done[-1]
     assert not any("Interim" in line for line in done)
 
@@ -167,11 +165,11 @@ def test_combined_setting_gives_each_part_its_own_ou_settings():
 
 # ---- docs, provenance, statistics (issue 20)
 @pytest.mark.committed
-def test_committed_docs_tables_are_what_report_docs_writes():
+def test_committed_docs_tables_are_what_report_docs_writes(committed_runs):
     # Every block of README.md and docs/*.md, and results/PROVENANCE.md, as `python
     # experiments/report.py --docs` writes them from the committed results/: a table edited
     # by hand, or one left stale after new runs, fails here.
-    changed = report.refresh_docs(HERE, write=False)
+    changed = report.refresh_docs(HERE, write=False, runs=committed_runs)
     assert not changed, ("stale, run python experiments/report.py --docs: "
                          f"{[str(p) for p in changed]}")
 
@@ -289,9 +287,9 @@ def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099(
     ours = [run("trpo_v2", k, v) for k, v in zip(range(3, 8), low_g)]
     gamma = [run("gamma0.9999_v2", k, v) for k, v in zip(range(3, 8), high_g)]
     peer = [run(reproduce.PEER, k, 320 + k) for k in range(3)]
-    partial = report.swimmer_gamma_block(ours + gamma[1:] + peer, 3)
+    partial = report.swimmer_gamma_block(ours + gamma[1:] + peer)
     assert "| TRPO, gamma 0.9999 (v2) | 4 of 5 |" in partial and "Welch" not in "".join(partial)
-    whole = report.swimmer_gamma_block(ours + gamma + peer, 3)
+    whole = report.swimmer_gamma_block(ours + gamma + peer)
     diff, low, high, p = stats.welch(low_g, high_g)
     to_peer = stats.welch([320, 321, 322], high_g)
     assert whole[3] == (f"| TRPO, gamma 0.9999 (v2) | `--gamma 0.9999` | 3-7 | "
@@ -311,10 +309,10 @@ def test_the_pooled_table_holds_the_replications_seeds_back_until_it_is_complete
     early = [run(s, k, 4000 + 100 * k + 50 * (s == "trpo")) for s in ("trpo", "start_p0.25")
              for k in range(3)]
     later = [run(s, k, 9000 + k) for s in ("trpo", "start_p0.25") for k in decl["seeds"]]
-    partial = report.pooled_block(early + later[1:], 3)  # one replication run missing
+    partial = report.pooled_block(early + later[1:])  # one replication run missing
     assert "| TRPO | 0-2 | 4150 [" in partial[2] and "| start_p0.25 | 0-2 | 4100 [" in partial[3]
     assert partial[-1].startswith("(The replication's seeds join")
-    whole = report.pooled_block(early + later, 3)
+    whole = report.pooled_block(early + later)
     assert f"| TRPO | 0-2, {plot.seeds_text(decl['seeds'])} |" in whole[2]
     assert len(whole) == 4
 
@@ -350,7 +348,7 @@ def test_normalised_scores_put_random_at_0_and_the_peer_at_1_whatever_the_sign(t
         [run("Swimmer-v5", "trpo", k, 80.0) for k in range(3)] + \
         [run("Hopper-v5", reproduce.PEER, k, 15.0) for k in range(3)] + \
         [run("Hopper-v5", "trpo", k, 900.0) for k in range(3)]  # the peer below random
-    scores = figures_py.normalised_scores(runs, ["trpo"], 3, tmp_path / "random.json")["trpo"]
+    scores = figures_py.normalised_scores(runs, ["trpo"], tmp_path / "random.json")["trpo"]
     # Reacher: better than the peer (-3, -4) scores above 1, worse (-24) below; a plain
     # division by the peer's -5 would give 0.6, 0.8 and 4.8
     assert np.allclose(scores["Reacher-v5"], [40 / 38, 39 / 38, 19 / 38])
@@ -401,9 +399,8 @@ def test_the_defaults_rule_keeps_eligible_candidates_then_takes_the_highest_iqm(
 
 
 @pytest.mark.committed
-def test_the_defaults_are_the_committed_rules_choice():
-    runs = [r for r in plot.load_runs(Path(HERE, "results"))
-            if not r.in_progress]
+def test_the_defaults_are_the_committed_rules_choice(committed_runs):
+    runs = [r for r in committed_runs if not r.in_progress]
     choice = choose_defaults.defaults_rule(runs)[4]
     record = Path(reproduce.DEFAULTS_CHOICE)
     if not record.exists():  # before the rule has chosen, only the study's set exists
@@ -478,7 +475,7 @@ def test_the_suite_table_compares_v2_with_v1_and_the_peer():
     run = finished_run
     runs = [run("Swimmer-v5", "trpo_v2", k, 97 + k) for k in range(3, 8)] + \
         [run("Swimmer-v5", reproduce.PEER, k, 50 + 2 * k) for k in range(3)]
-    row = next(line for line in report.suite_block(runs, 3) if line.startswith("| Swimmer-v5"))
+    row = next(line for line in report.suite_block(runs) if line.startswith("| Swimmer-v5"))
     diff, low, high, p = stats.welch([50, 52, 54], [100, 101, 102, 103, 104])
     assert f"| +50 [{low:+.0f}, {high:+.0f}] | {tables.fmt_p(p)} |" in row and diff == 50
     assert "| 102 [100, 104] | 102 | 5 | not run yet | 0 |" in row
@@ -486,11 +483,11 @@ def test_the_suite_table_compares_v2_with_v1_and_the_peer():
     # v2 against v1 on an env with both (v1's runs: seeds 0-2, the suite-v1 group's)
     hopper = [run("Hopper-v5", "trpo_v2", k, 3000 + 10 * k) for k in range(3, 8)] + \
         [run("Hopper-v5", "trpo", k, 2000 + 100 * k) for k in range(3)]
-    row = next(line for line in report.suite_block(hopper, 3) if line.startswith("| Hopper-v5"))
+    row = next(line for line in report.suite_block(hopper) if line.startswith("| Hopper-v5"))
     diff, low, high, p = stats.welch([2000, 2100, 2200], [3030, 3040, 3050, 3060, 3070])
     assert (f"| 2100 [1852, 2348] | 3 | +950 [{low:+.0f}, {high:+.0f}] | {tables.fmt_p(p)} "
             "| not run yet | 0 |  |  |") in row and diff == 950
-    aggregate = "\n".join(report.aggregate_block(runs, 3))
+    aggregate = "\n".join(report.aggregate_block(runs))
     assert "| v2 | Swimmer-v5 | 5 |" in aggregate and "| v1 |" not in aggregate
 
 

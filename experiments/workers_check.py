@@ -38,7 +38,7 @@ def check_scores(runs, decl):
     """({(env, arm): final scores in seed order} of the finished runs on the declared seeds,
     and whether every declared run has finished)."""
     finished = [r for r in runs if not r.in_progress]
-    scores = {(env, arm): np.array([plot.final_eval(r, decl["last_evals"]) for r in sorted(
+    scores = {(env, arm): np.array([r.final for r in sorted(
         plot.pick(finished, {(env, arm): decl["seeds"]}), key=lambda r: r.seed)])
         for env in decl["envs"] for arm in arms(decl)}
     return scores, all(len(v) == len(decl["seeds"]) for v in scores.values())
@@ -75,7 +75,7 @@ def power_section(decl, results):
 def block(runs, path=None):
     """docs/performance.md's block: the runs finished until all are in, then per env the
     declared test and its power."""
-    decl = reproduce.read_json(path or DECLARATION)
+    decl = reproduce.read_declaration(path or DECLARATION)
     scores, complete = check_scores(runs, decl)
     base, arm = arms(decl)
     n = len(decl["seeds"])
@@ -111,8 +111,8 @@ def main(argv=None):
     if not os.path.isdir(args.results):
         p.error(f"--results {reproduce.shown(args.results)} is not a folder")
     from experiments.power import state_power
-    state_power(p, DECLARATION, reproduce.read_json(DECLARATION),
-                lambda: power_section(reproduce.read_json(DECLARATION), args.results),
+    state_power(p, DECLARATION, reproduce.read_declaration(DECLARATION),
+                lambda: power_section(reproduce.read_declaration(DECLARATION), args.results),
                 args.write, reproduce.shown(args.results))
 
 
