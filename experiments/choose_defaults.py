@@ -19,7 +19,6 @@ import importlib.util
 import json
 import math
 import os
-import signal
 import sys
 from pathlib import Path
 
@@ -194,10 +193,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
-    try:
-        main()
-    except reproduce.DamagedFile as e:  # a declaration that does not parse
-        sys.exit(f"choose_defaults.py: error: {e}")
-    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
-        sys.exit("choose_defaults.py: interrupted")
+    reproduce.run_script(main, "choose_defaults.py")

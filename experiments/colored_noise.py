@@ -19,7 +19,6 @@ colored_noise_answer (README.md), from this file's block and answer.
 
 import argparse
 import os
-import signal
 import sys
 
 import numpy as np
@@ -262,10 +261,4 @@ def main(argv=None):
                 args.write, reproduce.shown(args.results))
 
 if __name__ == "__main__":
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
-    try:
-        main()
-    except reproduce.DamagedFile as e:  # a declaration that does not parse
-        sys.exit(f"colored_noise.py: error: {e}")
-    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
-        sys.exit("colored_noise.py: interrupted")
+    reproduce.run_script(main, "colored_noise.py")

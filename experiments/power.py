@@ -12,7 +12,6 @@ distribution with the Welch-Satterthwaite degrees of freedom of equal groups (2n
 import argparse
 import json
 import os
-import signal
 import sys
 
 import numpy as np
@@ -94,10 +93,4 @@ def state_power(p, path, decl, section, write, results):
             p.error(f"{e.strerror or e}: {e.filename}: nothing written")
 
 if __name__ == "__main__":
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
-    try:
-        main()
-    except reproduce.DamagedFile as e:  # a declaration that does not parse
-        sys.exit(f"power.py: error: {e}")
-    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
-        sys.exit("power.py: interrupted")
+    reproduce.run_script(main, "power.py")

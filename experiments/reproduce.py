@@ -118,6 +118,18 @@ DamagedFile = plot.BadInput  # a file of the project that does not parse; one li
 read_json = plot.read_json
 
 
+def run_script(main, name):
+    """A declaration script's entry (power.py, choose_defaults.py, colored_noise.py,
+    workers_check.py): SIGTERM as Ctrl-C, and a damaged declaration or a stop is one line."""
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        main()
+    except DamagedFile as e:
+        sys.exit(f"{name}: error: {e}")
+    except KeyboardInterrupt:  # what the script writes is written whole or not at all
+        sys.exit(f"{name}: interrupted")
+
+
 def step_count(text):
     """A step count as trpo_ou.py reads one: 1000000, 1_000_000 or 1e6."""
     if text.isdigit():  # as every --run of a grid passes it: no torch to import for it

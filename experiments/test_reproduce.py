@@ -639,6 +639,29 @@ def test_reproduce_names_a_damaged_declaration_in_one_line(tmp_path, monkeypatch
     assert "\n" not in str(e.value)
 
 
+@pytest.mark.parametrize("script", ["power", "choose_defaults", "colored_noise",
+                                    "workers_check"])
+def test_a_declaration_script_stops_in_one_line_through_run_script(script, monkeypatch):
+    # Each script's entry is reproduce.run_script: a damaged declaration and a stop (Ctrl-C,
+    # or SIGTERM made one) each end in one line naming the script.
+    source = Path(HERE, "experiments", f"{script}.py").read_text()
+    assert f'reproduce.run_script(main, "{script}.py")' in source.split('__name__ == "__main__"')[-1]
+    handlers = []  # what it sets, not set in this process
+    monkeypatch.setattr(signal, "signal", lambda *a: handlers.append(a))
+
+    def fails(error):
+        def main():
+            raise error
+        return main
+    for error, said in [(reproduce.DamagedFile("x.json is damaged: bad"),
+                         f"{script}.py: error: x.json is damaged: bad"),
+                        (KeyboardInterrupt(), f"{script}.py: interrupted")]:
+        with pytest.raises(SystemExit) as e:
+            reproduce.run_script(fails(error), f"{script}.py")
+        assert str(e.value) == said
+    assert handlers == [(signal.SIGTERM, signal.default_int_handler)] * 2  # SIGTERM as Ctrl-C
+
+
 def test_print_commands_lists_the_runs_of_a_fresh_folder_and_says_when_all_are_done(
         tmp_path, capsys, monkeypatch):
     reproduce.main(["--groups", "paper", "--print-commands", "--results", str(tmp_path / "new")])

@@ -14,7 +14,6 @@ Its report is experiments/report.py --docs's block workers_check (docs/performan
 
 import argparse
 import os
-import signal
 import sys
 
 import numpy as np
@@ -117,10 +116,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
-    try:
-        main()
-    except reproduce.DamagedFile as e:  # a declaration that does not parse
-        sys.exit(f"workers_check.py: error: {e}")
-    except KeyboardInterrupt:  # Ctrl-C: what it writes is written whole or not at all
-        sys.exit("workers_check.py: interrupted")
+    reproduce.run_script(main, "workers_check.py")
