@@ -2303,6 +2303,25 @@ def test_gae_ignores_a_nan_value_after_a_death():
         trpo_ou.compute_gae(ones, ones[:2], ones, ones, ones, 0.99, 0.95)
 
 
+def wait_for_the_first_line(pid, timeout=30.0):
+    """Until the script at ``pid`` has run its first line, which gives SIGINT back to the
+    default action: Linux's /proc shows Python catching SIGINT from its start-up until then
+    (a Ctrl-C before it is Python's own KeyboardInterrupt, not the script's). Elsewhere, or
+    after ``timeout``, it returns at once or then."""
+    def catches_sigint():
+        with open(f"/proc/{pid}/status") as f:
+            caught = next(line for line in f if line.startswith("SigCgt:")).split()[1]
+        return int(caught, 16) >> (signal.SIGINT - 1) & 1
+    seen, end = False, time.monotonic() + timeout
+    with contextlib.suppress(OSError, StopIteration):
+        while time.monotonic() < end:
+            caught = catches_sigint()
+            if seen and not caught:
+                return
+            seen |= bool(caught)
+            time.sleep(0.001)
+
+
 @pytest.mark.slow
 def test_ctrl_c_while_plot_or_reproduce_starts_is_one_line_and_130(tmp_path):
     # plot.py imports matplotlib, reproduce.py torch (checking a grid's flags): seconds
@@ -2313,6 +2332,8 @@ def test_ctrl_c_while_plot_or_reproduce_starts_is_one_line_and_130(tmp_path):
         procs = [subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True, cwd=HERE)
                  for args in scripts]
+        for proc in procs:  # a loaded machine starts Python slower than that
+            wait_for_the_first_line(proc.pid)
         time.sleep(delay)
         for proc in procs:
             proc.send_signal(signal.SIGINT)
