@@ -54,7 +54,7 @@ def primary(finals, decl, setting):
 def family_scores(runs, decl):
     """({(env, setting): {"final": scores, "auc": scores}} of the family's finished runs, in
     seed order, and whether every declared run has finished)."""
-    finished = [r for r in runs if not r.in_progress]
+    finished = reproduce.finished_as_declared(runs)
     arms = [decl["baseline"] + reproduce.V2, *(s + reproduce.V2 for s in decl["settings"])]
     scores = {}
     for env in decl["envs"]:

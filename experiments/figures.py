@@ -80,7 +80,7 @@ def replication_runs(runs, path=None):
     finished runs, complete: whether every declared run of both sides has finished)."""
     decl = reproduce.read_declaration(path or reproduce.REPLICATION)
     sides = (decl["baseline"], decl["setting"])
-    runs = [r for r in runs if not r.in_progress]  # a run still going has no final score
+    runs = reproduce.finished_as_declared(runs)  # a run still going has no final score
     finished = {s: pick(runs, {(decl["env"], s): decl["seeds"]}) for s in sides}
     return decl, sides, finished, all(len(v) == len(decl["seeds"]) for v in finished.values())
 
@@ -88,7 +88,7 @@ def replication_runs(runs, path=None):
 def suite_ou_finals(runs, decl):
     """{(env, setting): final evals of the finished runs} of experiments/suite_ou.json's
     cells, and whether every declared run has finished."""
-    finished = [r for r in runs if not r.in_progress]
+    finished = reproduce.finished_as_declared(runs)
     finals = {(env, s): [r.final
                          for r in pick(finished, {(env, s + V2): decl["seeds"]})]
               for env in decl["envs"] for s in [decl["baseline"], *decl["settings"]]}
@@ -254,7 +254,7 @@ def plot_suite_ou(runs, path, decl_path=None):
         return
     sides = [decl["baseline"], *decl["settings"]]
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
-    finished = [r for r in runs if not r.in_progress]
+    finished = reproduce.finished_as_declared(runs)
     for ax, env in zip(axes.flat, decl["envs"]):
         columns = [[(r.seed, r.final) for r in pick(finished, {(env, side + V2): decl["seeds"]})]
                    for side in sides]
@@ -361,12 +361,8 @@ def draw_study(results, figures, last):
     if not any(pick(runs, SCREEN_CELLS)):
         warn("no screening runs yet: sensitivity_<env>.png not drawn")
     plot_suite([r for r in runs if not r.in_progress], figures)
-    if last == LAST_EVALS:  # a declared family's figures score as its declaration says
-        plot_suite_ou(runs, figures / "suite_ou_final.png")
-        plot_replication(runs, figures / "replication_Walker2d-v5.png")
-    else:
-        warn(f"--last {last}: the declared families' figures (suite_ou_final.png, "
-             f"replication_Walker2d-v5.png) score the last {LAST_EVALS}, as declared: not drawn")
+    plot_suite_ou(runs, figures / "suite_ou_final.png")  # each scored as declared
+    plot_replication(runs, figures / "replication_Walker2d-v5.png")
     if start_rows:
         plot_start_states(start_rows, figures / "start_states.png")
     else:

@@ -150,6 +150,15 @@ def read_declaration(path):
     return decl
 
 
+def finished_as_declared(runs):
+    """The finished runs of ``runs``, scored as every declaration scores them: ``final`` over
+    the last plot.LAST_EVALS evaluations, whatever ``last`` they were loaded with (report.py
+    and figures.py --last N leave the declared tests as declared)."""
+    return [r if r.last_evals == plot.LAST_EVALS else
+            dataclasses.replace(r, final=None, last_evals=plot.LAST_EVALS)
+            for r in runs if not r.in_progress]
+
+
 def load_candidates():
     """The candidate defaults of experiments/defaults.json: setting name -> flags."""
     return read_json(DEFAULTS)["candidates"]

@@ -25,12 +25,14 @@ import trpo_ou
 from experiments import (
     choose_confirmation,
     choose_defaults,
+    colored_noise,
     declared,
     report,
     reproduce,
     stats,
     suite_blocks,
     tables,
+    workers_check,
 )
 from experiments import figures as figures_py
 from experiments.conftest import finished_run
@@ -172,6 +174,22 @@ def test_committed_docs_tables_are_what_report_docs_writes(committed_runs):
     changed = report.refresh_docs(HERE, write=False, runs=committed_runs)
     assert not changed, ("stale, run python experiments/report.py --docs: "
                          f"{[str(p) for p in changed]}")
+
+
+@pytest.mark.committed
+def test_the_declared_tests_score_as_declared_whatever_last_the_runs_were_loaded_with(
+        committed_runs):
+    # report.py --last 5 and figures.py --last 5 load every run's final over its last 5
+    # evaluations; each declared family's test still scores the last 3, as declared.
+    at_five = [dataclasses.replace(r, final=None, last_evals=5) for r in committed_runs]
+    assert any(a.final != b.final for a, b in zip(at_five, committed_runs))  # rescored
+    for key in ("replication", "suite-ou"):
+        assert report.section_lines(at_five, key, {}, {}) == \
+            report.section_lines(committed_runs, key, {}, {}), key
+    for blocks in (colored_noise.block, workers_check.block):
+        assert blocks(at_five) == blocks(committed_runs)
+    assert figures_py.suite_ou_finals(at_five, reproduce.read_json(reproduce.SUITE_OU)) == \
+        figures_py.suite_ou_finals(committed_runs, reproduce.read_json(reproduce.SUITE_OU))
 
 
 def test_every_link_of_the_readme_and_docs_resolves():

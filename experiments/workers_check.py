@@ -36,7 +36,7 @@ def arms(decl):
 def check_scores(runs, decl):
     """({(env, arm): final scores in seed order} of the finished runs on the declared seeds,
     and whether every declared run has finished)."""
-    finished = [r for r in runs if not r.in_progress]
+    finished = reproduce.finished_as_declared(runs)
     scores = {(env, arm): np.array([r.final for r in sorted(
         plot.pick(finished, {(env, arm): decl["seeds"]}), key=lambda r: r.seed)])
         for env in decl["envs"] for arm in arms(decl)}
