@@ -69,7 +69,46 @@ DEFAULTS_CHOICE = os.path.join(ROOT, "experiments", "defaults_choice.json")  # t
 SUITE_OU = os.path.join(ROOT, "experiments", "suite_ou.json")
 COLORED_NOISE = os.path.join(ROOT, "experiments", "colored_noise.json")
 WORKERS_CHECK = os.path.join(ROOT, "experiments", "workers_check.json")
-STUDY = plot.read_json(os.path.join(ROOT, "experiments", "groups.json"))  # the groups, as data
+GROUPS_JSON = os.path.join(ROOT, "experiments", "groups.json")
+
+
+def read_groups(path):
+    """groups.json (the groups, their cells and the report's sections, as data), read and
+    expanded once: a damaged or incomplete file is a plot.BadInput naming it and what is
+    wrong, before anything uses it."""
+    try:
+        study = plot.read_json(path)
+        for kind in ("paper", "suite"):
+            check_text(study["envs"][kind])
+        check_text(study["settings"]["screen"])
+        for name, g in study["groups"].items():
+            check_text([g["about"]])
+            if "declared" in g:
+                check_text([g["declared"]])
+            else:
+                check_text([s for _, s, _ in plot.group_runs(study, name)])
+        for section in study["sections"]:
+            check_text([section["key"], section["title"]])
+            for name in [*section["groups"], *(r["group"] for r in section.get("refs", [])
+                                               if "group" in r)]:
+                study["groups"][name]  # a group it names
+    except OSError as e:
+        raise plot.BadInput(f"{os.path.relpath(path, ROOT)}: {e.strerror or e}") from None
+    except (KeyError, TypeError, IndexError, AttributeError, ValueError) as e:
+        raise plot.BadInput(f"{os.path.relpath(path, ROOT)} is damaged ({type(e).__name__}: "
+                            f"{e}); git checkout it") from None
+    return study
+
+
+def check_text(values):  # a ValueError, which holds under python -O too
+    if not all(isinstance(v, str) for v in values):
+        raise ValueError(f"not text: {values!r}")
+
+
+try:  # at import: a script that needs the groups stops in one line
+    STUDY = read_groups(GROUPS_JSON)
+except plot.BadInput as e:
+    raise SystemExit(f"error: {e}") from None
 ENVS = tuple(STUDY["envs"]["paper"])  # the paper's two tasks
 TOTAL_STEPS = 1_000_000  # every run of the study: agent and warm-up simulator steps
 SUITE = tuple(STUDY["envs"]["suite"])  # the 9 tasks TRPO benchmarks report

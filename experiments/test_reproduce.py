@@ -722,6 +722,39 @@ def test_ctrl_c_stops_a_grid_with_status_130(tmp_path):
     assert "starts; its log: " in out
 
 
+def copy_experiments(root):
+    """experiments/ and what reproduce.py imports of the checkout, copied under ``root``."""
+    shutil.copytree(Path(HERE) / "experiments", root / "experiments",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    for module in ("plot.py", "ou_noise.py"):
+        shutil.copy(Path(HERE) / module, root / module)
+
+
+@pytest.mark.parametrize("damage, says", [
+    (lambda g: "{not json", "groups.json is damaged: "),
+    (lambda g: json.dumps({k: v for k, v in g.items() if k != "sections"}),
+     "groups.json is damaged (KeyError: 'sections')"),
+    (lambda g: json.dumps({**g, "groups": {**g["groups"], "paper": {
+        "about": "x", "cells": [{"envs": "paper", "settings": ["trpo"]}]}}}),
+     "groups.json is damaged (KeyError: 'seeds')"),
+    (lambda g: json.dumps({**g, "sections": [{"key": "k", "title": "t", "groups": ["nope"]}]}),
+     "groups.json is damaged (KeyError: 'nope')"),
+    (None, "groups.json: No such file or directory")])
+@pytest.mark.slow
+def test_a_damaged_groups_json_stops_every_script_in_one_line(tmp_path, damage, says):
+    copy_experiments(tmp_path)
+    groups = tmp_path / "experiments" / "groups.json"
+    if damage is None:
+        groups.unlink()
+    else:
+        groups.write_text(damage(json.loads(groups.read_text())))
+    for script in ("reproduce.py", "report.py")[:1 if damage else 2]:  # report.py: once
+        out = subprocess.run([sys.executable, "-O", str(tmp_path / "experiments" / script),
+                              "--help"], capture_output=True, text=True, check=False)
+        assert out.returncode == 1 and says in out.stderr, (script, out.stderr)
+        assert len(out.stderr.splitlines()) == 1 and "Traceback" not in out.stderr
+
+
 @pytest.mark.parametrize("name, edit, says", [
     ("suite_ou.json", {"settings": {"trpo_ou": ["--ou-start"]}}, "settings: trpo_ou has flags"),
     ("suite_ou.json", {"total_steps": 10}, "total_steps must be 1000000, got 10"),
@@ -731,11 +764,7 @@ def test_ctrl_c_stops_a_grid_with_status_130(tmp_path):
 def test_a_declaration_that_disagrees_is_one_line_also_under_python_O(tmp_path, name, edit,
                                                                       says):
     decl = json.loads((Path(HERE) / "experiments" / name).read_text())
-    (tmp_path / "experiments").mkdir()
-    shutil.copytree(Path(HERE) / "experiments", tmp_path / "experiments", dirs_exist_ok=True,
-                    ignore=shutil.ignore_patterns("__pycache__"))
-    for module in ("plot.py", "ou_noise.py"):  # what reproduce.py imports of the checkout
-        shutil.copy(Path(HERE) / module, tmp_path / module)
+    copy_experiments(tmp_path)
     (tmp_path / "experiments" / name).write_text(json.dumps({**decl, **edit}))
     group = {"suite_ou.json": "suite-ou", "colored_noise.json": "colored-noise",
              "replication.json": "replication"}[name]
