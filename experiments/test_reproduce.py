@@ -11,6 +11,7 @@ import errno
 import importlib.util
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -740,18 +741,23 @@ def copy_experiments(root):
     (lambda g: json.dumps({**g, "sections": [{"key": "k", "title": "t", "groups": ["nope"]}]}),
      "groups.json is damaged (KeyError: 'nope')"),
     (None, "groups.json: No such file or directory")])
-@pytest.mark.slow
-def test_a_damaged_groups_json_stops_every_script_in_one_line(tmp_path, damage, says):
-    copy_experiments(tmp_path)
+def test_read_groups_names_a_damaged_groups_json(tmp_path, damage, says):
     groups = tmp_path / "experiments" / "groups.json"
-    if damage is None:
-        groups.unlink()
-    else:
-        groups.write_text(damage(json.loads(groups.read_text())))
-    for script in ("reproduce.py", "report.py")[:1 if damage else 2]:  # report.py: once
+    groups.parent.mkdir()
+    if damage is not None:
+        groups.write_text(damage(json.loads(Path(reproduce.GROUPS_JSON).read_text())))
+    with pytest.raises(plot.BadInput, match=re.escape(says)):
+        reproduce.read_groups(str(groups))
+
+
+@pytest.mark.slow
+def test_a_damaged_groups_json_stops_every_script_in_one_line(tmp_path):
+    copy_experiments(tmp_path)
+    (tmp_path / "experiments" / "groups.json").write_text("{not json")
+    for script in ("reproduce.py", "report.py"):  # at import: every script of experiments/
         out = subprocess.run([sys.executable, "-O", str(tmp_path / "experiments" / script),
                               "--help"], capture_output=True, text=True, check=False)
-        assert out.returncode == 1 and says in out.stderr, (script, out.stderr)
+        assert out.returncode == 1 and "groups.json is damaged: " in out.stderr, out.stderr
         assert len(out.stderr.splitlines()) == 1 and "Traceback" not in out.stderr
 
 
