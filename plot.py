@@ -25,6 +25,7 @@ if __name__ == "__main__":  # Ctrl-C while matplotlib imports ends it (130), no 
 
 import argparse
 import csv
+import functools
 import json
 import math
 import os
@@ -32,14 +33,9 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
-import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.ticker import EngFormatter
 
 from ou_noise import OUNoise, powerlaw_noise
-
-matplotlib.use("Agg")  # files only, no display needed (pyplot picks its backend lazily)
 
 # --------------------------------------------------------------------------- settings, labels
 ROOT = Path(__file__).resolve().parent
@@ -106,13 +102,24 @@ def write_file(path, write, mode="w"):
             os.remove(tmp)
 
 
+@functools.cache
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files only, no display needed), imported at the
+    first figure: reading runs, all that most of experiments/ asks of this file, needs none of
+    it, and importing it takes most of a second and a half."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
 def save(fig, path):
     """Lay the figure out and write it (write_file); it is closed either way."""
     try:
         fig.tight_layout()
         write_file(path, lambda f: fig.savefig(f, format=Path(path).suffix[1:], **SAVE), "wb")
     finally:
-        plt.close(fig)
+        pyplot().close(fig)
     print(f"wrote {path}")
 
 
@@ -443,6 +450,8 @@ def plot_curves(env, runs, path, title):
     windows = [smooth_window(len(r.train_return)) for r in runs if len(r.train_return)] or [5]
     low, high = min(windows), max(windows)  # the title says what was averaged: "2-5", say
     span = f"{low}" if low == high else f"{low}-{high}"
+    plt = pyplot()
+    from matplotlib.ticker import EngFormatter
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), sharex=True)
     panels = [("evaluation return (mean action, plain resets)",
                lambda r: (r.eval_steps, r.eval_return)),
@@ -499,7 +508,7 @@ def plot_noise_figures(figures, steps=1000, paths=5, theta=0.15, dt=0.01):
     force_lim = max(np.abs(f).max() for _, f in signals.values()) * 1.05
     pos_lim = max(np.abs(p).max() for p in positions.values()) * 1.05
     for name, (title, force) in signals.items():
-        fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+        fig, (top, bottom) = pyplot().subplots(2, 1, figsize=(7, 5.5), sharex=True)
         top.plot(force, linewidth=0.6)
         top.set(title=title, ylabel="noise (force)", ylim=(-force_lim, force_lim))
         bottom.plot(positions[name], linewidth=1.2)
@@ -529,7 +538,7 @@ def plot_colored_noise(path, steps=1000, theta=0.15, dt=0.01, seed=5, spectra=20
     noises = [(label, colour, powerlaw_noise(beta, (spectra, steps), rng()))
               for beta, label, colour in COLOURS]
     noises.append((f"OU (theta {theta}, dt {dt})", "tab:blue", ou_paths))
-    fig = plt.figure(figsize=(12, 7.5))
+    fig = pyplot().figure(figsize=(12, 7.5))
     grid = fig.add_gridspec(len(noises), 2, width_ratios=(1.6, 1))
     lim = max(np.abs(x[0]).max() for _, _, x in noises) * 1.05
     for i, (name, colour, x) in enumerate(noises):

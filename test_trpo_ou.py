@@ -2058,7 +2058,7 @@ def test_plot_counts_seeds_not_runs_and_says_when_runs_share_one(user_runs, tmp_
     legend = [t.get_text() for t in drawn[0].axes[0].get_legend().get_texts()]
     assert legend == ["TRPO (3 runs of 2 seeds)"]
     for fig in drawn:
-        plot.plt.close(fig)
+        plot.pyplot().close(fig)
 
 
 def test_plot_draws_a_users_runs_a_figure_per_env_seeds_pooled(user_runs, tmp_path):
@@ -2069,7 +2069,7 @@ def test_plot_draws_a_users_runs_a_figure_per_env_seeds_pooled(user_runs, tmp_pa
     code, out, err = plot_main(runs / "trpo0", runs / "ou0")  # two run directories
     figure = runs / "figures" / "curves_Pendulum-v1.png"  # beside them
     assert code == 0 and out == f"wrote {figure}\n", err
-    pixels = plot.plt.imread(figure)  # a PNG that decodes, with curves on it, not a blank
+    pixels = plot.pyplot().imread(figure)  # a PNG that decodes, with curves on it, not a blank
     assert pixels.ndim == 3 and len(np.unique(pixels.reshape(-1, pixels.shape[2]), axis=0)) > 20
     # A run of another setting (max_kl), one of another env, one from before the accepted
     # and improvement columns: each its own line or figure.
@@ -2104,7 +2104,7 @@ def test_the_training_panel_says_how_many_iterations_it_averages(user_runs, monk
     def keep_titles(fig, path):
         titles.append([ax.get_title() for ax in fig.axes])
         suptitles.append(fig.get_suptitle())
-        plot.plt.close(fig)
+        plot.pyplot().close(fig)
     monkeypatch.setattr(plot, "save", keep_titles)
     runs = plot.load_run_dirs([user_runs])  # 4 iterations each: 2 averaged, not 5
     plot.plot_curves("Pendulum-v1", runs, None, "")
@@ -2230,7 +2230,7 @@ def test_the_colored_noise_figure_draws_each_colour_at_std_1_and_its_spectrum(mo
     # the same seed: the four colours share their random coefficients (white's rfft phases)
     phases = [np.angle(np.fft.rfft(t)[1:-1]) for t in traces[:4]]
     assert all(np.allclose(np.cos(p - phases[0]), 1) for p in phases[1:])
-    plot.plt.close(fig)
+    plot.pyplot().close(fig)
 
 
 def test_seeds_text_joins_runs_of_seeds():

@@ -150,7 +150,7 @@ def draw_figure(runs, path, decl_path=None):
     if not complete:
         return False
     from experiments.figures import seed_strip
-    plt = plot.plt
+    plt = plot.pyplot()
     arms = [decl["baseline"] + reproduce.V2, *(s + reproduce.V2 for s in decl["settings"])]
     colours = dict(zip(arms, ("tab:blue", "tab:green", "tab:pink")))
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)

@@ -24,7 +24,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from matplotlib.ticker import EngFormatter
 
 ROOT = Path(__file__).resolve().parent.parent
 if __name__ == "__main__" and not __package__:  # run by path: import from the checkout
@@ -49,7 +48,7 @@ from plot import (
     out_folder,
     pick,
     plot_curves,
-    plt,
+    pyplot,
     read_json,
     save,
     seeds_text,
@@ -131,7 +130,8 @@ def plot_strips(runs, path, parts, title):
                                                    "tab:purple"]))  # the same with runs missing
     columns = [(part, s) for part, names in parts for s in names if s in by_setting]
     starts = [x for x, (part, _) in enumerate(columns) if x == 0 or columns[x - 1][0] != part]
-    fig, axes = plt.subplots(2, 1, figsize=(max(7.0, 0.7 * len(columns) + 2), 8.5), sharex=True)
+    fig, axes = pyplot().subplots(2, 1, figsize=(max(7.0, 0.7 * len(columns) + 2), 8.5),
+                                  sharex=True)
     last = runs[0].last_evals if runs else LAST_EVALS  # what each run's final averages
     metrics = [(f"final evaluation return\n(last {last} evals, plain resets)",
                 lambda r: r.final),
@@ -181,7 +181,8 @@ def plot_strips(runs, path, parts, title):
 def plot_suite(runs, figures):
     """The suite's figures: learning curves, one panel per env (ours at v2 and v1, and the
     peer), and the performance profile of peer-normalised final scores (Agarwal et al.)."""
-    fig, axes = plt.subplots(3, 3, figsize=(14, 11))
+    from matplotlib.ticker import EngFormatter
+    fig, axes = pyplot().subplots(3, 3, figsize=(14, 11))
     for ax, env in zip(axes.flat, SUITE):
         for s, name in SUITE_SIDES:
             rs = pick(runs, {(env, s): SUITE_CELLS.get((env, s), [])})
@@ -207,7 +208,7 @@ def plot_suite(runs, figures):
         return
     pooled = {s: np.concatenate(list(v.values())) for s, v in scores.items() if v}
     taus = np.linspace(0, max(2.0, *(v.max() for v in pooled.values())), 201)
-    fig, ax = plt.subplots(figsize=(6, 4.2))
+    fig, ax = pyplot().subplots(figsize=(6, 4.2))
     for (s, name), v in ((side, pooled[side[0]]) for side in SUITE_SIDES if side[0] in pooled):
         ax.plot(taus, [(v > t).mean() for t in taus], color=COLORS[s],
                 label=f"{name}, {len(v)} runs on {len(scores[s])} envs")
@@ -253,7 +254,7 @@ def plot_suite_ou(runs, path, decl_path=None):
         warn(f"not every run of experiments/suite_ou.json has finished: {path.name} not drawn")
         return
     sides = [decl["baseline"], *decl["settings"]]
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), squeeze=False)
+    fig, axes = pyplot().subplots(2, 3, figsize=(13, 7.5), squeeze=False)
     finished = reproduce.finished_as_declared(runs)
     for ax, env in zip(axes.flat, decl["envs"]):
         columns = [[(r.seed, r.final) for r in pick(finished, {(env, side + V2): decl["seeds"]})]
@@ -301,8 +302,8 @@ def read_start_states(csv_path):
 def plot_start_states(rows, path):
     """Speed of the start states (median, q10-q90, log scale) and the fall fraction."""
     envs = ordered({r["env"] for r in rows}, PAPER_FIGURES)
-    fig, axes = plt.subplots(len(envs), 2, figsize=(11, 0.45 * len(rows) + 1.8 * len(envs)),
-                             squeeze=False, gridspec_kw={"width_ratios": [2, 1]})
+    fig, axes = pyplot().subplots(len(envs), 2, figsize=(11, 0.45 * len(rows) + 1.8 * len(envs)),
+                                  squeeze=False, gridspec_kw={"width_ratios": [2, 1]})
     for (speed_ax, fall_ax), env in zip(axes, envs):
         env_rows = [r for r in rows if r["env"] == env]
         y = np.arange(len(env_rows))

@@ -139,7 +139,7 @@ def test_the_figure_waits_for_every_run_then_draws_a_dot_per_seed(tmp_path, monk
     seeds = [line.get_ydata().tolist() for line in ax.lines if line.get_color() == "0.6"]
     assert len(seeds) == len(decl["seeds"])  # a grey line per seed, across the three arms
     assert seeds[0] == [300.0, 301.0, 302.0] and seeds[-1] == [1200.0, 1201.0, 1202.0]
-    plot.plt.close(drawn[0])
+    plot.pyplot().close(drawn[0])
 
 
 def test_a_declared_family_is_welch_then_holm_over_all_of_it():

@@ -296,7 +296,7 @@ def test_the_replication_reports_its_test_only_when_every_run_has_finished(tmp_p
     assert means == [4000, 4500]
     assert [t.get_text() for t in drawn[0].axes[1].get_xticklabels()] == [
         "TRPO (n=3)", "start_p0.25 (n=3)"]
-    figures_py.plt.close(drawn[0])
+    plot.pyplot().close(drawn[0])
 
 
 def test_the_swimmer_gamma_diagnostic_compares_each_side_with_ours_at_gamma_099():
@@ -477,7 +477,7 @@ def test_the_suite_ou_holm_table_waits_for_every_run_then_tests_all_twelve(tmp_p
     seed_lines = [line.get_ydata().tolist() for line in hopper.lines[-len(decl["seeds"]):]]
     assert seed_lines[0] == [3000 + 100 * decl["seeds"][0] + d for d in shift.values()]
     assert [t.get_text().split("\n")[1] for t in hopper.get_xticklabels()] == ["(n=5)"] * 3
-    plot.plt.close(drawn[0])
+    plot.pyplot().close(drawn[0])
     # A comparison without spread on either side has no p: Holm still counts the family as
     # 12 (the declared size), not 11.
     flat = [run(env, s, k, 3000) if env == "Ant-v5" and s != "trpo_ou_v2" else r
@@ -665,11 +665,14 @@ def test_plots_t_quantiles_are_scipys():
 
 def test_plot_imports_neither_experiments_nor_scipy():
     # Imports run one way (experiments/ -> plot.py -> trpo_ou.py), and plot.py needs only
-    # requirements.txt.
-    code = ("import sys, tempfile, plot; plot.plot_colored_noise(tempfile.mkdtemp() + "
+    # requirements.txt; reading a run imports no matplotlib (experiments/'s commands that only
+    # read, reproduce.py's among them, start without it).
+    code = ("import sys, tempfile, plot; plot.load_run_dirs(['results/Hopper-v5/trpo_v2/seed3']);"
+            " print('matplotlib' in sys.modules); plot.plot_colored_noise(tempfile.mkdtemp() + "
             "'/c.png', steps=64, spectra=4); "
             "print(sorted({m.split('.')[0] for m in sys.modules} "
             "& {'experiments', 'scipy', 'torch', 'trpo_ou'}))")  # a figure written, too
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=HERE,
                          check=True)
-    assert out.stdout.splitlines()[-1] == "[]", out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == "False" and lines[-1] == "[]", (lines, out.stderr)
