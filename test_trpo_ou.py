@@ -822,7 +822,8 @@ def test_sigterm_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
                              "Pendulum-v1", "--total-steps", "1000000", "--batch-steps", "200",
-                             "--logdir", str(run), "--quiet"],
+                             "--hidden", "16,16", "--vf-epochs", "2", "--logdir", str(run),
+                             "--quiet"],
                             stderr=subprocess.PIPE, text=True, cwd=HERE)
     deadline = time.time() + 60
     while time.time() < deadline and (not (run / "progress.csv").exists()
@@ -1375,7 +1376,8 @@ def test_damaged_checkpoint_and_existing_run_are_refused_without_damage(tmp_path
 def test_command_line_run_logs_every_column_and_evaluates(tmp_path):
     run = tmp_path / "run"
     out = run_cli("--env", "Pendulum-v1", "--ou", "--total-steps", "1000", "--batch-steps", "250",
-                  "--eval-every", "500", "--eval-episodes", "2", "--logdir", str(run))
+                  "--eval-every", "500", "--eval-episodes", "2", "--hidden", "16,16",
+                  "--vf-epochs", "2", "--logdir", str(run))
     assert out.returncode == 0, out.stderr
     assert "steps/s" in out.stdout
     rows = read_rows(run / "progress.csv", drop=set())
@@ -2367,18 +2369,17 @@ def trainer_rows(trainer, overlap=None, stop_after=None):
 def test_worker_processes_give_the_rows_of_one_process(setting):
     # One worker with the overlap is the run of one process, bit for bit; N workers are the
     # Segments of one process (the same N samplers, collected in turn), with or without it.
+    alone = {}
     for workers in (1, 2):
-        alone = trainer_rows(trpo_ou.Trainer(hopper_config(workers=workers, **setting)))
+        alone[workers] = trainer_rows(trpo_ou.Trainer(hopper_config(workers=workers, **setting)))
         for overlap in (True, False):
             assert trainer_rows(trpo_ou.Trainer(hopper_config(workers=workers, **setting)),
-                                overlap) == alone, (workers, overlap)
-    one, two = (trainer_rows(trpo_ou.Trainer(hopper_config(workers=n, **setting)))
-                for n in (1, 2))
-    assert one[0]["train_return"] != two[0]["train_return"]  # two envs: another batch
+                                overlap) == alone[workers], (workers, overlap)
+    assert alone[1][0]["train_return"] != alone[2][0]["train_return"]  # two envs: another batch
     # Stopped with a batch on its way: this process takes over from the last row, exactly.
     trainer = trpo_ou.Trainer(hopper_config(workers=2, **setting))
     first = trainer_rows(trainer, overlap=True, stop_after=2)
-    assert first + trainer_rows(trainer) == alone
+    assert first + trainer_rows(trainer) == alone[2]
 
 
 def test_segments_split_the_batch_and_each_keeps_its_own_reward_sum():
@@ -2532,24 +2533,27 @@ def alive(pid):  # a zombie (dead, not yet reaped) counts as gone
         return False
 
 
-def started_with_workers(run, workers=2):
-    """A trpo_ou.py run with ``workers`` collecting processes, once it has a checkpoint."""
-    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
-                             "Pendulum-v1", "--workers", str(workers), "--overlap",
-                             "--total-steps", "1e7", "--logdir", str(run), "--quiet",
-                             *TINY_FLAGS.split()], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=HERE)
+def started_with_workers(*runs):
+    """A trpo_ou.py run in each folder of ``runs`` (folder, workers collecting processes),
+    all started at once and returned once each has a checkpoint."""
+    procs = [subprocess.Popen([sys.executable, os.path.join(HERE, "trpo_ou.py"), "--env",
+                               "Pendulum-v1", "--workers", str(workers), "--overlap",
+                               "--total-steps", "1e7", "--logdir", str(run), "--quiet",
+                               *TINY_FLAGS.split()], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, cwd=HERE)
+             for run, workers in runs]
     deadline = time.time() + 60
-    while time.time() < deadline and not (run / "checkpoint.pt").exists():
+    while time.time() < deadline and not all((run / "checkpoint.pt").exists() for run, _ in runs):
         time.sleep(0.05)
-    assert (run / "checkpoint.pt").exists(), proc.stderr and proc.kill()
-    assert len(children_of(proc.pid)) == workers + 1  # and the critic's process
-    return proc
+    for proc, (run, workers) in zip(procs, runs):
+        assert (run / "checkpoint.pt").exists(), proc.stderr and proc.kill()
+        assert len(children_of(proc.pid)) == workers + 1  # and the critic's process
+    return procs
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads /proc (Linux)")
 def test_a_killed_worker_stops_the_run_in_one_line_and_its_checkpoint_resumes(tmp_path):
-    proc = started_with_workers(tmp_path / "run")
+    proc, = started_with_workers((tmp_path / "run", 2))
     os.kill(children_of(proc.pid)[1], signal.SIGKILL)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and len(err.strip().splitlines()) == 1, err
@@ -2557,13 +2561,14 @@ def test_a_killed_worker_stops_the_run_in_one_line_and_its_checkpoint_resumes(tm
                      r"checkpoint.pt holds its last whole iteration; continue with: .*--resume",
                      err), err
     done = trpo_ou.load_checkpoint(tmp_path / "run" / "checkpoint.pt")[0]["counters"][1]
-    out = run_cli("--resume", str(tmp_path / "run"), "--total-steps", str(done + 200), "--quiet")
+    out = run_main("--resume", tmp_path / "run", "--total-steps", done + 200, "--quiet")
     assert out.returncode == 0, out.stderr
+    assert int(read_rows(tmp_path / "run" / "progress.csv")[-1]["env_steps"]) >= done + 200
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads /proc (Linux)")
 def test_no_worker_outlives_its_run_even_after_kill_9(tmp_path):
-    proc = started_with_workers(tmp_path / "run")
+    proc, stopped = started_with_workers((tmp_path / "run", 2), (tmp_path / "again", 1))
     workers = children_of(proc.pid)
     proc.kill()  # SIGKILL: no handler runs in the parent
     proc.communicate(timeout=60)
@@ -2572,8 +2577,7 @@ def test_no_worker_outlives_its_run_even_after_kill_9(tmp_path):
         time.sleep(0.05)
     assert not any(map(alive, workers))
     # and a stop signal ends them with the run
-    proc = started_with_workers(tmp_path / "again", workers=1)
-    workers = children_of(proc.pid)
+    proc, workers = stopped, children_of(stopped.pid)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGTERM and "stopped by signal 15" in err
