@@ -2364,6 +2364,7 @@ def trainer_rows(trainer, overlap=None, stop_after=None):
     return rows
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setting", [{}, {"ou_start": True, "ou_explore": True},
                                      {"policy_noise_rho": 0.5}, {"policy_noise_beta": 1.0}])
 def test_worker_processes_give_the_rows_of_one_process(setting):
@@ -2551,6 +2552,7 @@ def started_with_workers(*runs):
     return procs
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads /proc (Linux)")
 def test_a_killed_worker_stops_the_run_in_one_line_and_its_checkpoint_resumes(tmp_path):
     proc, = started_with_workers((tmp_path / "run", 2))
@@ -2566,6 +2568,7 @@ def test_a_killed_worker_stops_the_run_in_one_line_and_its_checkpoint_resumes(tm
     assert int(read_rows(tmp_path / "run" / "progress.csv")[-1]["env_steps"]) >= done + 200
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="reads /proc (Linux)")
 def test_no_worker_outlives_its_run_even_after_kill_9(tmp_path):
     proc, stopped = started_with_workers((tmp_path / "run", 2), (tmp_path / "again", 1))
