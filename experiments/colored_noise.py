@@ -111,6 +111,13 @@ def block(runs, path=None):
                     "verdict"],
                    [[f"`{arm}`", fmt_interval(est, low, high, "+.1%"), f"**{verdict}**"]
                     for arm, (est, low, high, verdict) in primaries.items()]) + [""]
+    lows = {env: plot.t_interval(scores[env, base]["final"])[1] for env in decl["envs"]}
+    failing = [env for env, low in lows.items() if not low > 0]
+    lines += [("Each task's difference is divided by TRPO's mean there, " + (
+        f"which is well above 0 on every task: the lowest end of its 95% t-interval is "
+        f"{min(lows.values()):,.1f}, on {min(lows, key=lows.get)}." if not failing else
+        f"but TRPO's 95% t-interval reaches 0 on {', '.join(failing)}: there the ratio is "
+        "not well defined, and the primary endpoint is to be read with that in mind.")), ""]
     rows = []
     for (env, arm, diff, low, high, p, p_holm, verdict), auc_row in zip(
             secondary["final"], secondary["auc"]):

@@ -7,8 +7,8 @@ study's cells, draws the rest and calls plot.py for those):
 It writes plot.py's fig2_gaussian_noise.png, fig3_ou_noise.png, colored_noise.png,
 fig6_walker2d.png and fig7_humanoid.png, then ablation_<env>.png, sensitivity_Walker2d-v5.png,
 confirmation[_final]_<env>.png, curves_<env>.png of the suite's other tasks,
-suite_curves.png, suite_profile.png, suite_ou_final.png, replication_Walker2d-v5.png and
-start_states.png. The tables and tests are experiments/report.py's, which imports the
+suite_curves.png, suite_profile.png, suite_ou_final.png, replication_Walker2d-v5.png,
+colored_noise_final.png (experiments/colored_noise.py's) and start_states.png. The tables and tests are experiments/report.py's, which imports the
 scores and cells here. Every file is written whole or not at all.
 """
 
@@ -364,6 +364,12 @@ def draw_study(results, figures, last):
     plot_suite([r for r in runs if not r.in_progress], figures)
     plot_suite_ou(runs, figures / "suite_ou_final.png")  # each scored as declared
     plot_replication(runs, figures / "replication_Walker2d-v5.png")
+    from experiments.colored_noise import (
+        draw_figure,  # it draws with seed_strip, from here
+    )
+    if not draw_figure(runs, figures / "colored_noise_final.png"):
+        warn("not every run of experiments/colored_noise.json has finished: "
+             "colored_noise_final.png not drawn")
     if start_rows:
         plot_start_states(start_rows, figures / "start_states.png")
     else:

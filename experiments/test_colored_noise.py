@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats as scipy_stats
 
+import plot
 from experiments import colored_noise, reproduce
 from experiments.conftest import finished_run as finished
 from experiments.stats import mean_relative_difference, stratified_bootstrap
@@ -122,10 +123,18 @@ def test_the_block_waits_for_every_run_then_gives_the_declared_tests():
     assert auc[-1].rstrip(" |") == "hurts" and float(auc[8]) < -500  # AUC: its own measure
     said = colored_noise.answer(runs)[0]
     assert said.startswith("`cn0.5_v2` is **") and "`cn1_v2` is **hurts**, -50.0%" in said
+    lowest = min(plot.t_interval([r.final for r in runs if r.env == env and
+                                  r.setting == "trpo_v2"])[1] for env in decl["envs"])
+    assert f"well above 0 on every task: the lowest end of its 95% t-interval is {lowest:,.1f}" \
+        in text
+    # a task where TRPO's mean is not clearly above 0: the ratio is said to be ill-defined
+    near_zero = [finished(r.env, r.setting, r.seed, (-1) ** r.seed * 50.0)
+                 if (r.env, r.setting) == ("Swimmer-v5", "trpo_v2") else r for r in runs]
+    assert "TRPO's 95% t-interval reaches 0 on Swimmer-v5: there the ratio is not well " \
+        "defined" in "\n".join(colored_noise.block(near_zero))
 
 
 def test_the_figure_waits_for_every_run_then_draws_a_dot_per_seed(tmp_path, monkeypatch):
-    import plot
     decl = reproduce.read_json(reproduce.COLORED_NOISE)
     runs = [finished(env, arm, k, 100.0 * k + {"trpo_v2": 0, "cn0.5_v2": 1, "cn1_v2": 2}[arm])
             for env in decl["envs"] for arm in ("trpo_v2", "cn0.5_v2", "cn1_v2")
