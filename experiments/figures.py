@@ -364,9 +364,8 @@ def draw_study(results, figures, last):
     plot_suite([r for r in runs if not r.in_progress], figures)
     plot_suite_ou(runs, figures / "suite_ou_final.png")  # each scored as declared
     plot_replication(runs, figures / "replication_Walker2d-v5.png")
-    from experiments.colored_noise import (
-        draw_figure,  # it draws with seed_strip, from here
-    )
+    # imported here: colored_noise.py imports seed_strip from this file
+    from experiments.colored_noise import draw_figure
     if not draw_figure(runs, figures / "colored_noise_final.png"):
         warn("not every run of experiments/colored_noise.json has finished: "
              "colored_noise_final.png not drawn")
