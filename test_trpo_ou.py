@@ -2307,19 +2307,36 @@ def test_gae_ignores_a_nan_value_after_a_death():
 
 def wait_for_the_first_line(pid, timeout=30.0):
     """Until the script at ``pid`` has run its first line, which gives SIGINT back to the
-    default action: Linux's /proc shows Python catching SIGINT from its start-up until then
-    (a Ctrl-C before it is Python's own KeyboardInterrupt, not the script's). Elsewhere, or
-    after ``timeout``, it returns at once or then."""
-    def catches_sigint():
+    default action. Linux's /proc shows the steps: a child of Popen starts with SIGPIPE at
+    its default; Python's start-up ignores SIGPIPE, then (microseconds later) catches SIGINT
+    until the script's first line (a Ctrl-C before it is Python's own KeyboardInterrupt,
+    not the script's). So the line has run once SIGINT is no longer caught after being
+    caught, or, should the start-up be over before the first look, once SIGPIPE is ignored
+    and SIGINT not caught in two looks 5 ms apart. A script that has already ended (a
+    zombie until its parent waits) has nothing to wait for. Elsewhere, or after
+    ``timeout``, it returns at once or then."""
+    def mask(field):
         with open(f"/proc/{pid}/status") as f:
-            caught = next(line for line in f if line.startswith("SigCgt:")).split()[1]
-        return int(caught, 16) >> (signal.SIGINT - 1) & 1
+            fields = dict(line.split(":", 1) for line in f)
+        if fields["State"].split()[0] == "Z":
+            raise ProcessLookupError(pid)  # an OSError: it has ended
+        return int(fields[field].split()[0], 16)
+
+    def catches_sigint():
+        return mask("SigCgt") >> (signal.SIGINT - 1) & 1
+
+    def past_the_first_line():
+        return mask("SigIgn") >> (signal.SIGPIPE - 1) & 1 and not catches_sigint()
     seen, end = False, time.monotonic() + timeout
-    with contextlib.suppress(OSError, StopIteration):
+    with contextlib.suppress(OSError, KeyError):
         while time.monotonic() < end:
             caught = catches_sigint()
             if seen and not caught:
                 return
+            if not seen and past_the_first_line():
+                time.sleep(0.005)
+                if past_the_first_line():
+                    return
             seen |= bool(caught)
             time.sleep(0.001)
 

@@ -142,10 +142,14 @@ def answer(runs, path=None):
                  "have finished (the committed TRPO seeds 3-7 among them); the test waits "
                  "for all of them.")]
     primaries, _ = family_tests(scores, decl)
-    verdicts = "; ".join(f"`{arm}` is **{verdict}**, {fmt_interval(est, low, high, '+.1%')}"
+    verdicts = "; ".join(f"`{arm}` {'is ' * (verdict == 'level')}**{verdict}**, "
+                         f"{fmt_interval(est, low, high, '+.1%')}"
                          for arm, (est, low, high, verdict) in primaries.items())
-    return [verdicts + (" (the mean over the six tasks of the relative difference in final "
-                        "eval return, with its 97.5% stratified bootstrap interval).")]
+    none_helps = all(verdict != "helps" for *_, verdict in primaries.values())
+    return [("No: " if none_helps else "") + verdicts + (
+        f" (the mean over the {len(decl['envs'])} tasks of the relative difference in final "
+        f"eval return, with its {decl['primary']['level']:.1%} stratified bootstrap "
+        "interval).")]
 
 
 def draw_figure(runs, path, decl_path=None):
