@@ -2387,17 +2387,18 @@ def trainer_rows(trainer, overlap=None, stop_after=None):
 def test_worker_processes_give_the_rows_of_one_process(setting):
     # One worker with the overlap is the run of one process, bit for bit; N workers are the
     # Segments of one process (the same N samplers, collected in turn), with or without it.
+    def trainer(workers):  # 3 rows: an evaluation in the second, the end-of-run one in the last
+        return trpo_ou.Trainer(hopper_config(workers=workers, total_steps=768, **setting))
     alone = {}
     for workers in (1, 2):
-        alone[workers] = trainer_rows(trpo_ou.Trainer(hopper_config(workers=workers, **setting)))
+        alone[workers] = trainer_rows(trainer(workers))
         for overlap in (True, False):
-            assert trainer_rows(trpo_ou.Trainer(hopper_config(workers=workers, **setting)),
-                                overlap) == alone[workers], (workers, overlap)
+            assert trainer_rows(trainer(workers), overlap) == alone[workers], (workers, overlap)
     assert alone[1][0]["train_return"] != alone[2][0]["train_return"]  # two envs: another batch
     # Stopped with a batch on its way: this process takes over from the last row, exactly.
-    trainer = trpo_ou.Trainer(hopper_config(workers=2, **setting))
-    first = trainer_rows(trainer, overlap=True, stop_after=2)
-    assert first + trainer_rows(trainer) == alone[2]
+    stopped = trainer(2)
+    first = trainer_rows(stopped, overlap=True, stop_after=2)
+    assert len(alone[2]) == 3 and first + trainer_rows(stopped) == alone[2]
 
 
 def test_segments_split_the_batch_and_each_keeps_its_own_reward_sum():

@@ -1,7 +1,6 @@
 """Shared by the tests of experiments/: one finished run in memory, and the committed runs,
-loaded once; and the order the whole suite runs in. (The helpers that make trpo_ou.py runs,
-tiny_config, run_main, read_rows, TINY_FLAGS and fake_study_run, are test_trpo_ou.py's,
-which these tests import.)"""
+loaded once. (The helpers that make trpo_ou.py runs, tiny_config, run_main, read_rows,
+TINY_FLAGS and fake_study_run, are test_trpo_ou.py's, which these tests import.)"""
 
 from pathlib import Path
 
@@ -9,14 +8,6 @@ import numpy as np
 import pytest
 
 import plot
-
-
-def pytest_collection_modifyitems(config, items):
-    """The slow tests first, the others after them, each kind in its own order (a stable
-    sort). Under -n 2 the longest tests then start early and the quick ones fill the end,
-    so neither process waits idle at the end for the other's last long test. (Every test
-    collected, test_trpo_ou.py's too: the hook sees the whole session's list.)"""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
 def finished_run(env, setting, seed, final, in_progress=False, curve=1.0):
