@@ -133,8 +133,9 @@ def test_the_block_waits_for_every_run_then_gives_the_declared_tests():
                                   r.setting == "trpo_v2"])[1] for env in decl["envs"])
     assert f"well above 0 on every task: the lowest end of its 95% t-interval is {lowest:,.1f}" \
         in text
-    # a task where TRPO's mean is not clearly above 0: the ratio is said to be ill-defined
-    near_zero = [finished(r.env, r.setting, r.seed, (-1) ** r.seed * 50.0)
+    # a task where TRPO's mean is not clearly above 0 (51 and -49: no resample's mean is
+    # exactly 0): the ratio is said to be ill-defined
+    near_zero = [finished(r.env, r.setting, r.seed, 1.0 + (-1) ** r.seed * 50.0)
                  if (r.env, r.setting) == ("Swimmer-v5", "trpo_v2") else r for r in runs]
     assert "TRPO's 95% t-interval reaches 0 on Swimmer-v5: there the ratio is not well " \
         "defined" in "\n".join(colored_noise.block(near_zero))
