@@ -132,6 +132,13 @@ def block(runs, path=None):
                           "AUC: setting - TRPO", "AUC p (Holm)", "AUC verdict"], rows)
 
 
+def colour(arm, flags):
+    """An arm as the README names it: "beta 0.5 (`cn0.5_v2`)", or its name alone."""
+    if "--policy-noise-beta" not in flags[:-1]:
+        return f"`{arm}`"
+    return f"beta {float(flags[flags.index('--policy-noise-beta') + 1]):g} (`{arm}`)"
+
+
 def answer(runs, path=None):
     """The README's sentence: not yet (runs finished), or each setting's primary verdict."""
     decl = reproduce.read_declaration(path or DECLARATION)
@@ -142,13 +149,15 @@ def answer(runs, path=None):
                  "have finished (the committed TRPO seeds 3-7 among them); the test waits "
                  "for all of them.")]
     primaries, _ = family_tests(scores, decl)
-    verdicts = "; ".join(f"`{arm}` {'is ' * (verdict == 'level')}**{verdict}**, "
+    named = {s + reproduce.V2: colour(s + reproduce.V2, flags)
+             for s, flags in decl["settings"].items()}
+    verdicts = "; ".join(f"{named[arm]} {'is ' * (verdict == 'level')}**{verdict}**, "
                          f"{fmt_interval(est, low, high, '+.1%')}"
                          for arm, (est, low, high, verdict) in primaries.items())
     none_helps = all(verdict != "helps" for *_, verdict in primaries.values())
     return [("No: " if none_helps else "") + verdicts + (
-        f" (the mean over the {len(decl['envs'])} tasks of the relative difference in final "
-        f"eval return, with its {decl['primary']['level']:.1%} stratified bootstrap "
+        f" (the mean over the {len(decl['envs'])} tasks of the relative difference from TRPO "
+        f"in final eval return, with its {decl['primary']['level']:.1%} stratified bootstrap "
         "interval).")]
 
 

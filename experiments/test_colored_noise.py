@@ -122,13 +122,15 @@ def test_the_block_waits_for_every_run_then_gives_the_declared_tests():
     auc = next(line for line in lines if line.startswith("| Ant-v5 | `cn1_v2`")).split(" | ")
     assert auc[-1].rstrip(" |") == "hurts" and float(auc[8]) < -500  # AUC: its own measure
     said = colored_noise.answer(runs)[0]
-    assert said.startswith("`cn0.5_v2` **helps**, +8.3% [")  # a verb, and no "No:"
-    assert "; `cn1_v2` **hurts**, -50.0% [" in said and "over the 6 tasks" in said
+    assert said.startswith("beta 0.5 (`cn0.5_v2`) **helps**, +8.3% [")  # a verb, no "No:"
+    assert "; beta 1 (`cn1_v2`) **hurts**, -50.0% [" in said and "over the 6 tasks" in said
     trpo = {(r.env, r.seed): r.final for r in runs if r.setting == "trpo_v2"}
     level = [finished(r.env, r.setting, r.seed, trpo[r.env, r.seed])
              if r.setting == "cn0.5_v2" else r for r in runs]  # TRPO's own scores
     said = colored_noise.answer(level)[0]
-    assert said.startswith("No: `cn0.5_v2` is **level**, +0.0% [") and "`cn1_v2` **hurts**" in said
+    assert said.startswith("No: beta 0.5 (`cn0.5_v2`) is **level**, +0.0% [")
+    assert "; beta 1 (`cn1_v2`) **hurts**" in said
+    assert colored_noise.colour("trpo_ou_v2", ["--ou"]) == "`trpo_ou_v2`"
     lowest = min(plot.t_interval([r.final for r in runs if r.env == env and
                                   r.setting == "trpo_v2"])[1] for env in decl["envs"])
     assert f"well above 0 on every task: the lowest end of its 95% t-interval is {lowest:,.1f}" \
