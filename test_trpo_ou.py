@@ -2316,11 +2316,10 @@ def wait_for_the_first_line(pid, timeout=30.0):
     zombie until its parent waits) has nothing to wait for. Elsewhere, or after
     ``timeout``, it returns at once or then."""
     def mask(field):
+        if not alive(pid):  # ended, or a zombie
+            raise ProcessLookupError(pid)  # an OSError
         with open(f"/proc/{pid}/status") as f:
-            fields = dict(line.split(":", 1) for line in f)
-        if fields["State"].split()[0] == "Z":
-            raise ProcessLookupError(pid)  # an OSError: it has ended
-        return int(fields[field].split()[0], 16)
+            return int(next(line for line in f if line.startswith(field + ":")).split()[1], 16)
 
     def catches_sigint():
         return mask("SigCgt") >> (signal.SIGINT - 1) & 1
@@ -2328,7 +2327,7 @@ def wait_for_the_first_line(pid, timeout=30.0):
     def past_the_first_line():
         return mask("SigIgn") >> (signal.SIGPIPE - 1) & 1 and not catches_sigint()
     seen, end = False, time.monotonic() + timeout
-    with contextlib.suppress(OSError, KeyError):
+    with contextlib.suppress(OSError, StopIteration):
         while time.monotonic() < end:
             caught = catches_sigint()
             if seen and not caught:

@@ -112,10 +112,10 @@ def block(runs, path=None):
                    [[f"`{arm}`", fmt_interval(est, low, high, "+.1%"), f"**{verdict}**"]
                     for arm, (est, low, high, verdict) in primaries.items()]) + [""]
     lows = {env: plot.t_interval(scores[env, base]["final"])[1] for env in decl["envs"]}
-    failing = [env for env, low in lows.items() if not low > 0]
+    failing, lowest = [env for env, low in lows.items() if not low > 0], min(lows, key=lows.get)
     lines += [("Each task's difference is divided by TRPO's mean there, " + (
         f"which is well above 0 on every task: the lowest end of its 95% t-interval is "
-        f"{min(lows.values()):,.1f}, on {min(lows, key=lows.get)}." if not failing else
+        f"{lows[lowest]:,.1f}, on {lowest}." if not failing else
         f"but TRPO's 95% t-interval reaches 0 on {', '.join(failing)}: there the ratio is "
         "not well defined, and the primary endpoint is to be read with that in mind.")), ""]
     rows = []
@@ -151,7 +151,7 @@ def answer(runs, path=None):
     primaries, _ = family_tests(scores, decl)
     named = {s + reproduce.V2: colour(s + reproduce.V2, flags)
              for s, flags in decl["settings"].items()}
-    verdicts = "; ".join(f"{named[arm]} {'is ' * (verdict == 'level')}**{verdict}**, "
+    verdicts = "; ".join(f"{named[arm]} {'is ' if verdict == 'level' else ''}**{verdict}**, "
                          f"{fmt_interval(est, low, high, '+.1%')}"
                          for arm, (est, low, high, verdict) in primaries.items())
     none_helps = all(verdict != "helps" for *_, verdict in primaries.values())

@@ -8,8 +8,9 @@ It writes plot.py's fig2_gaussian_noise.png, fig3_ou_noise.png, colored_noise.pn
 fig6_walker2d.png and fig7_humanoid.png, then ablation_<env>.png, sensitivity_Walker2d-v5.png,
 confirmation[_final]_<env>.png, curves_<env>.png of the suite's other tasks,
 suite_curves.png, suite_profile.png, suite_ou_final.png, replication_Walker2d-v5.png,
-colored_noise_final.png (experiments/colored_noise.py's) and start_states.png. The tables and tests are experiments/report.py's, which imports the
-scores and cells here. Every file is written whole or not at all.
+colored_noise_final.png (experiments/colored_noise.py's) and start_states.png. The tables
+and tests are experiments/report.py's, which imports the scores and cells here. Every file
+is written whole or not at all.
 """
 
 import signal
